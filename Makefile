@@ -1,0 +1,53 @@
+# rnbf: set-up, demo, tests and benchmarks. Everything runs inside .venv, created here.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+# The CPU build of torch lies on this machine's disk; pip would otherwise pull a multi-GB CUDA build.
+# Override to pick another build, e.g. make setup TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
+# Default: the wheel in /opt/wheels when present, else the CPU index.
+TORCH_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
+TORCH_SPEC ?= $(if $(TORCH_WHEEL),$(TORCH_WHEEL),torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu)
+DEMO_OUT ?= demo-out
+
+.PHONY: setup demo test bench eval fixtures clean
+
+$(VENV)/.installed: pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -m pip install -q -e '.[test]'
+	@$(MAKE) --no-print-directory sysdeps
+	@touch $@
+
+setup: $(VENV)/.installed
+
+# open3d needs libusb-1.0 at import time. Install it when root; otherwise say how.
+.PHONY: sysdeps
+sysdeps:
+	@if ! $(PY) -c "import open3d" >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
+	    echo "open3d cannot import: installing libusb-1.0-0 with apt-get"; \
+	    (apt-get install -y -q libusb-1.0-0 >/dev/null 2>&1 || (apt-get update -q >/dev/null && apt-get install -y -q libusb-1.0-0 >/dev/null)); \
+	  else \
+	    echo "open3d cannot import (missing libusb-1.0). Run: sudo apt-get install -y libusb-1.0-0"; exit 1; \
+	  fi; \
+	fi
+	@$(PY) -c "import open3d" || { echo "open3d still cannot import; see the message above"; exit 1; }
+
+demo: setup
+	bash scripts/demo.sh $(DEMO_OUT)
+
+test: setup
+	$(PY) -m pytest -q tests
+
+fixtures: setup
+	$(PY) fixtures/make_fixtures.py fixtures
+
+bench: setup
+	$(PY) -m rnbf_cli.bench
+
+eval: setup
+	@echo "make eval: the evaluation pipeline (issue: Huber vs L1 evaluation) is not implemented yet"; exit 2
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

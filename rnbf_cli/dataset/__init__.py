@@ -1,0 +1,1 @@
+"""The normalized on-disk dataset every command after `ingest` reads."""

@@ -1,0 +1,151 @@
+"""Write (atomically) and read the normalized dataset.
+
+Layout of a dataset folder:
+  manifest.json     format version, source, units, intrinsics, depth scale, frame count, drops
+  poses.npy         (N, 4, 4) float64 camera-to-world, optical frame (x right, y down, z forward)
+  timestamps.npy    (N,) float64 seconds
+  depth/000000.png  uint16, metres * depth_scale (0 = no reading)
+  rgb/000000.png    uint8 RGB (stored as PNG, or JPEG with --color-format jpg)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+
+from rnbf_cli import __version__
+from rnbf_cli.errors import InputError
+from rnbf_cli.geometry.camera import Intrinsics
+from rnbf_cli.io import atomic_dir, atomic_write_json
+from rnbf_cli.readers.base import DropLog, Frame, Reader
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_format: str,
+                  drops: DropLog, depth_scale: float = 5000.0, color_format: str = "png",
+                  force: bool = False, extra: dict | None = None,
+                  on_frame: Callable[[int], None] | None = None) -> dict:
+    """Write frames into `out` atomically; returns the manifest.
+
+    Frames without a single valid depth pixel are dropped and counted. Depth beyond what uint16
+    can hold at `depth_scale` is zeroed and counted.
+    """
+    max_depth = 65535 / depth_scale
+    with atomic_dir(out, force=force) as tmp:
+        (tmp / "depth").mkdir()
+        (tmp / "rgb").mkdir()
+        poses, stamps, intr, has_rgb, clipped = [], [], None, None, 0
+        for f in frames:
+            if intr is None:
+                intr = f.intrinsics
+            if f.depth.shape != (intr.height, intr.width):
+                raise InputError(f"{f.name}: frame {f.index} is {f.depth.shape[1]}x{f.depth.shape[0]}, "
+                                 f"earlier frames were {intr.width}x{intr.height} (mixed image sizes)")
+            if stamps and f.timestamp < stamps[-1]:
+                raise InputError(f"{f.name}: frame {f.index} timestamp {f.timestamp:.6f} s is before "
+                                 f"the previous frame's {stamps[-1]:.6f} s (out of order)")
+            depth = f.depth
+            too_far = depth > max_depth
+            if too_far.any():
+                clipped += int(too_far.sum())
+                depth = np.where(too_far, 0, depth)
+            if not (depth > 0).any():
+                drops.drop("no valid depth")
+                continue
+            k = len(poses)
+            d16 = np.round(depth * depth_scale).astype(np.uint16)
+            cv2.imwrite(str(tmp / "depth" / f"{k:06d}.png"), d16)
+            if f.rgb is not None:
+                bgr = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)
+                cv2.imwrite(str(tmp / "rgb" / f"{k:06d}.{color_format}"), bgr,
+                            [cv2.IMWRITE_JPEG_QUALITY, 95] if color_format == "jpg" else [])
+            has_rgb = f.rgb is not None if has_rgb is None else has_rgb and f.rgb is not None
+            poses.append(f.pose)
+            stamps.append(f.timestamp)
+            if on_frame:
+                on_frame(k)
+        if not poses:
+            raise InputError(f"{source}: no frame with valid depth (dropped: {dict(drops.dropped)})")
+        np.save(tmp / "poses.npy", np.asarray(poses, dtype=np.float64))
+        np.save(tmp / "timestamps.npy", np.asarray(stamps, dtype=np.float64))
+        manifest = {
+            "format": "rnbf-dataset", "format_version": FORMAT_VERSION,
+            "created_by": f"rnbf {__version__}", "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "source": str(source), "source_format": source_format,
+            "units": "metres", "pose_convention": "camera-to-world, optical frame (x right, y down, z forward)",
+            "frame_count": len(poses), "duration_s": float(stamps[-1] - stamps[0]),
+            "intrinsics": intr.to_dict(), "depth_scale": float(depth_scale),
+            "color": f"rgb/%06d.{color_format}" if has_rgb else None, "depth": "depth/%06d.png",
+            "dropped": dict(drops.dropped),
+            "invalid_depth_pixels": drops.invalid_depth_pixels, "out_of_range_depth_pixels": clipped,
+        }
+        if extra:
+            manifest.update(extra)
+        atomic_write_json(tmp / MANIFEST, manifest)
+    return manifest
+
+
+class Dataset(Reader):
+    """A normalized dataset; also a Reader, so it can be re-ingested or inspected."""
+
+    format_name = "rnbf"
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        mpath = self.root / MANIFEST
+        if not mpath.exists():
+            raise InputError(f"{self.root}: not an rnbf dataset (no {MANIFEST}); run 'rnbf ingest' first")
+        try:
+            self.manifest = json.loads(mpath.read_text())
+        except json.JSONDecodeError as err:
+            raise InputError(f"{mpath}: corrupt manifest ({err})") from None
+        if self.manifest.get("format_version", 0) > FORMAT_VERSION:
+            raise InputError(f"{mpath}: dataset format {self.manifest['format_version']} is newer than "
+                             f"this rnbf understands ({FORMAT_VERSION})")
+        self.intrinsics = Intrinsics.from_dict(self.manifest["intrinsics"])
+        self.depth_scale = float(self.manifest["depth_scale"])
+        self.poses = np.load(self.root / "poses.npy")
+        self.timestamps = np.load(self.root / "timestamps.npy")
+        self.drops = DropLog()
+        if len(self.poses) != self.manifest["frame_count"]:
+            raise InputError(f"{self.root}: poses.npy has {len(self.poses)} poses, manifest says "
+                             f"{self.manifest['frame_count']} frames")
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def depth(self, i: int) -> np.ndarray:
+        path = self.root / (self.manifest["depth"] % i)
+        d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if d is None:
+            raise InputError(f"{path}: missing or unreadable depth frame {i}")
+        return d.astype(np.float32) / np.float32(self.depth_scale)
+
+    def rgb(self, i: int) -> np.ndarray | None:
+        if not self.manifest.get("color"):
+            return None
+        path = self.root / (self.manifest["color"] % i)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(f"{path}: missing or unreadable colour frame {i}")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def __getitem__(self, i: int) -> Frame:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return Frame(i, float(self.timestamps[i]), self.depth(i), self.poses[i].copy(),
+                     self.intrinsics, self.rgb(i), name=f"{self.root.name}/{i:06d}")
+
+    def describe(self) -> dict:
+        m = self.manifest
+        return {"format": "rnbf", "path": str(self.root), "frames": len(self),
+                "duration_s": m.get("duration_s"), "intrinsics": m["intrinsics"],
+                "depth_scale": self.depth_scale, "has_color": bool(m.get("color")),
+                "source": m.get("source"), "dropped": m.get("dropped", {})}

@@ -1,0 +1,1 @@
+"""Camera model, rays and pose maths shared by readers, renderer and trainer."""

@@ -1,0 +1,55 @@
+"""Pinhole intrinsics and the rays they define (optical frame: x right, y down, z forward)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole camera; pixel centres sit at integer coordinates (OpenCV convention)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Intrinsics":
+        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
+                   float(d["cx"]), float(d["cy"]))
+
+    def scaled(self, factor: float) -> "Intrinsics":
+        """Intrinsics of the image resized by `factor` (pixel-centre aware)."""
+        w, h = int(round(self.width * factor)), int(round(self.height * factor))
+        sx, sy = w / self.width, h / self.height
+        return Intrinsics(w, h, self.fx * sx, self.fy * sy,
+                          (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
+
+def pixel_directions(intr: Intrinsics) -> np.ndarray:
+    """(H, W, 3) camera-frame ray directions with z = 1, so depth * dir is the 3D point."""
+    u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64),
+                       np.arange(intr.height, dtype=np.float64))
+    return np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+
+
+def backproject(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = None) -> np.ndarray:
+    """Valid depth pixels to (N, 3) points, in the world frame when a c2w `pose` is given."""
+    dirs = pixel_directions(intr)
+    valid = depth > 0
+    pts = dirs[valid] * depth[valid, None]
+    if pose is not None:
+        pts = pts @ pose[:3, :3].T + pose[:3, 3]
+    return pts

@@ -1,0 +1,1 @@
+"""Source readers: each turns one recording format into a sequence of posed RGB-D frames."""

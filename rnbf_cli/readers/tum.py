@@ -1,0 +1,69 @@
+"""TUM RGB-D layout: rgb.txt, depth.txt, groundtruth.txt (t tx ty tz qx qy qz qw), depth scale 5000."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import InputError
+from rnbf_cli.geometry.poses import PoseTrack, pose_from_tq
+from rnbf_cli.readers.base import DropLog, ReadOptions, check_monotonic
+from rnbf_cli.readers.folders import FolderEntry, FolderReader, load_intrinsics_file
+
+INTRINSICS_FILES = ("intrinsics.txt", "camera-intrinsics.txt")
+
+
+def read_list(path: Path, ncols: int) -> list[list[str]]:
+    """Non-comment rows of a TUM list file, each with at least `ncols` fields."""
+    if not path.exists():
+        raise InputError(f"{path}: missing (TUM layout needs rgb.txt, depth.txt, groundtruth.txt)")
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) < ncols:
+            raise InputError(f"{path}:{n}: expected {ncols} fields, got {len(parts)}")
+        rows.append(parts)
+    return rows
+
+
+def find_intrinsics(root: Path):
+    f = next((root / n for n in INTRINSICS_FILES if (root / n).exists()), None)
+    return load_intrinsics_file(f) if f else None
+
+
+class TumReader(FolderReader):
+    format_name = "tum"
+
+    def __init__(self, root: Path, opts: ReadOptions):
+        root = Path(root)
+        drops = DropLog()
+        depth_rows = read_list(root / "depth.txt", 2)
+        rgb_rows = read_list(root / "rgb.txt", 2) if (root / "rgb.txt").exists() else []
+        gt_rows = read_list(root / "groundtruth.txt", 8)
+        d_t = np.array([float(r[0]) for r in depth_rows])
+        check_monotonic(d_t, str(root / "depth.txt"))
+        gt_t = np.array([float(r[0]) for r in gt_rows])
+        check_monotonic(gt_t, str(root / "groundtruth.txt"))
+        c_t = np.array([float(r[0]) for r in rgb_rows])
+        check_monotonic(c_t, str(root / "rgb.txt"))
+        track = PoseTrack(gt_t, np.array([pose_from_tq(r[1:4], r[4:8]) for r in gt_rows], dtype=float)
+                          .reshape(-1, 4, 4))
+        entries = []
+        for t, row in zip(d_t, depth_rows):
+            color = None
+            if len(c_t):
+                j = int(np.argmin(np.abs(c_t - t)))
+                if abs(c_t[j] - t) > opts.max_dt:
+                    drops.drop("no colour within max-dt")
+                    continue
+                color = root / rgb_rows[j][1]
+            pose = track.at(t, opts.max_dt)
+            if pose is None:
+                drops.drop("no pose within max-dt")
+                continue
+            entries.append(FolderEntry(float(t), root / row[1], color, pose))
+        super().__init__(root, entries, find_intrinsics(root), opts.depth_scale or 5000.0, opts, drops)

@@ -1,0 +1,1 @@
+"""Mesh raycasting (open3d) into posed RGB-D frames; depth-noise models arrive with evaluation."""
