@@ -94,7 +94,7 @@ def register(app: typer.Typer) -> None:
             task = bar.add_task("ingest", total=len(reader), rate="")
             manifest = write_dataset(
                 iter(reader), out, source=str(src), source_format=fmt, drops=reader.drops,
-                depth_scale=out_scale or getattr(reader, "depth_scale", None) or 5000.0, color_format=color_format, force=force, extra=extra,
+                depth_scale=out_scale or getattr(reader, "lossless_depth_scale", None) or 5000.0, color_format=color_format, force=force, extra=extra,
                 on_frame=lambda k: bar.update(task, advance=1, rate=f"{bar.tasks[0].speed or 0:.1f} fr/s"))
         if json_out:
             emit_json(manifest)

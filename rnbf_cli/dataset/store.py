@@ -111,6 +111,7 @@ class Dataset(Reader):
                              f"this rnbf understands ({FORMAT_VERSION})")
         self.intrinsics = Intrinsics.from_dict(self.manifest["intrinsics"])
         self.depth_scale = float(self.manifest["depth_scale"])
+        self.lossless_depth_scale = self.depth_scale
         self.poses = np.load(self.root / "poses.npy")
         self.timestamps = np.load(self.root / "timestamps.npy")
         self.drops = DropLog()

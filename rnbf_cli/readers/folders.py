@@ -76,6 +76,8 @@ class FolderReader(Reader):
             h, w = read_depth_file(self.entries[0].depth, self.depth_scale).shape
             intrinsics = Intrinsics(w, h, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
         self.intrinsics = intrinsics
+        # Integer sources are stored at their own scale (lossless); float sources get the default.
+        self.lossless_depth_scale = None if self.entries[0].depth.suffix == ".npy" else self.depth_scale
 
     def __len__(self) -> int:
         return len(self.entries)

@@ -173,7 +173,7 @@ class BagReader(Reader):
         self.opts = opts
         self.drops = DropLog()
         self.format_name = "ros1" if self.path.suffix == ".bag" else "ros2"
-        self.depth_scale: float | None = None  # integer-millimetre sources keep their scale
+        self.lossless_depth_scale: float | None = None  # mm sources are stored at 1000/m, losslessly
         reader = open_bag(self.path)
         try:
             self._scan(reader)
@@ -209,7 +209,7 @@ class BagReader(Reader):
             (depth_like if is_depth else color_like).append(t)
             if is_depth and (self.opts.depth_topic in (None, t)):
                 fmt = msg.format.lower() if hasattr(msg, "format") else msg.encoding.lower()
-                self.depth_scale = 1000.0 if fmt.startswith(("16uc1", "mono16")) else None
+                self.lossless_depth_scale = 1000.0 if fmt.startswith(("16uc1", "mono16")) else None
         self.depth_topic = self._pick("depth", "--depth-topic", self.opts.depth_topic, depth_like, True)
         self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False)
         infos = [t for t, c in conns.items() if c.msgtype == CAMERA_INFO]

@@ -1,0 +1,43 @@
+"""Write small, deliberately broken or unusual ROS2 bags with rosbags' own writer, for error tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.fixtures.scene import SceneSpec
+from rnbf_cli.fixtures.writers import CAMERA_FRAME, BagOut, Msgs
+
+
+def write_bag(path: Path, frames, *, depth=True, color=True, info=True, pose="pose", tf=False,
+              color_encoding="rgb8", depth_encoding="32FC1", stamps=None, depth_override=None,
+              storage="sqlite3", depth_shape_of=None) -> Path:
+    """A ROS2 bag of `frames` (RecordedFrame) with each piece switchable."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from rnbf_cli.readers.rosbag import ros2_typestore
+    intr = SceneSpec().intrinsics
+    m = Msgs(ros2_typestore(), ros1=False)
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    with Writer(Path(path), version=9, storage_plugin=plugin) as w:
+        out = BagOut(w, m)
+        for k, f in enumerate(frames):
+            t = f.stamp if stamps is None else stamps[k]
+            lt = f.stamp  # log time stays ordered; header stamps may not
+            if info:
+                out.write("/cam/info", "sensor_msgs/msg/CameraInfo", lt, m.camera_info(t, CAMERA_FRAME, intr))
+            if depth:
+                d = f.depth if depth_override is None else depth_override(k, f.depth)
+                arr = d.astype(np.float32) if depth_encoding == "32FC1" else np.round(d * 1000).astype(np.uint16)
+                if depth_shape_of is not None and k == depth_shape_of:
+                    arr = arr[::2, ::2]
+                out.write("/cam/depth", "sensor_msgs/msg/Image", lt, m.image(t, CAMERA_FRAME, arr, depth_encoding))
+            if color:
+                img = f.rgb if color_encoding in ("rgb8", "bgr8") else f.rgb[..., 0]
+                out.write("/cam/color", "sensor_msgs/msg/Image", lt, m.image(t, CAMERA_FRAME, img, color_encoding))
+            if pose == "pose":
+                out.write("/cam/pose", "geometry_msgs/msg/PoseStamped", lt, m.pose_stamped(t, "map", f.pose))
+            if tf:
+                out.write("/tf", "tf2_msgs/msg/TFMessage", lt, m.tf(t, "map", CAMERA_FRAME, f.pose))
+    return Path(path)

@@ -1,0 +1,78 @@
+"""Shared test fixtures: paths to the shipped fixtures and the shared real data, and a CLI runner."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = ROOT / "fixtures"
+SHARED = ROOT.parent / "shared"
+DATA = SHARED / "data"
+
+
+def shared_data(name: str) -> Path:
+    """A folder of ../shared/data; skip only when ../shared is absent entirely, else fail loudly."""
+    if not SHARED.exists():
+        pytest.skip("../shared is not present (checkout outside the workplace)")
+    path = DATA / name
+    assert path.exists(), f"{path} is missing from ../shared/data"
+    return path
+
+
+@pytest.fixture(scope="session")
+def fixture_info() -> dict:
+    return json.loads((FIXTURES / "fixture.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def rendered_frames():
+    """The fixture's frames as rendered (the source truth the formats were written from)."""
+    from rnbf_cli.fixtures.generate import render_frames
+    from rnbf_cli.fixtures.scene import SceneSpec
+    return render_frames(SceneSpec())
+
+
+class Cli:
+    def __init__(self):
+        from rnbf_cli.cli.main import app
+        self.app = app
+        self.runner = CliRunner()
+
+    def __call__(self, *args, expect: int | None = 0):
+        result = self.runner.invoke(self.app, [str(a) for a in args])
+        if expect is not None:
+            assert result.exit_code == expect, (
+                f"exit {result.exit_code} != {expect}\nstdout+stderr:\n{result.output}\n"
+                f"exception: {result.exception!r}")
+        return result
+
+
+@pytest.fixture(scope="session")
+def cli() -> Cli:
+    return Cli()
+
+
+def error_line(result) -> str:
+    """The single error line a failed command printed (and proof it printed no traceback)."""
+    text = result.output
+    assert "Traceback" not in text, text
+    lines = [l for l in text.splitlines() if l.startswith("error:")]
+    assert len(lines) == 1, text
+    return lines[0]
+
+
+@pytest.fixture(scope="session")
+def fixture_dataset(tmp_path_factory, cli) -> Path:
+    """The TUM fixture ingested once for the session."""
+    out = tmp_path_factory.mktemp("ds") / "fixture"
+    cli("ingest", FIXTURES / "tum", out)
+    return out
+
+
+def quat_close(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    return float(np.abs(a - b).max()) < tol
