@@ -80,10 +80,11 @@ class FloorConfig:
     ransac_dist: float = 0.02
     ransac_iters: int = 500
     max_tilt_deg: float = 15.0  # accepted plane tilt from the up axis
-    # HSV range in OpenCV units (H 0-180, S and V 0-255) for the colour segmenter.
-    hsv_low: list[int] = field(default_factory=lambda: [0, 0, 0])
-    hsv_high: list[int] = field(default_factory=lambda: [180, 255, 255])
-    learn_color_frames: int = 0  # >0: learn the HSV range from geometric labels of N frames
+    # HSV range in OpenCV units (H 0-180, S and V 0-255) for the colour segmenter. The default is
+    # the RNBF code's Gazebo floor, RGB (202, 204, 205) +- 10; real floors need their own range.
+    hsv_low: list[int] = field(default_factory=lambda: [0, 0, 190])
+    hsv_high: list[int] = field(default_factory=lambda: [180, 25, 216])
+    learn_color_frames: int = 3  # >0: learn the HSV range from geometric labels of N frames
 
 
 @dataclass

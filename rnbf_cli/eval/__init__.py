@@ -1,0 +1,1 @@
+"""Evaluation against ground truth. Ground truth enters the code base only here and in fields/."""

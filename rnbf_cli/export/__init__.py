@@ -1,0 +1,1 @@
+"""Turn a DistanceField into files standard tools open: meshes, slices, animations."""

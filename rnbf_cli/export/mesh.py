@@ -1,0 +1,86 @@
+"""The zero (or any) level set of a field as a triangle mesh: marching cubes (scikit-image)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import ConfigError, InputError
+from rnbf_cli.export.grid import Grid
+
+
+def extract_mesh(sdf: np.ndarray, grid: Grid, level: float = 0.0):
+    """A trimesh.Trimesh of {x : sdf(x) = level}, in world coordinates, normals pointing to +sdf."""
+    import trimesh
+    from skimage.measure import marching_cubes
+    if not (sdf.min() < level < sdf.max()):
+        raise InputError(f"the field never crosses level {level:g} m inside these bounds "
+                         f"(range {sdf.min():.3f} .. {sdf.max():.3f} m): no surface to mesh")
+    verts, faces, _, _ = marching_cubes(sdf, level=level, spacing=(grid.voxel,) * 3,
+                                        gradient_direction="descent")
+    return trimesh.Trimesh(verts + grid.lo, faces, process=False)
+
+
+def crop_to_observed(mesh, observed: np.ndarray, max_dist: float):
+    """Drop faces whose centroid is farther than `max_dist` from every observed point (iSDF)."""
+    from scipy.spatial import cKDTree
+    d, _ = cKDTree(observed).query(mesh.triangles_center, k=1, workers=-1)
+    mesh.update_faces(d <= max_dist)
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def simplify(mesh, faces: int):
+    """Quadric decimation to about `faces` triangles (open3d)."""
+    import open3d as o3d
+    import trimesh
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices),
+                                  o3d.utility.Vector3iVector(mesh.faces))
+    m = m.simplify_quadric_decimation(int(faces))
+    return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles), process=False)
+
+
+def color_by_normals(mesh, field):
+    """Vertex colours from the field's gradient direction: (n + 1) / 2 as RGB."""
+    _, g = field.query(mesh.vertices)
+    n = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+    mesh.visual.vertex_colors = np.c_[np.clip((n + 1) * 127.5, 0, 255).astype(np.uint8),
+                                      np.full(len(n), 255, np.uint8)]
+    return mesh
+
+
+def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
+    """Vertex colours averaged over the frames that see each vertex (depth test within `tol`)."""
+    v = np.asarray(mesh.vertices)
+    acc = np.zeros((len(v), 3))
+    cnt = np.zeros(len(v))
+    intr = dataset.intrinsics
+    for i in frames:
+        rgb = dataset.rgb(i)
+        if rgb is None:
+            raise InputError(f"{dataset.root}: the dataset has no colour images")
+        depth, T = dataset.depth(i), dataset.poses[i]
+        pc = (v - T[:3, 3]) @ T[:3, :3]
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.round(pc[:, 0] / z * intr.fx + intr.cx).astype(np.int64)
+            w = np.round(pc[:, 1] / z * intr.fy + intr.cy).astype(np.int64)
+        ok = (z > 0) & (u >= 0) & (u < intr.width) & (w >= 0) & (w < intr.height)
+        idx = np.nonzero(ok)[0]
+        d = depth[w[idx], u[idx]]
+        seen = (d > 0) & (np.abs(d - z[idx]) < tol)
+        idx = idx[seen]
+        acc[idx] += rgb[w[idx], u[idx]]
+        cnt[idx] += 1
+    col = np.where(cnt[:, None] > 0, acc / np.maximum(cnt, 1)[:, None], 128)
+    mesh.visual.vertex_colors = np.c_[col.astype(np.uint8), np.full(len(v), 255, np.uint8)]
+    return mesh
+
+
+def write_mesh(mesh, path: Path, fmt: str) -> None:
+    from rnbf_cli.io import atomic_path
+    if fmt not in ("ply", "obj", "glb"):
+        raise ConfigError(f"--format must be ply, obj or glb (got '{fmt}')")
+    with atomic_path(Path(path), suffix=f".{fmt}") as tmp:
+        mesh.export(tmp, file_type=fmt)

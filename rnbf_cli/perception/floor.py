@@ -1,0 +1,211 @@
+"""Pluggable floor segmenters (`--floor color|geometric|none`).
+
+Each returns a boolean mask of floor pixels for a frame. The trainer removes those pixels from
+supervision (their depth is set to "no reading"); it never turns them into free space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rnbf_cli.config import FloorConfig
+from rnbf_cli.errors import ConfigError
+from rnbf_cli.geometry.camera import Intrinsics, pixel_directions
+
+_AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
+
+
+def parse_up(text: str) -> np.ndarray | None:
+    """'z', '-y', 'a b c' -> unit vector; 'auto' -> None (guess from poses)."""
+    text = str(text).strip()
+    if text == "auto":
+        return None
+    sign = -1.0 if text.startswith("-") else 1.0
+    if text.lstrip("+-") in _AXES:
+        return sign * np.array(_AXES[text.lstrip("+-")], float)
+    try:
+        v = np.array([float(x) for x in text.split()], float)
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or np.linalg.norm(v) == 0:
+        raise ConfigError(f"floor.up '{text}' is not auto, an axis (x, -z, ...) or three numbers")
+    return v / np.linalg.norm(v)
+
+
+def guess_up(poses: np.ndarray, snap_deg: float = 35.0) -> np.ndarray:
+    """World up from camera poses: cameras are held roughly level, so up is about -y_camera.
+
+    Snapped to the nearest world axis when within `snap_deg`: most recordings' worlds are
+    gravity-aligned, and a pitched camera would otherwise tilt the guess.
+    """
+    up = -np.asarray(poses)[:, :3, 1].mean(0)
+    up /= np.linalg.norm(up)
+    k = int(np.argmax(np.abs(up)))
+    axis = np.zeros(3)
+    axis[k] = np.sign(up[k])
+    if np.degrees(np.arccos(np.clip(abs(up[k]), -1, 1))) <= snap_deg:
+        return axis
+    return up
+
+
+@dataclass
+class FloorPlane:
+    normal: np.ndarray  # unit, pointing up
+    offset: float  # plane: normal . p + offset = 0
+
+    def height(self, pts: np.ndarray) -> np.ndarray:
+        return pts @ self.normal + self.offset
+
+    def to_dict(self) -> dict:
+        return {"normal": self.normal.tolist(), "offset": float(self.offset)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FloorPlane":
+        return cls(np.asarray(d["normal"], float), float(d["offset"]))
+
+
+class NoFloor:
+    name = "none"
+    plane: FloorPlane | None = None
+
+    def mask(self, rgb, depth, pose, intr, normals) -> np.ndarray:
+        return np.zeros(depth.shape, bool)
+
+    def state(self) -> dict:
+        return {"method": self.name}
+
+    def load_state(self, d: dict) -> None:
+        pass
+
+
+class GeometricFloor(NoFloor):
+    """RANSAC floor plane (open3d segment_plane) in world coordinates, fitted once.
+
+    The fit uses up-facing points (by depth-image normal) well below the camera, takes the lowest
+    dense height band (so a table top is never mistaken for the floor), and runs RANSAC there.
+    Pixels within `tolerance` of the plane whose normals point up are floor.
+    """
+
+    name = "geometric"
+
+    def __init__(self, cfg: FloorConfig, up: np.ndarray | None, seed: int = 0):
+        self.cfg = cfg
+        self.up = up
+        self.seed = seed
+        self.plane: FloorPlane | None = None
+
+    def fit(self, depth, pose, intr, normals) -> FloorPlane | None:
+        import open3d as o3d
+        cfg = self.cfg
+        up = self.up if self.up is not None else guess_up(pose[None])
+        valid = (depth > 0) & ((normals @ up) > cfg.normal_cos)
+        if valid.sum() < 200:
+            return None
+        pts = (pixel_directions(intr)[valid] * depth[valid, None]) @ pose[:3, :3].T + pose[:3, 3]
+        h = pts @ up - pose[:3, 3] @ up
+        pts, h = pts[h < -0.3], h[h < -0.3]  # at least 30 cm below the camera
+        if len(pts) < 200:
+            return None
+        bins = np.floor(h / 0.02).astype(int)
+        counts = np.bincount(bins - bins.min())
+        lowest = int(np.nonzero(counts >= 0.1 * counts.max())[0][0]) + bins.min()
+        band = np.abs(h - (lowest + 0.5) * 0.02) < 0.06
+        if band.sum() < 100:
+            return None
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[band]))
+        o3d.utility.random.seed(self.seed)
+        _, inliers = pc.segment_plane(cfg.ransac_dist, 3, cfg.ransac_iters)
+        # least-squares refit on the RANSAC inliers: the 3-point hypothesis alone tilts the plane
+        inl = pts[band][np.asarray(inliers)]
+        centre = inl.mean(0)
+        n = np.linalg.svd(inl - centre, full_matrices=False)[2][2]
+        d = -float(n @ centre)
+        if n @ up < 0:
+            n, d = -n, -d
+        if np.degrees(np.arccos(np.clip(n @ up, -1, 1))) > cfg.max_tilt_deg or len(inliers) < 100:
+            return None
+        return FloorPlane(n, float(d))
+
+    def mask(self, rgb, depth, pose, intr, normals) -> np.ndarray:
+        if self.plane is None:
+            self.plane = self.fit(depth, pose, intr, normals)
+            if self.plane is None:
+                return np.zeros(depth.shape, bool)
+        pts = pixel_directions(intr) * depth[..., None]
+        pts = pts @ pose[:3, :3].T + pose[:3, 3]
+        near = np.abs(self.plane.height(pts)) < self.cfg.tolerance
+        facing = (normals @ self.plane.normal) > self.cfg.normal_cos
+        # where normals are unknown (edges, holes), a point on the plane still counts
+        unknown = ~np.any(normals != 0, axis=-1)
+        return (depth > 0) & near & (facing | (unknown & (np.abs(self.plane.height(pts)) < self.cfg.tolerance / 2)))
+
+    def state(self) -> dict:
+        return {"method": self.name, "plane": self.plane.to_dict() if self.plane else None,
+                "up": None if self.up is None else self.up.tolist()}
+
+    def load_state(self, d: dict) -> None:
+        self.plane = FloorPlane.from_dict(d["plane"]) if d.get("plane") else None
+
+
+class ColorFloor(NoFloor):
+    """The paper's fast colour segmenter: an HSV range on the RGB image.
+
+    With `learn_color_frames > 0` the range is learnt from the pixels the geometric segmenter calls
+    floor in the first frames (1st-99th percentiles), then applied on colour alone.
+    """
+
+    name = "color"
+
+    def __init__(self, cfg: FloorConfig, geometric: GeometricFloor | None):
+        self.cfg = cfg
+        self.low = np.array(cfg.hsv_low, np.uint8)
+        self.high = np.array(cfg.hsv_high, np.uint8)
+        self.teacher = geometric
+        self.samples: list[np.ndarray] = []
+        self.learning = cfg.learn_color_frames > 0
+
+    def mask(self, rgb, depth, pose, intr, normals) -> np.ndarray:
+        if rgb is None:
+            raise ConfigError("floor.method 'color' needs colour images; this dataset has none")
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        if self.learning:
+            teach = self.teacher.mask(rgb, depth, pose, intr, normals)
+            if teach.sum() > 50:
+                self.samples.append(hsv[teach])
+            if len(self.samples) >= self.cfg.learn_color_frames:
+                allpx = np.concatenate(self.samples).astype(float)
+                self.low = np.clip(np.percentile(allpx, 1, axis=0) - (2, 10, 10), 0, 255).astype(np.uint8)
+                self.high = np.clip(np.percentile(allpx, 99, axis=0) + (2, 10, 10), 0, 255).astype(np.uint8)
+                self.learning = False
+                self.samples = []
+            else:
+                return teach
+        return cv2.inRange(hsv, self.low, self.high) > 0
+
+    @property
+    def plane(self):
+        return self.teacher.plane if self.teacher else None
+
+    def state(self) -> dict:
+        return {"method": self.name, "hsv_low": self.low.tolist(), "hsv_high": self.high.tolist(),
+                "learning": self.learning,
+                "teacher": self.teacher.state() if self.teacher else None}
+
+    def load_state(self, d: dict) -> None:
+        self.low, self.high = np.array(d["hsv_low"], np.uint8), np.array(d["hsv_high"], np.uint8)
+        self.learning = d.get("learning", False)
+        if self.teacher and d.get("teacher"):
+            self.teacher.load_state(d["teacher"])
+
+
+def make_floor(cfg: FloorConfig, seed: int = 0):
+    up = parse_up(cfg.up)
+    if cfg.method == "none":
+        return NoFloor()
+    geo = GeometricFloor(cfg, up, seed)
+    if cfg.method == "geometric":
+        return geo
+    return ColorFloor(cfg, geo if cfg.learn_color_frames > 0 else None)

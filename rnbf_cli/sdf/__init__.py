@@ -1,0 +1,1 @@
+"""The online neural SDF: model, embedding, sampling, bounds, losses, keyframes, clock, trainer."""

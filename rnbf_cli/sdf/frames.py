@@ -1,0 +1,42 @@
+"""Training frames as device tensors: masked depth, world normals, pose, pixel directions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rnbf_cli.geometry.camera import Intrinsics, pixel_directions
+
+
+@dataclass
+class TrainFrame:
+    index: int  # index in the dataset
+    timestamp: float
+    depth: torch.Tensor  # (H, W) metres; 0 = not supervised (no reading, out of range or floor)
+    normals: torch.Tensor  # (H, W, 3) world-frame unit normals, 0 where unknown
+    pose: torch.Tensor  # (4, 4) camera-to-world
+    valid_idx: torch.Tensor  # (M,) flat indices of supervised pixels
+    floor_pixels: int = 0
+
+    @property
+    def position(self) -> torch.Tensor:
+        return self.pose[:3, 3]
+
+
+class PixelRays:
+    """Camera-frame ray directions (z = 1) for one intrinsics, shared by all frames."""
+
+    def __init__(self, intr: Intrinsics, device):
+        self.intr = intr
+        self.dirs = torch.from_numpy(pixel_directions(intr).reshape(-1, 3).astype(np.float32)).to(device)
+
+
+def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray, pose: np.ndarray,
+                     floor_mask: np.ndarray, min_depth: float, max_depth: float, device) -> TrainFrame:
+    d = np.where((depth >= min_depth) & (depth <= max_depth) & ~floor_mask, depth, 0).astype(np.float32)
+    dt = torch.from_numpy(d).to(device)
+    valid = torch.nonzero(dt.reshape(-1) > 0)[:, 0]
+    return TrainFrame(index, float(timestamp), dt, torch.from_numpy(normals).to(device),
+                      torch.from_numpy(pose.astype(np.float32)).to(device), valid, int(floor_mask.sum()))

@@ -1,0 +1,86 @@
+"""The RNBF MLP: embedding -> hidden Softplus(beta) layers (embedding concatenated again at one
+layer) -> linear output times scale_output.
+
+Two ways to get the SDF gradient the losses and the controller need:
+- `reference`: plain autograd, torch.autograd.grad(..., create_graph=True); the loss then
+  back-propagates through a double-backward graph. Kept as the correctness baseline and the
+  benchmark's denominator.
+- `fast`: forward-mode tangents carried with the activations (three extra rows per point), so
+  the gradient is an ordinary forward result and the loss needs only a first-order backward.
+Both compute the same function, value and gradient (see tests/test_model.py).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from rnbf_cli.config import ModelConfig
+from rnbf_cli.sdf.embedding import PositionalEmbedding
+
+
+class SDFModel(torch.nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.embed = PositionalEmbedding(cfg.embed_freqs, cfg.scale_input)
+        e, h = self.embed.out_dim, cfg.hidden_dim
+        dims_in = [e] + [h] * (cfg.hidden_layers - 1)
+        dims_in[cfg.concat_layer] += e if cfg.concat_layer > 0 else 0
+        self.layers = torch.nn.ModuleList(torch.nn.Linear(d, h) for d in dims_in)
+        self.out = torch.nn.Linear(h, 1)
+        self.beta = cfg.softplus_beta
+        self.relu = cfg.activation == "relu"
+        self.scale_output = cfg.scale_output
+        # World-frame origin subtracted before embedding: set from the first frame's points,
+        # never from ground truth.
+        self.register_buffer("origin", torch.zeros(3))
+        for lin in list(self.layers) + [self.out]:
+            torch.nn.init.xavier_normal_(lin.weight)
+            torch.nn.init.zeros_(lin.bias)
+
+    # -- activation and its derivative ------------------------------------------------------
+    def _act(self, z):
+        return F.relu(z) if self.relu else F.softplus(z, beta=self.beta)
+
+    def _dact(self, z):
+        return (z > 0).to(z.dtype) if self.relu else torch.sigmoid(self.beta * z)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """SDF values (N,) at world points x (N, 3)."""
+        emb = self.embed(x - self.origin)
+        h = emb
+        for i, lin in enumerate(self.layers):
+            if i == self.cfg.concat_layer and i > 0:
+                h = torch.cat([h, emb], dim=-1)
+            h = self._act(lin(h))
+        return self.out(h)[:, 0] * self.scale_output
+
+    def sdf_and_grad_reference(self, x: torch.Tensor, create_graph: bool = True):
+        """Plain autograd: value and d(sdf)/dx, with a graph for the loss when asked."""
+        with torch.enable_grad():
+            x = x.detach().requires_grad_(True)
+            s = self.forward(x)
+            (g,) = torch.autograd.grad(s.sum(), x, create_graph=create_graph)
+        return s, g
+
+    def sdf_and_grad_fast(self, x: torch.Tensor):
+        """Forward-mode: propagate (value, 3 tangents) layer by layer; differentiable in the weights."""
+        n = x.shape[0]
+        emb, jac = self.embed.forward_with_jacobian(x - self.origin)  # (N, E), (3, N, E)
+        h, t = emb, jac
+        for i, lin in enumerate(self.layers):
+            if i == self.cfg.concat_layer and i > 0:
+                h = torch.cat([h, emb], dim=-1)
+                t = torch.cat([t, jac], dim=-1)
+            z = lin(h)
+            tz = (t.reshape(3 * n, -1) @ lin.weight.T).reshape(3, n, -1)  # tangents carry no bias
+            h = self._act(z)
+            t = tz * self._dact(z)[None]
+        w = self.out.weight[0] * self.scale_output
+        s = self.out(h)[:, 0] * self.scale_output
+        g = (t @ w).T  # (N, 3)
+        return s, g
+
+    def sdf_and_grad(self, x: torch.Tensor, fast: bool = True):
+        return self.sdf_and_grad_fast(x) if fast else self.sdf_and_grad_reference(x)

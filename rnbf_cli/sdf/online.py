@@ -1,0 +1,208 @@
+"""`OnlineSDF`: the RNBF method as a small library object.
+
+    sdf = OnlineSDF(config, intrinsics)
+    sdf.add_frame(frame)        # floor-mask it, test it as a keyframe, put it in the window
+    losses = sdf.step()         # one optimiser step on the replay window
+    d, g = sdf.query(points)    # SDF and gradient anywhere, as the controller asks
+    sdf.save(path); OnlineSDF.load(path, intrinsics)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rnbf_cli.config import Config
+from rnbf_cli.errors import ConfigError, InputError
+from rnbf_cli.geometry.camera import Intrinsics
+from rnbf_cli.geometry.normals import depth_normals
+from rnbf_cli.perception.floor import make_floor
+from rnbf_cli.readers.base import Frame
+from rnbf_cli.sdf.bounds import compute_bounds
+from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
+from rnbf_cli.sdf.keyframes import KeyframeSet, window
+from rnbf_cli.sdf.losses import total_loss
+from rnbf_cli.sdf.model import SDFModel
+from rnbf_cli.sdf.sampling import sample_rays
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"--device {name}: no CUDA device is available to torch here")
+    return torch.device(name)
+
+
+def configure_cpu() -> None:
+    """Flush denormals: Softplus(beta=100) makes many, and on x86 CPUs they cost 3-12x time.
+    Results change only at the 1e-38 level."""
+    torch.set_flush_denormal(True)
+
+
+class OnlineSDF:
+    def __init__(self, config: Config, intrinsics: Intrinsics, up: np.ndarray | None = None):
+        config.validate()
+        self.cfg = config
+        self.intr = intrinsics
+        self.device = resolve_device(config.train.device)
+        if self.device.type == "cpu":
+            configure_cpu()
+        seed = int(config.train.seed)
+        torch.manual_seed(seed)  # the weight init
+        self.model = SDFModel(config.model).to(self.device)
+        self.optim = torch.optim.AdamW(self.model.parameters(), lr=config.optim.lr,
+                                       weight_decay=config.optim.weight_decay)
+        self.gen = torch.Generator(device=self.device)
+        self.gen.manual_seed(seed)
+        self.cpu_gen = torch.Generator()
+        self.cpu_gen.manual_seed(seed + 7919)
+        self.rays = PixelRays(intrinsics, self.device)
+        if up is not None and config.floor.up == "auto":
+            config.floor.up = " ".join(f"{v:.6f}" for v in up)
+        self.floor = make_floor(config.floor, seed)
+        self.keyframes = KeyframeSet(config.keyframes)
+        self.latest: list[TrainFrame] = []
+        self.floor_masks: dict[int, np.ndarray] = {}  # packed masks of frames still held (resume)
+        self.steps = 0
+        self.origin_set = False
+
+    # -- frames ------------------------------------------------------------------------------
+    def add_frame(self, frame: Frame, floor_mask: np.ndarray | None = None) -> dict:
+        """Mask the floor, decide keyframe or not, and make the frame the newest in the window."""
+        s = self.cfg.sampling
+        normals = depth_normals(frame.depth, self.intr, frame.pose)
+        if floor_mask is None:
+            floor_mask = self.floor.mask(frame.rgb, frame.depth, frame.pose, self.intr, normals)
+        tf = make_train_frame(frame.index, frame.timestamp, frame.depth, normals, frame.pose, floor_mask,
+                              s.min_depth, s.max_depth, self.device)
+        if tf.valid_idx.numel() == 0:
+            return {"used": False, "keyframe": False, "floor_pixels": tf.floor_pixels}
+        if not self.origin_set:
+            self._set_origin(tf)
+        is_kf, good = self.keyframes.is_informative(self.model, tf, self.rays, s.min_depth, self.gen)
+        if is_kf:
+            self.keyframes.add(tf)
+        self.latest = (self.latest + [tf])[-s.window_latest:]
+        self.floor_masks[tf.index] = np.packbits(floor_mask)
+        held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
+        self.floor_masks = {k: v for k, v in self.floor_masks.items() if k in held}
+        return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels}
+
+    def _set_origin(self, tf: TrainFrame) -> None:
+        """Centre the embedding on the first frame's observed points (data, never ground truth)."""
+        pix = tf.valid_idx
+        pts = tf.pose[:3, 3] + (self.rays.dirs[pix] * tf.depth.reshape(-1)[pix, None]) @ tf.pose[:3, :3].T
+        self.model.origin.copy_(pts.mean(0))
+        self.origin_set = True
+
+    @property
+    def has_frames(self) -> bool:
+        return bool(self.latest)
+
+    # -- training ----------------------------------------------------------------------------
+    def step(self) -> dict[str, torch.Tensor]:
+        """One optimiser step on the window; returns each loss term (device tensors, no sync)."""
+        if not self.latest:
+            raise InputError("no frame with valid depth has been added yet; nothing to train on")
+        cfg = self.cfg
+        frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
+        batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
+        bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds)  # batch-distance bounds
+        s, g = self.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=cfg.train.fast)
+        loss, per, terms = total_loss(s, g, bounds.reshape(-1), g_target.reshape(-1, 3),
+                                      g_valid.reshape(-1), cfg.loss)  # the RNBF loss
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        self._update_keyframe_losses(per.detach().reshape(batch.z.shape), batch.frame_ids, frames)
+        self.steps += 1
+        terms["total"] = loss.detach()
+        return {k: v.detach() for k, v in terms.items()}
+
+    def _update_keyframe_losses(self, per: torch.Tensor, frame_ids: torch.Tensor, frames) -> None:
+        """Active replay: each keyframe in the window gets its latest mean loss as its weight."""
+        ray_loss = per.mean(1)
+        sums = torch.zeros(len(frames), device=per.device).index_add_(0, frame_ids, ray_loss)
+        counts = torch.bincount(frame_ids, minlength=len(frames)).clamp(min=1)
+        means = (sums / counts).tolist()
+        pos = {f.index: i for i, f in enumerate(self.keyframes.frames)}
+        for f, m in zip(frames, means):
+            if f.index in pos:
+                self.keyframes.losses[pos[f.index]] = float(m)
+
+    # -- queries -----------------------------------------------------------------------------
+    def query(self, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+        """SDF (N,) and gradient (N, 3) at world points, as numpy, without any graph."""
+        return query_model(self.model, points, chunk)
+
+    # -- persistence -------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {
+            "model": self.model.state_dict(), "optim": self.optim.state_dict(),
+            "gen": self.gen.get_state(), "cpu_gen": self.cpu_gen.get_state(),
+            "keyframes": self.keyframes.state(), "latest": [f.index for f in self.latest],
+            "floor_masks": self.floor_masks, "floor": self.floor.state(), "steps": self.steps,
+            "origin_set": self.origin_set, "config": self.cfg.to_dict(),
+        }
+
+    def save(self, path: Path, extra: dict | None = None) -> None:
+        from rnbf_cli.io import atomic_path
+        with atomic_path(Path(path)) as tmp:
+            torch.save(self.state() | (extra or {}), tmp)
+
+    def restore(self, state: dict, frame_source) -> None:
+        """Continue from a saved state; `frame_source(i)` gives dataset frame i back."""
+        self.model.load_state_dict(state["model"])
+        self.optim.load_state_dict(state["optim"])
+        self.gen.set_state(state["gen"])
+        self.cpu_gen.set_state(state["cpu_gen"])
+        self.floor.load_state(state["floor"])
+        self.steps, self.origin_set = state["steps"], state["origin_set"]
+        self.floor_masks = state["floor_masks"]
+        s = self.cfg.sampling
+        cache: dict[int, TrainFrame] = {}
+
+        def rebuild(i: int) -> TrainFrame:
+            if i not in cache:
+                f = frame_source(i)
+                mask = np.unpackbits(self.floor_masks[i], count=f.depth.size).reshape(f.depth.shape).astype(bool)
+                normals = depth_normals(f.depth, self.intr, f.pose)
+                cache[i] = make_train_frame(f.index, f.timestamp, f.depth, normals, f.pose, mask,
+                                            s.min_depth, s.max_depth, self.device)
+            return cache[i]
+
+        kf = state["keyframes"]
+        self.keyframes.frames = [rebuild(i) for i in kf["indices"]]
+        self.keyframes.losses = list(kf["losses"])
+        self.keyframes.last_keyframe_time = kf["last_keyframe_time"]
+        self.latest = [rebuild(i) for i in state["latest"]]
+
+    @classmethod
+    def load(cls, path: Path, intrinsics: Intrinsics, frame_source=None, device: str | None = None) -> "OnlineSDF":
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        cfg = Config.from_dict(state["config"])
+        if device:
+            cfg.train.device = device
+        obj = cls(cfg, intrinsics)
+        if frame_source is None:
+            obj.model.load_state_dict(state["model"])
+        else:
+            obj.restore(state, frame_source)
+        return obj
+
+
+@torch.no_grad()
+def query_model(model: SDFModel, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+    """Chunked SDF and gradient through the fast forward-mode path, never building a graph."""
+    dev = next(model.parameters()).device
+    pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
+    sdf = np.empty(pts.shape[0], np.float32)
+    grad = np.empty((pts.shape[0], 3), np.float32)
+    for i in range(0, pts.shape[0], chunk):
+        s, g = model.sdf_and_grad_fast(pts[i:i + chunk])
+        sdf[i:i + chunk] = s.cpu().numpy()
+        grad[i:i + chunk] = g.cpu().numpy()
+    return sdf, grad

@@ -1,0 +1,64 @@
+"""Ray and point sampling (iSDF): per frame, random supervised pixels; per ray, stratified
+samples from min_depth to depth + dist_behind_surf plus surface samples around the depth.
+
+Sample 0 of every ray is exactly at the measured depth: the `pc` bound uses those as the batch's
+surface points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from rnbf_cli.config import SamplingConfig
+from rnbf_cli.sdf.frames import PixelRays, TrainFrame
+
+
+@dataclass
+class RayBatch:
+    points: torch.Tensor  # (R, S, 3) world
+    z: torch.Tensor  # (R, S) depth along the optical axis of each sample
+    depth: torch.Tensor  # (R,) measured depth
+    dirs: torch.Tensor  # (R, 3) world ray directions, camera z component = 1
+    normals: torch.Tensor  # (R, 3) world normals at the surface point (0 if unknown)
+    frame_ids: torch.Tensor  # (R,) position of the ray's frame in the window
+
+
+def sample_pixels(frame: TrainFrame, n: int, gen: torch.Generator) -> torch.Tensor:
+    """n flat pixel indices drawn uniformly (with replacement) from the frame's supervised pixels."""
+    m = frame.valid_idx.numel()
+    pick = torch.randint(0, m, (n,), generator=gen, device=gen.device).to(frame.valid_idx.device)
+    return frame.valid_idx[pick]
+
+
+def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
+                gen: torch.Generator) -> RayBatch:
+    dev = rays.dirs.device
+    idx, fid, dirs, origins, depth, normals = [], [], [], [], [], []
+    for k, f in enumerate(frames):
+        pix = sample_pixels(f, cfg.rays_per_frame, gen)
+        R = f.pose[:3, :3]
+        dirs.append(rays.dirs[pix] @ R.T)
+        origins.append(f.pose[:3, 3].expand(pix.numel(), 3))
+        depth.append(f.depth.reshape(-1)[pix])
+        normals.append(f.normals.reshape(-1, 3)[pix])
+        fid.append(torch.full((pix.numel(),), k, device=dev, dtype=torch.long))
+    dirs, origins, depth = torch.cat(dirs), torch.cat(origins), torch.cat(depth)
+    n_rays = depth.numel()
+
+    def rand(*shape):
+        return torch.rand(*shape, generator=gen, device=gen.device).to(dev)
+
+    def randn(*shape):
+        return torch.randn(*shape, generator=gen, device=gen.device).to(dev)
+
+    far = depth + cfg.dist_behind_surf
+    bins = (torch.arange(cfg.n_strat, device=dev)[None] + rand(n_rays, cfg.n_strat)) / max(cfg.n_strat, 1)
+    strat = cfg.min_depth + (far - cfg.min_depth)[:, None] * bins
+    surf = depth[:, None] + cfg.surf_std * randn(n_rays, cfg.n_surf)
+    surf[:, 0] = depth
+    surf = surf.clamp(min=cfg.min_depth)
+    z = torch.cat([surf, strat], dim=1)
+    points = origins[:, None, :] + z[..., None] * dirs[:, None, :]
+    return RayBatch(points, z, depth, dirs, torch.cat(normals), torch.cat(fid))

@@ -1,0 +1,67 @@
+"""Each loss term against values computed by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from rnbf_cli.config import LossConfig
+from rnbf_cli.sdf.losses import (eikonal_loss, free_space_loss, gradient_loss, huber, near_surface_loss,
+                                 total_loss)
+
+T = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+
+
+def test_free_space_loss():
+    s, b = T(0.2, 0.6, -0.1), T(0.5, 0.5, 0.5)
+    out = free_space_loss(s, b, factor=5.0)
+    # below the bound and positive: max(0, e^-1 - 1 < 0) = 0; above: 0.1; negative: e^0.5 - 1
+    assert out.tolist() == pytest.approx([0.0, 0.1, math.exp(0.5) - 1])
+
+
+def test_huber_inside_at_and_beyond_delta():
+    d = 0.05
+    e = T(0.02, -0.02, 0.05, 0.1, -0.3)
+    assert huber(e, d).tolist() == pytest.approx([0.0002, 0.0002, 0.00125, 0.00375, 0.01375])
+    # continuous at the boundary: both branches give delta^2 / 2
+    eps = 1e-9
+    assert huber(T(d - eps), d).item() == pytest.approx(huber(T(d + eps), d).item(), abs=1e-10)
+
+
+def test_near_surface_l1_and_huber():
+    s, b = T(0.13, 0.0), T(0.1, 0.2)
+    assert near_surface_loss(s, b, "l1", 0.05).tolist() == pytest.approx([0.03, 0.2])
+    assert near_surface_loss(s, b, "huber", 0.05).tolist() == pytest.approx([0.00045, 0.05 * (0.2 - 0.025)])
+
+
+def test_gradient_cosine_loss():
+    g = T(1, 0, 0, 1, 1, 0, 0, 2, 0).reshape(3, 3)
+    t = T(0, 1, 0, 1, 0, 0, 0, 1, 0).reshape(3, 3)
+    valid = torch.tensor([True, True, False])
+    assert gradient_loss(g, t, valid).tolist() == pytest.approx([1.0, 1 - 1 / math.sqrt(2), 0.0])
+
+
+def test_eikonal_threshold_on_the_bound():
+    g = T(1.5, 0, 0, 0, 0.5, 0, 0, 0, 1.5).reshape(3, 3)
+    b = T(0.2, 0.1, 0.05)  # applied where b >= 0.1, so at exactly 0.1 too
+    assert eikonal_loss(g, b, 0.1).tolist() == pytest.approx([0.5, 0.5, 0.0])
+
+
+def test_total_loss_weights_and_split():
+    cfg = LossConfig(near_surface="huber", huber_delta=0.05, trunc_distance=0.3, trunc_weight=5.0,
+                     free_space_factor=5.0, grad_weight=0.1, eik_weight=0.2, eik_apply_dist=0.1)
+    s = T(0.0, 0.7)  # a surface sample (b = 0) off by 0, a free-space sample above its bound
+    b = T(0.0, 0.5)
+    g = T(0, 0, 2, 1, 0, 0).reshape(2, 3)
+    target = T(0, 0, 1, 0, 1, 0).reshape(2, 3)
+    valid = torch.tensor([True, True])
+    loss, per, terms = total_loss(s, g, b, target, valid, cfg)
+    # sample 0: near-surface huber(0) = 0; grad cos = 1 -> 0; eikonal not applied (b < 0.1)
+    # sample 1: free space relu(0.2) = 0.2; grad 1 - 0 = 1 -> 0.1; eikonal |1 - 1| = 0
+    assert per.tolist() == pytest.approx([0.0, 0.2 + 0.1])
+    assert loss.item() == pytest.approx(0.15)
+    assert terms["free_space"].item() == pytest.approx(0.1)
+    assert terms["gradient"].item() == pytest.approx(0.1 * 0.5)
+    assert terms["near_surface"].item() == 0.0 and terms["eikonal"].item() == 0.0

@@ -1,0 +1,90 @@
+"""The fast forward-mode path computes the reference's function, gradient, loss and parameter
+gradients; the embedding has the paper's size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rnbf_cli.config import Config, ModelConfig
+from rnbf_cli.sdf.embedding import icosahedron_directions
+from rnbf_cli.sdf.model import SDFModel
+
+
+def test_icosahedron_has_21_unit_directions_without_antipodes():
+    d = icosahedron_directions()
+    assert d.shape == (21, 3)
+    assert torch.allclose(d.norm(dim=1), torch.ones(21, dtype=d.dtype))
+    cos = d @ d.T
+    assert (cos.abs() - torch.eye(21, dtype=d.dtype)).max() < 1 - 1e-6
+
+
+def _param_grads(model, x, fast, target):
+    model.zero_grad()
+    s, g = model.sdf_and_grad(x, fast=fast)
+    loss = ((s - target) ** 2).mean() + ((g.norm(dim=1) - 1).abs()).mean() + (1 - torch.nn.functional.cosine_similarity(
+        g, torch.ones_like(g))).mean()
+    loss.backward()
+    return loss.detach(), [p.grad.clone() for p in model.parameters()]
+
+
+def _rel(a, b):
+    a, b = a.detach(), b.detach()
+    return float((a - b).norm() / max(float(b.norm()), 1e-12))
+
+
+@pytest.mark.parametrize("cfg", [ModelConfig(), ModelConfig(hidden_layers=3, hidden_dim=64, concat_layer=1)])
+def test_fast_equals_reference_on_random_points(cfg):
+    torch.manual_seed(0)
+    model = SDFModel(cfg)
+    x = torch.randn(2000, 3) * 2
+    s_ref, g_ref = model.sdf_and_grad_reference(x)
+    s_fast, g_fast = model.sdf_and_grad_fast(x)
+    assert _rel(s_fast, s_ref) < 1e-5 and _rel(g_fast, g_ref) < 1e-4
+    target = torch.rand(2000)
+    l_ref, gr_ref = _param_grads(model, x, False, target)
+    l_fast, gr_fast = _param_grads(model, x, True, target)
+    assert abs(float(l_fast - l_ref)) / float(l_ref) < 1e-4
+    for a, b in zip(gr_fast, gr_ref):
+        assert _rel(a, b) < 1e-4
+
+
+def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset):
+    """The full RNBF loss on a real batch from the fixture: same loss, same parameter gradients."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.losses import total_loss
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    cfg = Config()
+    cfg.train.device = "cpu"
+    online = OnlineSDF(cfg, ds.intrinsics)
+    for i in (0, 10, 20):
+        online.add_frame(ds[i])
+    for _ in range(3):
+        online.step()  # leave the init so activations are not trivially linear
+    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
+    b, gt, gv = compute_bounds(batch, "pc")
+    out = {}
+    for fast in (False, True):
+        online.model.zero_grad()
+        s, g = online.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=fast)
+        loss, _, _ = total_loss(s, g, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg.loss)
+        loss.backward()
+        out[fast] = (loss.item(), [p.grad.clone() for p in online.model.parameters()])
+    assert out[True][0] == pytest.approx(out[False][0], rel=1e-4)
+    for a, c in zip(out[True][1], out[False][1]):
+        assert _rel(a, c) < 1e-4
+
+
+def test_query_matches_autograd_and_keeps_no_graph():
+    from rnbf_cli.sdf.online import query_model
+    torch.manual_seed(1)
+    model = SDFModel(ModelConfig(hidden_dim=64))
+    pts = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
+    s, g = query_model(model, pts)
+    s_ref, g_ref = model.sdf_and_grad_reference(torch.from_numpy(pts), create_graph=False)
+    np.testing.assert_allclose(s, s_ref.detach().numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-4, atol=1e-6)
