@@ -5,8 +5,8 @@ Two ways to get the SDF gradient the losses and the controller need:
 - `reference`: plain autograd, torch.autograd.grad(..., create_graph=True); the loss then
   back-propagates through a double-backward graph. Kept as the correctness baseline and the
   benchmark's denominator.
-- `fast`: forward-mode tangents carried with the activations (three extra rows per point), so
-  the gradient is an ordinary forward result and the loss needs only a first-order backward.
+- `fast`: one fused pass computes the value and the input gradient, and a hand-derived
+  backward applies the chain rule to both (sdf/fused.py): about six matmuls per layer.
 Both compute the same function, value and gradient (see tests/test_model.py).
 """
 
@@ -64,8 +64,8 @@ class SDFModel(torch.nn.Module):
             (g,) = torch.autograd.grad(s.sum(), x, create_graph=create_graph)
         return s, g
 
-    def sdf_and_grad_fast(self, x: torch.Tensor):
-        """Forward-mode: propagate (value, 3 tangents) layer by layer; differentiable in the weights."""
+    def sdf_and_grad_forward_mode(self, x: torch.Tensor):
+        """Forward-mode tangents carried layer by layer (kept for comparison in benchmarks)."""
         n = x.shape[0]
         emb, jac = self.embed.forward_with_jacobian(x - self.origin)  # (N, E), (3, N, E)
         h, t = emb, jac
@@ -79,8 +79,12 @@ class SDFModel(torch.nn.Module):
             t = tz * self._dact(z)[None]
         w = self.out.weight[0] * self.scale_output
         s = self.out(h)[:, 0] * self.scale_output
-        g = (t @ w).T  # (N, 3)
-        return s, g
+        return s, (t @ w).T
+
+    def sdf_and_grad_fast(self, x: torch.Tensor):
+        """The fused pass with a hand-derived backward (sdf/fused.py): same function, faster."""
+        from rnbf_cli.sdf.fused import fused_sdf_and_grad
+        return fused_sdf_and_grad(self, x)
 
     def sdf_and_grad(self, x: torch.Tensor, fast: bool = True):
         return self.sdf_and_grad_fast(x) if fast else self.sdf_and_grad_reference(x)

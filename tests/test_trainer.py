@@ -1,0 +1,142 @@
+"""The online trainer: determinism, interrupt and resume, clocks, outputs of a run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT
+from rnbf_cli.config import Config
+from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock
+from rnbf_cli.sdf.run import Interrupted, StopFlag, train_run
+
+TINY = {"model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4, "concat_layer": 1},
+        "sampling": {"rays_per_frame": 40}, "keyframes": {"test_rays": 50, "render_samples": 16},
+        "train": {"device": "cpu", "checkpoint_every": 5}}
+
+
+def tiny(**over) -> Config:
+    d = json.loads(json.dumps(TINY))
+    for k, v in over.items():
+        sec, key = k.split("__")
+        d.setdefault(sec, {})[key] = v
+    return Config.from_dict(d)
+
+
+def weights(run) -> list[torch.Tensor]:
+    state = torch.load(run / "model.pt", weights_only=False)
+    return [v for k, v in state["model"].items()]
+
+
+def test_simulated_clock_picks_the_newest_frame_at_each_update():
+    stamps = np.array([0.0, 0.05, 0.1, 0.16, 0.3, 0.31, 0.5])
+    ticks = list(SimulatedClock(stamps, rate=10).ticks())
+    assert [t.update for t in ticks] == [0, 1, 2, 3, 4, 5]
+    # at t = 0, .1, .2, .3, .4, .5 the newest arrived frames are 0, 2, 3, 4, 4, 6
+    assert [t.frame for t in ticks] == [0, 2, 3, 4, None, 6]
+
+
+def test_every_frame_clock_follows_the_iteration_schedule():
+    cfg = Config().keyframes
+    cfg.iters_first, cfg.iters_keyframe, cfg.iters_other = 3, 2, 1
+    clock = EveryFrameClock(np.arange(3) * 0.1, cfg)
+    out = []
+    for t in clock.ticks():
+        if t.frame is not None:
+            clock.was_keyframe[t.frame] = t.frame == 1
+        out.append(t.frame)
+    assert out == [0, None, None, 1, None, 2]
+
+
+def test_same_seed_gives_identical_weights(fixture_dataset, tmp_path):
+    a = train_run(fixture_dataset, tmp_path / "a", tiny(train__max_updates=12))
+    b = train_run(fixture_dataset, tmp_path / "b", tiny(train__max_updates=12))
+    assert a["updates"] == b["updates"] == 12
+    for x, y in zip(weights(tmp_path / "a"), weights(tmp_path / "b")):
+        assert torch.equal(x, y)
+    la = (tmp_path / "a" / "log.jsonl").read_text().splitlines()
+    lb = (tmp_path / "b" / "log.jsonl").read_text().splitlines()
+    strip = lambda l: {k: v for k, v in json.loads(l).items() if k != "step_ms"}  # noqa: E731
+    assert [strip(l) for l in la] == [strip(l) for l in lb]
+    c = train_run(fixture_dataset, tmp_path / "c", tiny(train__max_updates=12, train__seed=1))
+    assert any(not torch.equal(x, y) for x, y in zip(weights(tmp_path / "a"), weights(tmp_path / "c")))
+    assert c["updates"] == 12
+
+
+@pytest.mark.parametrize("clock", ["simulated", "every-frame"])
+def test_interrupted_then_resumed_equals_uninterrupted(fixture_dataset, tmp_path, clock):
+    kw = {"train__clock": clock, "train__max_updates": 25, "keyframes__iters_first": 6,
+          "keyframes__iters_keyframe": 4, "keyframes__iters_other": 2}
+    train_run(fixture_dataset, tmp_path / "full", tiny(**kw))
+    with pytest.raises(Interrupted, match="--resume"):
+        train_run(fixture_dataset, tmp_path / "cut", tiny(**kw), stop=StopFlag(after_update=13))
+    meta = json.loads((tmp_path / "cut" / "run.json").read_text())
+    assert meta["status"] == "interrupted" and not (tmp_path / "cut" / "model.pt").exists()
+    train_run(fixture_dataset, tmp_path / "cut", Config.load(tmp_path / "cut" / "config.yaml"), resume=True)
+    for x, y in zip(weights(tmp_path / "full"), weights(tmp_path / "cut")):
+        assert torch.equal(x, y)
+    full = (tmp_path / "full" / "probe.jsonl").read_text().splitlines()
+    cut = (tmp_path / "cut" / "probe.jsonl").read_text().splitlines()
+    assert full == cut  # the probe log is replayed, not duplicated
+
+
+def test_run_folder_outputs(fixture_dataset, tmp_path):
+    cfg = tiny(train__max_updates=30, train__snapshot_every_s=1.0, train__probe_offset=[0.0, 0.0, -0.5])
+    s = train_run(fixture_dataset, tmp_path / "r", cfg)
+    r = tmp_path / "r"
+    for name in ("run.json", "config.yaml", "log.jsonl", "probe.jsonl", "model.pt", "checkpoints/latest.pt",
+                 "snapshots/index.json", "floor.json"):
+        assert (r / name).exists(), name
+    assert Config.load(r / "config.yaml").to_dict()["model"] == cfg.to_dict()["model"]
+    log = [json.loads(l) for l in (r / "log.jsonl").read_text().splitlines()]
+    assert len(log) == 30 and log[0]["keyframe"] is True
+    for key in ("free_space", "near_surface", "gradient", "eikonal", "total", "step_ms", "frame"):
+        assert key in log[5]
+    probe = [json.loads(l) for l in (r / "probe.jsonl").read_text().splitlines()]
+    assert len(probe) == 30
+    p = probe[-1]
+    assert np.allclose(np.array(p["robot"]) - np.array(p["camera"]), [0, 0, -0.5], atol=1e-6)
+    assert len(p["camera_grad"]) == 3
+    snaps = json.loads((r / "snapshots" / "index.json").read_text())
+    assert [round(x["time"] - 1.0, 3) for x in snaps] == [0.0, 1.0, 2.0]  # 30 updates at 10 Hz from t = 1 s
+    meta = json.loads((r / "run.json").read_text())
+    assert meta["status"] == "complete" and meta["updates"] == 30 and s["frames_used"] == 30
+    floor = json.loads((r / "floor.json").read_text())
+    assert abs(floor["normal"][2]) > 0.99 and abs(floor["offset"]) < 0.02  # the fixture floor is z = 0
+
+
+def test_sigint_writes_a_checkpoint_and_resume_finishes(fixture_dataset, tmp_path):
+    """A real Ctrl-C on the CLI: exit 130, a checkpoint, and --resume ends where a full run ends."""
+    cfg = tmp_path / "tiny.yaml"
+    c = tiny(train__max_updates=40, train__checkpoint_every=1000)
+    c.dump(cfg)
+    run = tmp_path / "run"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    exe = [sys.executable, "-m", "rnbf_cli.cli.main"]
+    proc = subprocess.Popen(exe + ["train", str(fixture_dataset), "--out", str(run), "--config", str(cfg)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        log = run / "log.jsonl"
+        if log.exists() and os.path.getsize(log) > 0 and len(log.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    assert b"Traceback" not in err and b"--resume" in err
+    assert (run / "checkpoints" / "latest.pt").exists()
+    r = subprocess.run(exe + ["train", "--resume", str(run), "--json"], cwd=ROOT, env=env, capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+    assert json.loads(r.stdout)["updates"] == 40
+    train_run(fixture_dataset, tmp_path / "full", Config.load(cfg))
+    for x, y in zip(weights(tmp_path / "full"), weights(run)):
+        assert torch.equal(x, y)
