@@ -1,10 +1,24 @@
 #!/usr/bin/env bash
-# `make demo`: the whole pipeline on the shipped fixture (a ROS2 mcap bag of a synthetic room).
+# `make demo`: the whole pipeline on the shipped fixture (a ROS2 mcap bag of a synthetic room):
+# inspect, ingest, train (small network, every frame), export a mesh, slices and an animation.
 set -euo pipefail
 OUT=${1:-demo-out}
 RNBF=${RNBF:-.venv/bin/rnbf}
+PY=${PY:-.venv/bin/python}
 mkdir -p "$OUT"
 echo "== rnbf info fixtures/scene_mcap"
 $RNBF info fixtures/scene_mcap
-echo "== rnbf ingest fixtures/scene_mcap $OUT/dataset"
+echo "== rnbf ingest"
 $RNBF ingest fixtures/scene_mcap "$OUT/dataset" --force
+echo "== rnbf train (a small 3 x 64 network, every frame, ~1 min on 2 cores)"
+$RNBF train "$OUT/dataset" --out "$OUT/run" --force --clock every-frame --snapshot-every 1 \
+  --set model.hidden_layers=3 --set model.hidden_dim=64 --set model.concat_layer=1 \
+  --set sampling.rays_per_frame=100 --set optim.lr=0.0013
+echo "== rnbf export-mesh"
+$RNBF export-mesh "$OUT/run" --resolution 0.03 --crop-observed 0.15 --color images --out "$OUT/mesh.ply" --force
+echo "== rnbf export-slice"
+$RNBF export-slice "$OUT/run" --above-floor 0.3 --quiver --out "$OUT/slices" --force
+$RNBF export-slice "$OUT/run" --above-floor 0.3 --every 1 --animation build.gif --out "$OUT/series" --force
+echo "== a picture of the mesh"
+$PY scripts/render_mesh_png.py "$OUT/mesh.ply" "$OUT/mesh.png"
+echo "demo outputs in $OUT/: dataset/, run/, mesh.ply, mesh.png, slices/, series/build.gif"

@@ -76,3 +76,25 @@ def fixture_dataset(tmp_path_factory, cli) -> Path:
 
 def quat_close(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
     return float(np.abs(a - b).max()) < tol
+
+
+# The small test config: a 3 x 64 network, 100 rays per frame, every frame with iSDF's schedule,
+# snapshots every second. The floor is kept (floor.method none) so the ground truth is the whole
+# mesh; floor masking is scored on its own (test_trainer_quality.py). The fixture's depth is
+# noise-free, so the near-surface loss is L1 here; the Huber default is checked separately
+# (on clean depth its gentler slope leaves the surface 2-4 cm off; see BENCHMARKS.md).
+TEST_CONFIG = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1},
+               "sampling": {"rays_per_frame": 100}, "optim": {"lr": 0.0013},
+               "loss": {"near_surface": "l1"}, "floor": {"method": "none"},
+               "train": {"clock": "every-frame", "device": "cpu", "checkpoint_every": 1000,
+                         "snapshot_every_s": 1.0}}
+
+
+@pytest.fixture(scope="session")
+def trained_fixture_run(fixture_dataset, tmp_path_factory):
+    """The fixture trained once per session with TEST_CONFIG (about half a minute)."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.sdf.run import train_run
+    out = tmp_path_factory.mktemp("quality") / "run"
+    train_run(fixture_dataset, out, Config.from_dict(TEST_CONFIG))
+    return out

@@ -37,11 +37,11 @@ def weights(run) -> list[torch.Tensor]:
 
 
 def test_simulated_clock_picks_the_newest_frame_at_each_update():
-    stamps = np.array([0.0, 0.05, 0.1, 0.16, 0.3, 0.31, 0.5])
+    stamps = np.array([0.0, 0.05, 0.1, 0.16, 0.3, 0.31, 0.55])
     ticks = list(SimulatedClock(stamps, rate=10).ticks())
-    assert [t.update for t in ticks] == [0, 1, 2, 3, 4, 5]
-    # at t = 0, .1, .2, .3, .4, .5 the newest arrived frames are 0, 2, 3, 4, 4, 6
-    assert [t.frame for t in ticks] == [0, 2, 3, 4, None, 6]
+    assert [t.update for t in ticks] == [0, 1, 2, 3, 4, 5, 6]
+    # at t = 0, .1, ..., .6 the newest arrived frames are 0, 2, 3, 4, 5, (still 5), 6
+    assert [t.frame for t in ticks] == [0, 2, 3, 4, 5, None, 6]
 
 
 def test_every_frame_clock_follows_the_iteration_schedule():

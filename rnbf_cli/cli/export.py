@@ -110,7 +110,7 @@ def register(app: typer.Typer) -> None:
         import numpy as np
 
         from rnbf_cli.errors import ConfigError
-        from rnbf_cli.export.slice import (SliceSpec, assemble_animation, compute_slice, height_above_floor,
+        from rnbf_cli.export.slice import (SliceSpec, assemble_animation, compute_slice, floor_plane,
                                            plot_slice, save_slice_arrays)
         from rnbf_cli.fields.neural import Run
         from rnbf_cli.io import check_output_free
@@ -123,11 +123,15 @@ def register(app: typer.Typer) -> None:
         if every is not None and every <= 0:
             raise ConfigError(f"--every must be > 0 (got {every})")
         r = Run(run)
-        if above_floor is not None:
-            axis, at = height_above_floor(r.floor, above_floor)
         out = out or run / "slices"
         lo, hi, _ = _bounds(r, bounds, margin)
-        spec = SliceSpec.make(axis, at, lo, hi, resolution)
+        if above_floor is not None:  # a plane parallel to the fitted floor, even where it is tilted
+            n, d = floor_plane(r.floor)
+            spec = SliceSpec.on_plane(n, d, above_floor, lo, hi, resolution)
+            where = f"floor{above_floor:+.2f}"
+        else:
+            spec = SliceSpec.make(axis, at, lo, hi, resolution)
+            where = f"{spec.axis}{spec.at:+.2f}"
         ds = r.dataset()
         traj = ds.poses[:, :3, 3]
         t0 = float(ds.timestamps[0])
@@ -141,7 +145,8 @@ def register(app: typer.Typer) -> None:
             seen = traj if t is None else traj[ds.timestamps <= t + 1e-9]
             save_slice_arrays(sdf, spec, npy, {"model": field.label,
                                                "time_s": None if t is None else round(t - t0, 6)})
-            title = f"SDF {spec.axis} = {spec.at:.2f} m" + (f" (above floor {above_floor:g} m)" if above_floor is not None else "")
+            title = (f"SDF {above_floor:g} m above the fitted floor" if above_floor is not None
+                     else f"SDF {spec.axis} = {spec.at:.2f} m")
             title += "" if t is None else f", t = {t - t0:.1f} s"
             plot_slice(sdf, grad, spec, png, margin=safety_margin, quiver=quiver, trajectory=seen,
                        current=seen[-1] if len(seen) else None, vmax=vmax, title=title)
@@ -151,7 +156,7 @@ def register(app: typer.Typer) -> None:
         results = []
         if every is None:
             field = r.field(snapshot=snapshot, at=time)
-            stem = f"slice_{spec.axis}{spec.at:+.2f}" + ("" if field.time is None else f"_t{field.time - t0:06.2f}")
+            stem = f"slice_{where}" + ("" if field.time is None else f"_t{field.time - t0:06.2f}")
             results.append(one(field, stem))
         else:
             if not r.snapshots:
@@ -162,7 +167,7 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task("slices", total=len(times), rate="")
                 for t in times:
                     field = r.field(at=float(t))
-                    results.append(one(field, f"slice_{spec.axis}{spec.at:+.2f}_t{t:06.2f}", vmax=1.0))
+                    results.append(one(field, f"slice_{where}_t{t:06.2f}", vmax=1.0))
                     bar.advance(task)
             if animation:
                 anim = out / animation

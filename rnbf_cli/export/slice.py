@@ -16,69 +16,117 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 @dataclass
 class SliceSpec:
-    axis: str  # the plane's normal axis
-    at: float  # world coordinate along it
-    lo: np.ndarray  # (2,) lower corner in the in-plane axes
+    """A planar grid: world = origin + i * voxel * u + j * voxel * v, for i < shape[0], j < shape[1].
+
+    Axis-aligned slices (`--axis z --at 0.3`) have u, v along world axes and report world
+    coordinates; floor-relative slices lie in a plane parallel to the fitted floor.
+    """
+
+    origin: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
     voxel: float
     shape: tuple[int, int]
+    axis: str | None = None  # set for axis-aligned slices
+    at: float | None = None
+    height_above_floor: float | None = None
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.cross(self.u, self.v)
+
+    @property
+    def lo(self) -> np.ndarray:
+        """In-plane coordinates of index (0, 0): world coordinates for axis-aligned slices."""
+        if self.axis is not None:
+            a, b = self.plane_axes
+            return np.array([self.origin[a], self.origin[b]])
+        return np.zeros(2)
 
     @property
     def plane_axes(self) -> tuple[int, int]:
         k = AXES[self.axis]
         return tuple(i for i in range(3) if i != k)  # type: ignore[return-value]
 
-    def points(self) -> np.ndarray:
-        """(nu * nv, 3) world points, index [i, j] -> u = lo_u + i voxel, v = lo_v + j voxel."""
-        iu, iv = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
-        p = np.zeros(self.shape + (3,), np.float64)
+    @property
+    def axis_names(self) -> tuple[str, str]:
+        if self.axis is None:
+            return "u", "v"
         a, b = self.plane_axes
-        p[..., a] = self.lo[0] + iu * self.voxel
-        p[..., b] = self.lo[1] + iv * self.voxel
-        p[..., AXES[self.axis]] = self.at
-        return p.reshape(-1, 3).astype(np.float32)
+        return "xyz"[a], "xyz"[b]
 
-    def index_to_world(self, i: int, j: int) -> np.ndarray:
-        p = np.zeros(3)
-        a, b = self.plane_axes
-        p[a], p[b], p[AXES[self.axis]] = self.lo[0] + i * self.voxel, self.lo[1] + j * self.voxel, self.at
-        return p
+    def index_to_world(self, i, j) -> np.ndarray:
+        return self.origin + np.multiply.outer(np.asarray(i, float) * self.voxel, self.u) \
+            + np.multiply.outer(np.asarray(j, float) * self.voxel, self.v)
+
+    def points(self) -> np.ndarray:
+        iu, iv = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
+        return self.index_to_world(iu, iv).reshape(-1, 3).astype(np.float32)
+
+    def project(self, pts: np.ndarray) -> np.ndarray:
+        """World points to the plot's in-plane coordinates (N, 2)."""
+        d = np.asarray(pts, float) - self.origin
+        return np.stack([d @ self.u, d @ self.v], -1) + self.lo
 
     def to_dict(self) -> dict:
-        names = "xyz"
-        a, b = self.plane_axes
-        return {"axis": self.axis, "at": self.at, "axes": [names[a], names[b]], "lo": self.lo.tolist(),
-                "voxel": self.voxel, "shape": list(self.shape), "units": "metres",
-                "index_to_world": f"[i, j] -> {names[a]} = lo[0] + i * voxel, {names[b]} = lo[1] + j * voxel, "
-                                  f"{self.axis} = at"}
+        d = {"origin": self.origin.tolist(), "u": self.u.tolist(), "v": self.v.tolist(), "voxel": self.voxel,
+             "shape": list(self.shape), "units": "metres",
+             "index_to_world": "[i, j] -> origin + i * voxel * u + j * voxel * v"}
+        if self.axis is not None:
+            a, b = self.axis_names
+            d |= {"axis": self.axis, "at": self.at, "axes": [a, b], "lo": self.lo.tolist()}
+        if self.height_above_floor is not None:
+            d |= {"height_above_floor": self.height_above_floor, "normal": self.normal.tolist()}
+        return d
 
     @classmethod
     def make(cls, axis: str, at: float, lo3, hi3, voxel: float, max_cells: int = 25_000_000) -> "SliceSpec":
+        """An axis-aligned slice over the box [lo3, hi3]."""
         if axis not in AXES:
             raise ConfigError(f"--axis must be x, y or z (got '{axis}')")
         k = AXES[axis]
         keep = [i for i in range(3) if i != k]
         lo, hi = np.asarray(lo3, float)[keep], np.asarray(hi3, float)[keep]
-        if np.any(hi <= lo):
-            raise ConfigError(f"empty bounds for the slice: {lo.round(3).tolist()} .. {hi.round(3).tolist()}")
-        if voxel <= 0:
-            raise ConfigError(f"--resolution must be > 0 (got {voxel})")
-        shape = tuple(int(np.floor((h - l) / voxel + 1e-9)) + 1 for l, h in zip(lo, hi))
-        if shape[0] * shape[1] > max_cells:
-            raise ConfigError(f"a {voxel:g} m slice over these bounds has {shape[0]}x{shape[1]} cells, over "
-                              f"the {max_cells} budget; use a coarser --resolution")
-        return cls(axis, float(at), lo, float(voxel), shape)  # type: ignore[arg-type]
+        shape = _shape(lo, hi, voxel, max_cells)
+        origin = np.zeros(3)
+        origin[keep], origin[k] = lo, at
+        u, v = np.eye(3)[keep[0]], np.eye(3)[keep[1]]
+        return cls(origin, u, v, float(voxel), shape, axis, float(at))
+
+    @classmethod
+    def on_plane(cls, normal, offset: float, height: float, lo3, hi3, voxel: float,
+                 max_cells: int = 25_000_000) -> "SliceSpec":
+        """The plane normal . p + offset = height, clipped to the box [lo3, hi3]."""
+        n = np.asarray(normal, float) / np.linalg.norm(normal)
+        lo3, hi3 = np.asarray(lo3, float), np.asarray(hi3, float)
+        helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+        u = np.cross(helper, n)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        c = (lo3 + hi3) / 2
+        p0 = c - (n @ c + offset - height) * n
+        corners = np.array([[x, y, z] for x in (lo3[0], hi3[0]) for y in (lo3[1], hi3[1]) for z in (lo3[2], hi3[2])])
+        a, b = (corners - p0) @ u, (corners - p0) @ v
+        shape = _shape(np.array([a.min(), b.min()]), np.array([a.max(), b.max()]), voxel, max_cells)
+        return cls(p0 + a.min() * u + b.min() * v, u, v, float(voxel), shape, height_above_floor=float(height))
 
 
-def height_above_floor(floor: dict | None, height: float) -> tuple[str, float]:
-    """The axis and coordinate of the plane `height` metres above a fitted floor plane."""
+def _shape(lo, hi, voxel, max_cells) -> tuple[int, int]:
+    if np.any(hi <= lo):
+        raise ConfigError(f"empty bounds for the slice: {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()}")
+    if voxel <= 0:
+        raise ConfigError(f"--resolution must be > 0 (got {voxel})")
+    shape = tuple(int(np.floor((h - l) / voxel + 1e-9)) + 1 for l, h in zip(lo, hi))
+    if shape[0] * shape[1] > max_cells:
+        raise ConfigError(f"a {voxel:g} m slice over these bounds has {shape[0]}x{shape[1]} cells, over "
+                          f"the {max_cells} budget; use a coarser --resolution")
+    return shape  # type: ignore[return-value]
+
+
+def floor_plane(floor: dict | None) -> tuple[np.ndarray, float]:
     if floor is None:
         raise InputError("this run has no fitted floor (floor.json); give --at in world coordinates instead")
-    n, d = np.asarray(floor["normal"], float), float(floor["offset"])
-    k = int(np.argmax(np.abs(n)))
-    if abs(n[k]) < np.cos(np.radians(10)):
-        raise InputError(f"the fitted floor is tilted {np.degrees(np.arccos(abs(n[k]))):.0f} deg from every "
-                         f"axis; an axis-aligned slice cannot follow it")
-    return "xyz"[k], (height - d) / n[k]
+    return np.asarray(floor["normal"], float), float(floor["offset"])
 
 
 def compute_slice(field, spec: SliceSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -100,8 +148,7 @@ def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
-    a, b = spec.plane_axes
-    names = "xyz"
+    na, nb = spec.axis_names
     ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * spec.voxel,
            spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * spec.voxel]
     vmax = vmax or max(float(np.abs(sdf).max()), 1e-3)
@@ -117,20 +164,22 @@ def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 
         ax.contour(u, v, sdf.T, levels=[margin], colors="orange", linewidths=1.2, linestyles="--")
     if quiver:
         step = max(1, min(spec.shape) // 24)
-        gu, gv = grad[::step, ::step, a], grad[::step, ::step, b]
+        gu, gv = grad[::step, ::step] @ spec.u, grad[::step, ::step] @ spec.v
         uu, vv = np.meshgrid(u[::step], v[::step], indexing="ij")
         ax.quiver(uu, vv, gu, gv, color="0.2", scale=30, width=0.002)
     if trajectory is not None and len(trajectory):
-        ax.plot(trajectory[:, a], trajectory[:, b], "-", color="0.35", lw=1, label="camera path")
+        tr = spec.project(trajectory)
+        ax.plot(tr[:, 0], tr[:, 1], "-", color="0.35", lw=1, label="camera path")
     if current is not None:
-        ax.plot([current[a]], [current[b]], "o", color="magenta", ms=7, label="camera now")
+        cp = spec.project(np.asarray(current)[None])[0]
+        ax.plot([cp[0]], [cp[1]], "o", color="magenta", ms=7, label="camera now")
     handles = [plt.Line2D([], [], color="k", lw=1.5, label="zero level")]
     if margin:
         handles.append(plt.Line2D([], [], color="orange", ls="--", label=f"margin {margin:g} m"))
     ax.legend(handles=handles + ax.get_legend_handles_labels()[0], loc="upper right", fontsize=8)
-    ax.set_xlabel(f"{names[a]} (m)")
-    ax.set_ylabel(f"{names[b]} (m)")
-    ax.set_title(title or f"SDF slice {spec.axis} = {spec.at:.2f} m")
+    ax.set_xlabel(f"{na} (m)")
+    ax.set_ylabel(f"{nb} (m)")
+    ax.set_title(title or "SDF slice")
     ax.set_aspect("equal")
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])

@@ -25,11 +25,12 @@ class Tick:
 
 class SimulatedClock:
     """Updates at the declared rate on the recording's own timeline; at each, the newest frame
-    that has arrived is added if it is new. Frames arriving between updates are skipped."""
+    that has arrived is added if it is new. Frames arriving between updates are skipped. Updates
+    run until the last frame has arrived (one last update at or after its stamp)."""
 
     def __init__(self, stamps: np.ndarray, rate: float):
         self.stamps, self.rate = np.asarray(stamps, float), float(rate)
-        self.n_updates = int(np.floor((self.stamps[-1] - self.stamps[0]) * self.rate + 1e-9)) + 1
+        self.n_updates = int(np.ceil((self.stamps[-1] - self.stamps[0]) * self.rate - 1e-9)) + 1
 
     def ticks(self, start: int = 0, last_frame: int = -1, start_time: float = 0.0) -> Iterator[Tick]:
         t0 = self.stamps[0]
