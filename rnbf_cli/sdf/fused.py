@@ -20,15 +20,20 @@ import torch.nn.functional as F
 
 
 def _act(z: torch.Tensor, beta: float, relu: bool):
-    """Softplus(beta) and its derivative sigmoid(beta z): (h, sp')."""
+    """Softplus(beta) and its derivative sigmoid(beta z): (h, sp').
+
+    Built from cheap vectorised primitives: F.softplus costs ~4x exp + log1p here, and sigmoid
+    ~3x tanh. softplus(z) = relu(z) + log1p(exp(-beta |z|)) / beta, and
+    sigmoid(x) = (1 + tanh(x / 2)) / 2. The exponent is clamped at -40, which keeps every value
+    (and every product of them downstream) a normal float: denormals cost ~10x on x86 CPUs, and
+    torch.set_flush_denormal reaches only the calling thread, not torch's OpenMP workers. The
+    clamp changes h by less than 1e-19.
+    """
     if relu:
         return torch.relu(z), (z > 0).to(z.dtype)
-    # Clamping z at -40 / beta keeps exp(beta z), and every product of it downstream, a normal
-    # float: denormals cost ~10x on x86 CPUs, and torch.set_flush_denormal only reaches the
-    # calling thread, not torch's OpenMP workers. The values change by less than 1e-17.
-    zc = torch.clamp_min(z, -40.0 / beta)
-    h = F.softplus(zc, beta=beta)
-    d1 = zc.mul_(beta).sigmoid_()  # reuses zc's buffer
+    e = torch.abs(z).mul_(-beta).clamp_min_(-40.0).exp_()
+    h = e.log1p_().div_(beta).add_(torch.relu(z))  # reuses e's buffer
+    d1 = torch.mul(z, 0.5 * beta).tanh_().mul_(0.5).add_(0.5)
     return h, d1
 
 
@@ -124,9 +129,8 @@ class _FusedSDF(torch.autograd.Function):
             zb = h_bar * d1s[l] if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
             dW[l] = dW[l] + zb.T @ ins[l]
             dbs[l] = zb.sum(0)
-            if l > 0:
-                hin_bar = zb @ Ws[l]
-                h_bar = hin_bar[:, :K] if (l == concat) else hin_bar
+            if l > 0:  # the embedding part of the concat layer's input needs no gradient
+                h_bar = zb @ (Ws[l][:, :K] if l == concat else Ws[l])
         grads = []
         for l in range(L):
             grads += [dW[l], dbs[l]]

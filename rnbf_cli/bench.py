@@ -1,0 +1,288 @@
+"""`make bench`: speed figures, each fast path against the plain reference in the same run.
+
+Writes docs/bench/bench.json and the table between the BENCH markers in BENCHMARKS.md.
+Run on an idle machine: medians of several repetitions, ratios from the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> dict:
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__, "python": platform.python_version(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def timed(fn, reps: int, warm: int = 1, sync=None) -> list[float]:
+    for _ in range(warm):
+        fn()
+    out = []
+    for _ in range(reps):
+        if sync:
+            sync()
+        t = time.perf_counter()
+        fn()
+        if sync:
+            sync()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def _fixture_dataset(tmp: Path) -> Path:
+    from rnbf_cli.dataset.store import write_dataset
+    from rnbf_cli.readers.base import ReadOptions
+    from rnbf_cli.readers.registry import open_source
+    reader = open_source(ROOT / "fixtures" / "tum", None, ReadOptions())
+    write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
+    return tmp / "ds"
+
+
+def _trainer(ds, cfg_over: dict, fast: bool, device: str):
+    from rnbf_cli.config import Config
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    d = Dataset(ds)
+    cfg = Config.from_dict(cfg_over)
+    cfg.train.fast = fast
+    cfg.train.device = device
+    cfg.floor.method = "none"
+    sdf = OnlineSDF(cfg, d.intrinsics)
+    for i in (0, 8, 16, 24, 32):  # five frames: 2 newest + 3 keyframes in the window, as iSDF
+        f = d[i]
+        sdf.add_frame(f)
+        if len(sdf.keyframes.frames) < 5:  # force all five into the window for a full batch
+            sdf.keyframes.add(sdf.latest[-1]) if sdf.latest[-1] not in sdf.keyframes.frames else None
+    return sdf
+
+
+def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dict:
+    """Training update time: reference at default settings, reference flushed, fast."""
+    sync = torch.cuda.synchronize if device == "cuda" else None
+    rows = {}
+    plan = [("fast", True, True), ("reference_flushed", False, True), ("reference_default", False, False)]
+    if device == "cuda":
+        plan = [("fast", True, True), ("reference_default", False, True)]
+    for label, fast, flush in plan:
+        sdf = _trainer(ds, cfg_over, fast, device)
+        if device == "cpu":
+            torch.set_flush_denormal(flush)
+        n = reps if label != "reference_default" else max(3, reps // 2)
+        ts = timed(sdf.step, n, warm=2, sync=sync)
+        rows[label] = {"median_s": statistics.median(ts), "runs_s": [round(t, 4) for t in ts]}
+    torch.set_flush_denormal(True)
+    s = _trainer(ds, cfg_over, True, device)
+    pts = s.cfg.sampling.rays_per_frame * 5 * (s.cfg.sampling.n_strat + s.cfg.sampling.n_surf)
+    fast = rows["fast"]["median_s"]
+    out = {"name": name, "points_per_update": pts, **rows,
+           "fast_updates_per_s": 1 / fast, "fast_points_per_s": pts / fast,
+           "ratio_vs_reference_default": rows["reference_default"]["median_s"] / fast}
+    if "reference_flushed" in rows:
+        out["ratio_vs_reference_flushed"] = rows["reference_flushed"]["median_s"] / fast
+    return out
+
+
+def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
+    """Where a fast update's time goes: window + sampling, bounds, model + loss + backward, optimiser."""
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.keyframes import window
+    from rnbf_cli.sdf.losses import total_loss
+    from rnbf_cli.sdf.sampling import sample_rays
+    sdf = _trainer(ds, cfg_over, True, device)
+    cfg = sdf.cfg
+    acc = {"sampling": [], "bounds": [], "model_loss_backward": [], "optimiser": []}
+    for _ in range(6):
+        t0 = time.perf_counter()
+        frames, _ = window(sdf.latest, sdf.keyframes, cfg.sampling, sdf.cpu_gen)
+        batch = sample_rays(frames, sdf.rays, cfg.sampling, sdf.gen)
+        t1 = time.perf_counter()
+        b, gt, gv = compute_bounds(batch, cfg.sampling.bounds)
+        t2 = time.perf_counter()
+        s, g = sdf.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=True)
+        loss, _, _ = total_loss(s, g, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg.loss)
+        sdf.optim.zero_grad()
+        loss.backward()
+        t3 = time.perf_counter()
+        sdf.optim.step()
+        t4 = time.perf_counter()
+        for k, v in zip(acc, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            acc[k].append(v)
+    med = {k: statistics.median(v[1:]) for k, v in acc.items()}
+    tot = sum(med.values())
+    return {k: {"median_s": v, "share": v / tot} for k, v in med.items()}
+
+
+def bench_query(cfg_over: dict, name: str) -> list[dict]:
+    from rnbf_cli.config import Config
+    from rnbf_cli.sdf.model import SDFModel
+    from rnbf_cli.sdf.query import SmallBatchQuery
+    from rnbf_cli.sdf.online import query_model
+    torch.manual_seed(0)
+    model = SDFModel(Config.from_dict(cfg_over).model)
+    q = SmallBatchQuery(model)
+    out = []
+    for n in (1, 1000):
+        p = np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
+        x = torch.from_numpy(p)
+        ref = timed(lambda: model.sdf_and_grad_reference(x, create_graph=False), 60, warm=5)
+        small = timed(lambda: q(p), 300, warm=10)
+        fused = timed(lambda: query_model(model, p), 60, warm=5)
+        best = min(statistics.median(small), statistics.median(fused))
+        out.append({"name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
+                    "reference_ms": statistics.median(ref) * 1e3, "numpy_small_batch_ms": statistics.median(small) * 1e3,
+                    "torch_fused_ms": statistics.median(fused) * 1e3, "fast_ms": best * 1e3,
+                    "ratio": statistics.median(ref) / best})
+    return out
+
+
+def bench_ingest(tmp: Path) -> list[dict]:
+    from rnbf_cli.dataset.store import write_dataset
+    from rnbf_cli.readers.base import ReadOptions
+    from rnbf_cli.readers.registry import open_source
+    out = []
+    for label, src in (("ROS2 mcap bag (fixture, 160x120)", ROOT / "fixtures" / "scene_mcap"),
+                       ("7-Scenes folder (640x480, 200 frames)", ROOT.parent / "shared" / "data" / "7scenes-redkitchen")):
+        if not src.exists():
+            continue
+        ts = []
+        for k in range(3):
+            reader = open_source(src, None, ReadOptions())
+            t = time.perf_counter()
+            m = write_dataset(iter(reader), tmp / f"ing{len(out)}_{k}", source=str(src), source_format="x",
+                              drops=reader.drops)
+            ts.append(time.perf_counter() - t)
+        out.append({"name": f"ingest {label}", "frames": m["frame_count"],
+                    "frames_per_s": m["frame_count"] / statistics.median(ts)})
+    return out
+
+
+def bench_end_to_end(tmp: Path) -> dict | None:
+    src = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
+    if not src.exists():
+        return None
+    exe = [sys.executable, "-m", "rnbf_cli.cli.main"]
+    subprocess.run(exe + ["ingest", str(src), str(tmp / "k7")], check=True, capture_output=True)
+    t = time.perf_counter()
+    r = subprocess.run(exe + ["train", str(tmp / "k7"), "--out", str(tmp / "k7run"), "--json"], check=True,
+                       capture_output=True)
+    wall = time.perf_counter() - t
+    s = json.loads(r.stdout)
+    return {"name": "rnbf train 7scenes-redkitchen (default config, simulated 10 Hz)", "wall_s": wall,
+            "sequence_s": s["sequence_s"], "real_time_factor": wall / s["sequence_s"], "updates": s["updates"],
+            "train_updates_per_s": s["updates_per_s"]}
+
+
+PAPER = {}
+CPU_PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100}}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "bench.json"))
+    ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--no-e2e", action="store_true", help="skip the 7-Scenes end-to-end run (minutes)")
+    ap.add_argument("--no-markdown", action="store_true")
+    args = ap.parse_args(argv)
+    cmd = "make bench" if not argv else "python -m rnbf_cli.bench " + " ".join(argv)
+    res = {"machine": machine(), "command": cmd, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "device": args.device}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        ds = _fixture_dataset(tmp)
+        print("training update, paper size ...", flush=True)
+        res["train_paper"] = bench_training(ds, "training update, paper size (4x256, 297-d PE), 1000 rays x 27",
+                                            PAPER, args.device, args.reps)
+        res["train_paper_shares"] = bench_step_shares(ds, PAPER, args.device)
+        print("training update, CPU preset ...", flush=True)
+        res["train_cpu_preset"] = bench_training(ds, "training update, CPU preset (3x64), 500 rays x 27",
+                                                 CPU_PRESET, args.device, args.reps)
+        if args.device == "cpu":
+            print("queries ...", flush=True)
+            res["query"] = bench_query(PAPER, "paper size") + bench_query(CPU_PRESET, "CPU preset")
+            print("ingest ...", flush=True)
+            res["ingest"] = bench_ingest(tmp)
+            if not args.no_e2e:
+                print("end to end on 7-Scenes (minutes) ...", flush=True)
+                res["end_to_end"] = bench_end_to_end(tmp)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    md = markdown(res)
+    print(md)
+    if not args.no_markdown:
+        update_benchmarks_md(md)
+
+
+def markdown(res: dict) -> str:
+    m = res["machine"]
+    lines = [f"Machine: {m['cpu']}, {m['cores']} cores ({m['torch_threads']} torch threads), torch {m['torch']}, "
+             f"device {res['device']}{' (' + m['cuda'] + ')' if m.get('cuda') and res['device'] == 'cuda' else ''}. "
+             f"Command: `{res['command']}`, {res['date']}.", "",
+             "| what | reference (median) | fast (median) | ratio | notes |", "|---|---|---|---|---|"]
+    for key in ("train_paper", "train_cpu_preset"):
+        r = res.get(key)
+        if not r:
+            continue
+        f = r["fast"]["median_s"]
+        lines.append(f"| {r['name']} | {r['reference_default']['median_s']:.3f} s (default torch settings) | "
+                     f"{f:.3f} s = {1 / f:.2f} updates/s, {r['fast_points_per_s']:,.0f} points/s | "
+                     f"{r['ratio_vs_reference_default']:.2f}x | |")
+        if "reference_flushed" in r:
+            lines.append(f"| same, reference with flushed denormals | {r['reference_flushed']['median_s']:.3f} s | "
+                         f"{f:.3f} s | {r['ratio_vs_reference_flushed']:.2f}x | |")
+    if res.get("train_paper_shares"):
+        sh = res["train_paper_shares"]
+        lines.append("| share of a fast paper-size update | | " + ", ".join(
+            f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
+    for q in res.get("query", []):
+        lines.append(f"| {q['name']} | {q['reference_ms']:.3f} ms (autograd) | {q['fast_ms']:.3f} ms "
+                     f"(numpy small-batch {q['numpy_small_batch_ms']:.3f}, torch fused {q['torch_fused_ms']:.3f}) | "
+                     f"{q['ratio']:.2f}x | |")
+    for g in res.get("ingest", []):
+        lines.append(f"| {g['name']} | | {g['frames_per_s']:.1f} frames/s ({g['frames']} frames) | | no reference |")
+    e = res.get("end_to_end")
+    if e:
+        lines.append(f"| {e['name']} | | {e['wall_s']:.0f} s for a {e['sequence_s']:.1f} s sequence "
+                     f"({e['updates']} updates, {e['train_updates_per_s']:.2f} updates/s) | | real-time factor "
+                     f"{e['real_time_factor']:.1f} |")
+    lines.append("| CBF-QP solve | | not measured: the controller arrives with its own issue | | |")
+    return "\n".join(lines) + "\n"
+
+
+def update_benchmarks_md(md: str) -> None:
+    path = ROOT / "BENCHMARKS.md"
+    text = path.read_text() if path.exists() else "# Benchmarks\n\n<!-- BENCH:START -->\n<!-- BENCH:END -->\n"
+    a, b = "<!-- BENCH:START -->", "<!-- BENCH:END -->"
+    if a not in text:
+        text += f"\n{a}\n{b}\n"
+    pre, rest = text.split(a, 1)
+    _, post = rest.split(b, 1)
+    path.write_text(pre + a + "\n" + md + b + post)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or None)

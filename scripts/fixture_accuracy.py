@@ -1,0 +1,64 @@
+"""Fixture accuracy figures for BENCHMARKS.md: the test config trained with L1 and with Huber.
+
+  python scripts/fixture_accuracy.py [OUT.json]
+
+SDF error on points along the rays of every 5th frame (7 cm to the measured depth) against the
+whole ground-truth mesh, and mesh accuracy / completion (point-to-mesh, 100k samples each, both
+cropped to within 5 cm of observed points) at a 3 cm grid.
+"""
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from conftest import TEST_CONFIG  # noqa: E402  (the exact config the tests use)
+
+from rnbf_cli.config import Config  # noqa: E402
+from rnbf_cli.dataset.store import Dataset, write_dataset  # noqa: E402
+from rnbf_cli.eval.visible import points_along_rays  # noqa: E402
+from rnbf_cli.fields.neural import Run  # noqa: E402
+from rnbf_cli.readers.base import ReadOptions  # noqa: E402
+from rnbf_cli.readers.registry import open_source  # noqa: E402
+from rnbf_cli.render.raycast import MeshRenderer  # noqa: E402
+from rnbf_cli.sdf.run import train_run  # noqa: E402
+
+GT = ROOT / "fixtures" / "scene_mesh.ply"
+out = {}
+with tempfile.TemporaryDirectory() as tmp:
+    tmp = Path(tmp)
+    reader = open_source(ROOT / "fixtures" / "tum", None, ReadOptions())
+    write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
+    ds = Dataset(tmp / "ds")
+    gt = MeshRenderer(GT)
+    for loss in ("l1", "huber"):
+        cfg = Config.from_dict(TEST_CONFIG | {"loss": {"near_surface": loss, "huber_delta": 0.05}})
+        t = time.perf_counter()
+        train_run(tmp / "ds", tmp / loss, cfg)
+        wall = time.perf_counter() - t
+        field = Run(tmp / loss).field()
+        pts = points_along_rays(ds, range(0, len(ds), 5), per_frame=300)
+        e = field.query(pts)[0] - gt.unsigned_distance(pts)
+        subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", "export-mesh", str(tmp / loss), "--out",
+                        str(tmp / f"{loss}.ply"), "--resolution", "0.03"], check=True, capture_output=True)
+        obs = cKDTree(Run(tmp / loss).observed_points(max_points=100_000))
+        ours = trimesh.load(tmp / f"{loss}.ply", force="mesh")
+        po, pg = ours.sample(100_000, seed=1), trimesh.load(GT, force="mesh").sample(100_000, seed=2)
+        po, pg = po[obs.query(po)[0] < 0.05], pg[obs.query(pg)[0] < 0.05]
+        acc = gt.unsigned_distance(po).mean()
+        comp = MeshRenderer(o3d.io.read_triangle_mesh(str(tmp / f"{loss}.ply"))).unsigned_distance(pg).mean()
+        out[loss] = {"sdf_mean_abs_m": float(np.abs(e).mean()), "sdf_signed_mean_m": float(e.mean()),
+                     "mesh_accuracy_m": float(acc), "mesh_completion_m": float(comp),
+                     "mesh_symmetric_m": float((acc + comp) / 2), "train_wall_s": wall}
+        print(loss, out[loss], flush=True)
+Path(sys.argv[1] if len(sys.argv) > 1 else ROOT / "docs" / "bench" / "fixture_accuracy.json").write_text(
+    json.dumps(out, indent=2) + "\n")
