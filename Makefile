@@ -46,8 +46,16 @@ fixtures: setup
 bench: setup
 	$(PY) -m rnbf_cli.bench
 
+# Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
+# Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.
+REPLICA ?= ../shared/data/replica-office0
+EVAL_WORK ?= eval-work
 eval: setup
-	@echo "make eval: the evaluation pipeline (issue: Huber vs L1 evaluation) is not implemented yet"; exit 2
+	$(VENV)/bin/rnbf render $(REPLICA)/mesh.ply $(EVAL_WORK)/replica_d435 --poses $(REPLICA)/traj.txt \
+	  --first 300 --scale 0.5 --noise d435 --seed 0 --force
+	$(VENV)/bin/rnbf compare-losses $(EVAL_WORK)/replica_d435 --gt $(REPLICA)/mesh.ply \
+	  --work $(EVAL_WORK)/sweep --report docs/eval --deltas 0.05 --floor on --seeds "0 1 2" --tsdf \
+	  --jobs 1 --set train.snapshot_every_s=2 --over-time
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

@@ -89,7 +89,7 @@ class FloorConfig:
 
 @dataclass
 class TrainConfig:
-    method: str = "neural"  # neural (tsdf arrives with the evaluation issue)
+    method: str = "neural"  # neural | tsdf (open3d TSDF fusion baseline, same frames and floor mask)
     clock: str = "simulated"  # simulated | wall | every-frame
     rate: float = 10.0  # declared SDF update rate (Hz) for the simulated clock
     max_updates: int = 0  # 0 = until the sequence ends
@@ -145,8 +145,10 @@ class Config:
         return cls.from_dict(data)
 
     def set(self, dotted: str, value: Any) -> None:
+        """Set one key by name; values are validated together by `validate()` once all are set."""
         section, _, key = dotted.partition(".")
-        self.from_dict({section: {key: value}})  # validates the name
+        if not hasattr(self, section) or not hasattr(getattr(self, section), key):
+            raise ConfigError(f"unknown config key '{dotted}'")
         setattr(getattr(self, section), key, value)
 
     def validate(self) -> None:
@@ -177,7 +179,7 @@ class Config:
         need(min(k.iters_first, k.iters_keyframe, k.iters_other) >= 1, "keyframes: iteration counts must be >= 1")
         need(f.method in ("color", "geometric", "none"), f"floor.method '{f.method}' unknown (color, geometric, none)")
         need(len(f.hsv_low) == 3 and len(f.hsv_high) == 3, "floor.hsv_low/hsv_high need 3 values")
-        need(t.method in ("neural",), f"train.method '{t.method}' unknown (neural)")
+        need(t.method in ("neural", "tsdf"), f"train.method '{t.method}' unknown (neural, tsdf)")
         need(t.clock in ("simulated", "wall", "every-frame"), f"train.clock '{t.clock}' unknown (simulated, wall, every-frame)")
         need(t.rate > 0, f"train.rate must be > 0 Hz (got {t.rate})")
         need(t.device in ("auto", "cpu", "cuda") or t.device.startswith("cuda:"), f"train.device '{t.device}' unknown")

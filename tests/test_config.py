@@ -35,8 +35,19 @@ def test_yaml_round_trip(tmp_path):
     ("floor.method", "magic", "magic"),
 ])
 def test_bad_values_are_refused(key, value, needle):
+    c = Config()
+    c.set(key, value)
     with pytest.raises(ConfigError, match=needle):
-        Config().set(key, value)
+        c.validate()
+
+
+def test_keys_set_one_by_one_are_validated_together():
+    c = Config()
+    c.set("model.hidden_layers", 2)  # alone this leaves concat_layer (2) out of range ...
+    c.set("model.concat_layer", 1)  # ... which the next key fixes
+    c.validate()
+    with pytest.raises(ConfigError, match="unknown config key 'model.width'"):
+        c.set("model.width", 3)
 
 
 def test_unknown_keys_are_refused():

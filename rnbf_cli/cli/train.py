@@ -44,6 +44,7 @@ def register(app: typer.Typer) -> None:
         huber_delta: Optional[float] = typer.Option(None, help="Huber delta in metres."),
         floor: Optional[str] = typer.Option(None, "--floor", help="Floor segmentation: color | geometric | none."),
         bounds: Optional[str] = typer.Option(None, help="Batch-distance bound: ray | normal | pc."),
+        method: Optional[str] = typer.Option(None, "--method", help="neural (default) | tsdf (the TSDF fusion baseline)."),
         device: Optional[str] = typer.Option(None, help="auto | cpu | cuda."),
         seed: Optional[int] = typer.Option(None, help="Random seed (CPU runs are bit-for-bit reproducible)."),
         max_updates: Optional[int] = typer.Option(None, help="Stop after N updates (0: the whole sequence)."),
@@ -80,7 +81,18 @@ def register(app: typer.Typer) -> None:
                 "loss.huber_delta": huber_delta, "floor.method": floor, "sampling.bounds": bounds,
                 "train.device": device, "train.seed": seed, "train.max_updates": max_updates,
                 "train.checkpoint_every": checkpoint_every, "train.snapshot_every_s": snapshot_every,
-                "train.fast": False if reference else None})
+                "train.fast": False if reference else None, "train.method": method})
+        if cfg.train.method == "tsdf":
+            if resume is not None:
+                raise ConfigError("a TSDF baseline run cannot be resumed; run it again")
+            from rnbf_cli.baselines.tsdf import fuse_run
+            with progress() as bar:
+                task = bar.add_task("tsdf", total=None, rate="")
+                summary = fuse_run(dataset, out, cfg, force=force, on_frame=lambda i: bar.update(task, completed=i + 1))
+            emit_json(summary) if json_out else stdout.print(
+                f"TSDF fused {summary['frames_used']} frames in {summary['wall_s']:.1f} s "
+                f"({summary['ms_per_frame']:.0f} ms/frame): {summary['triangles']} triangles -> {out}")
+            return
         stop = StopFlag()
 
         def on_signal(signum, frame):

@@ -68,6 +68,11 @@ class Run:
     def field(self, snapshot: int | None = None, at: float | None = None) -> NeuralField:
         """The final model, snapshot K, or the latest snapshot taken at or before replay time `at`
         (seconds from the first frame)."""
+        if self.meta.get("method") == "tsdf":
+            if snapshot is not None or at is not None:
+                raise InputError(f"{self.path}: a TSDF baseline run has no snapshots")
+            from rnbf_cli.baselines.tsdf import TsdfField
+            return TsdfField(self.path)
         if snapshot is None and at is None:
             return self._load(self.path / "model.pt", "final", None)
         if not self.snapshots:

@@ -1,0 +1,1 @@
+"""Baselines a user would pick instead of a neural SDF."""

@@ -1,0 +1,160 @@
+"""Evaluate runs against a ground-truth mesh: the numbers behind `rnbf eval`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import InputError
+from rnbf_cli.eval.gt import MeshGT, gt_gradient, label_volume, signed_along_rays
+from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
+
+
+def _frames_until(ds, t: float | None) -> np.ndarray:
+    n = len(ds) if t is None else int(np.searchsorted(ds.timestamps, t + 1e-9, side="right"))
+    return np.arange(n)
+
+
+def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0) -> dict:
+    """SDF error on the visible region, against observed surfaces (main figure) and the whole mesh."""
+    use = frames[::every]
+    obs = gt.observed(ds.poses[frames], ds.intrinsics)
+    pts, whole = signed_along_rays(gt, ds, use, per_frame=per_frame, seed=seed)
+    sign = np.sign(whole)
+    observed = sign * obs.unsigned_distance(pts)
+    sdf, grad = field.query(pts)
+    far = np.abs(observed) > 0.02  # central differences need room on both sides
+    g_true = gt_gradient(obs, pts[far], sign[far])
+    return {"observed": sdf_errors(sdf, observed), "whole_mesh": sdf_errors(sdf, whole),
+            "grad_cosine_distance": cosine_distance(grad[far], g_true), "points": int(len(pts))}
+
+
+def observed_volume(field, gt: MeshGT, ds, frames, voxel: float = 0.1, max_points: int = 60_000) -> dict:
+    from rnbf_cli.export.grid import Grid, observed_bounds
+    from rnbf_cli.geometry.camera import backproject
+    obs_pts = np.concatenate([backproject(ds.depth(i)[::4, ::4], ds.intrinsics.scaled(0.25), ds.poses[i])
+                              for i in frames[:: max(1, len(frames) // 20)]])
+    lo, hi = observed_bounds(obs_pts, 0.1)
+    g = Grid.from_bounds(lo, hi, voxel)
+    pts = g.points(0, int(np.prod(g.shape)))
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
+    lab = label_volume(gt, pts, ds.poses[frames][:: max(1, len(frames) // 30)], ds.intrinsics)
+    keep = lab != 0
+    pts, lab = pts[keep], lab[keep]
+    true = lab * gt.observed(ds.poses[frames], ds.intrinsics).unsigned_distance(pts)
+    return sdf_errors(field.query(pts)[0], true) | {"voxel": voxel}
+
+
+def barrier_at_robot(field, gt: MeshGT, ds, offset) -> dict:
+    """What the controller sees: the barrier value and gradient direction at the robot positions
+    (each frame's camera position plus the run's probe offset), against the whole mesh."""
+    pts = ds.poses[:, :3, 3] + np.asarray(offset, float)
+    true = gt.full.unsigned_distance(pts)
+    sdf, grad = field.query(pts)
+    g_true = gt_gradient(gt.full, pts, np.ones(len(pts)))
+    cos = np.clip((grad * g_true).sum(1) / np.maximum(np.linalg.norm(grad, axis=1) * np.linalg.norm(g_true, axis=1),
+                                                     1e-12), -1, 1)
+    return {"positions": int(len(pts)), "value_l1": float(np.abs(sdf - true).mean()),
+            "value_signed": float((sdf - true).mean()), "gradient_angle_deg": float(np.degrees(np.arccos(cos)).mean())}
+
+
+def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 100_000) -> dict:
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from rnbf_cli.export.grid import Grid, observed_bounds, sample_field
+    from rnbf_cli.export.mesh import extract_mesh
+    from rnbf_cli.geometry.camera import backproject
+    obs_pts = np.concatenate([backproject(ds.depth(i)[::2, ::2], ds.intrinsics.scaled(0.5), ds.poses[i])
+                              for i in frames[:: max(1, len(frames) // 40)]])
+    lo, hi = observed_bounds(obs_pts, 0.1)
+    grid = Grid.from_bounds(lo, hi, voxel)
+    ours = extract_mesh(sample_field(field, grid), grid)
+    tree = cKDTree(obs_pts)
+    gt_mesh = trimesh.Trimesh(np.asarray(gt.mesh.vertices), np.asarray(gt.mesh.triangles), process=False)
+    return mesh_metrics(ours, gt_mesh, 0.05, n, crop=lambda p: tree.query(p)[0] < 0.05)
+
+
+def error_map(field, gt: MeshGT, ds, frames, png: Path, voxel: float = 0.04) -> None:
+    """|SDF error| on a horizontal slice at the cameras' mean height, over observed space only."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rnbf_cli.export.grid import observed_bounds
+    from rnbf_cli.export.slice import SliceSpec
+    from rnbf_cli.io import atomic_path
+    from rnbf_cli.perception.floor import guess_up
+    up = guess_up(ds.poses)
+    k = int(np.argmax(np.abs(up)))
+    cams = ds.poses[frames, :3, 3]
+    lo, hi = observed_bounds(cams, 2.0)
+    spec = SliceSpec.make("xyz"[k], float(cams[:, k].mean()), lo, hi, voxel)
+    pts = spec.points()
+    lab = label_volume(gt, pts, ds.poses[frames][:: max(1, len(frames) // 30)], ds.intrinsics)
+    true = lab * gt.observed(ds.poses[frames], ds.intrinsics).unsigned_distance(pts)
+    err = np.where(lab != 0, np.abs(field.query(pts)[0] - true), np.nan).reshape(spec.shape)
+    a, b = spec.axis_names
+    ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * voxel, spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * voxel]
+    fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
+    im = ax.imshow(100 * err.T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=20)
+    fig.colorbar(im, ax=ax, label="|SDF error| (cm); blank = unobserved")
+    tr = spec.project(cams)
+    ax.plot(tr[:, 0], tr[:, 1], "-", color="cyan", lw=1)
+    ax.set_xlabel(f"{a} (m)")
+    ax.set_ylabel(f"{b} (m)")
+    ax.set_title(f"error map, {spec.axis} = {spec.at:.2f} m (camera height)")
+    fig.tight_layout()
+    with atomic_path(Path(png)) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = False, every: int = 5,
+                 per_frame: int = 400, with_mesh: bool = True, error_map_png: Path | None = None) -> dict:
+    from rnbf_cli.fields.neural import Run
+    run = Run(run_path)
+    ds = run.dataset()
+    gt_path = Path(gt_path or ds.manifest.get("gt_mesh") or "")
+    if not gt_path.is_file():
+        raise InputError(f"{run_path}: no ground-truth mesh; pass --gt MESH")
+    gt = MeshGT(gt_path)
+    probe = list(range(0, len(ds), max(1, len(ds) // 5)))[:5]
+    mismatch = gt.check_frame(ds.poses[probe], ds.intrinsics, [ds.depth(i) for i in probe])
+    if mismatch > 0.1:
+        raise InputError(f"{run_path}: its frames do not line up with {gt_path} (median depth disagreement "
+                         f"{mismatch:.2f} m): is the mesh in another frame than the run?")
+    if over_time and not run.snapshots and run.meta.get("method") != "tsdf":
+        raise InputError(f"{run_path}: --over-time needs snapshots; train with --snapshot-every S")
+    from rnbf_cli.config import Config
+    cfg = Config.load(Path(run_path) / "config.yaml")
+    field = run.field()
+    frames = _frames_until(ds, None)
+    tsdf = run.meta.get("method") == "tsdf"
+    loss = cfg.loss.near_surface + (f" {cfg.loss.huber_delta:g}" if cfg.loss.near_surface == "huber" else "")
+    out = {"run": str(run_path), "gt": str(gt_path), "method": "tsdf" if tsdf else "neural",
+           "loss": "tsdf" if tsdf else loss, "floor": cfg.floor.method, "seed": cfg.train.seed,
+           "wall_s": run.meta.get("wall_s"), "updates": run.meta.get("updates"),
+           "memory_bytes": run.meta.get("python_peak_bytes") if tsdf else
+           int(sum(p.numel() * p.element_size() for p in field.model.parameters())),
+           "visible": visible_region(field, gt, ds, frames, every, per_frame),
+           "volume": observed_volume(field, gt, ds, frames),
+           "barrier": barrier_at_robot(field, gt, ds, cfg.train.probe_offset)}
+    if with_mesh:
+        out["mesh"] = mesh_quality(field, gt, ds, frames)
+    if error_map_png is not None:
+        error_map(field, gt, ds, frames, error_map_png)
+        out["error_map"] = str(error_map_png)
+    if over_time and not tsdf:
+        t0 = float(ds.timestamps[0])
+        series = []
+        for s in run.snapshots:
+            f = run.field(snapshot=s["snapshot"])
+            fr = _frames_until(ds, s["time"])
+            v = visible_region(f, gt, ds, fr, max(1, every), per_frame // 2)
+            series.append({"time_s": s["time"] - t0, "frames_seen": int(len(fr)), "l1": v["observed"]["l1"],
+                           "l1_whole_mesh": v["whole_mesh"]["l1"], "grad_cosine_distance": v["grad_cosine_distance"]})
+        out["over_time"] = series
+    return out

@@ -1,0 +1,183 @@
+"""The paper's ablation as one sweep: L1 against Huber at several deltas, with and without floor
+segmentation, over seeds and noise levels (one dataset per noise level).
+
+Every run is an ordinary `rnbf train` and `rnbf eval` call. The sweep writes them to
+WORK/train_cmds.txt and WORK/eval_cmds.txt, plus WORK/sweep.sh, which runs the same commands
+in parallel with xargs. `compare-losses` runs exactly those commands itself (--jobs N), then
+aggregates them into one report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import InputError, RnbfError
+
+
+@dataclass
+class Job:
+    name: str
+    dataset: Path
+    noise: str
+    loss: str  # l1 | huber | tsdf
+    delta: float | None
+    floor: str
+    seed: int
+
+
+def plan(datasets, deltas, floors, seeds, tsdf: bool) -> list[Job]:
+    from rnbf_cli.dataset.store import Dataset
+    jobs = []
+    for ds in datasets:
+        noise = (Dataset(ds).manifest.get("noise") or {}).get("name", Path(ds).name)
+        for floor in floors:
+            for seed in seeds:
+                jobs.append(Job(f"{noise}_l1_{floor}_s{seed}", Path(ds), noise, "l1", None, floor, seed))
+                for d in deltas:
+                    jobs.append(Job(f"{noise}_huber{d:g}_{floor}_s{seed}", Path(ds), noise, "huber", d, floor, seed))
+            if tsdf:
+                jobs.append(Job(f"{noise}_tsdf_{floor}", Path(ds), noise, "tsdf", None, floor, 0))
+    return jobs
+
+
+def commands(jobs: list[Job], work: Path, gt: Path, extra: list[str], threads: int,
+             over_time: bool = False) -> tuple[list[str], list[str]]:
+    env = f"OMP_NUM_THREADS={threads} MKL_NUM_THREADS={threads}"
+    rnbf = f"{shlex.quote(sys.executable)} -m rnbf_cli.cli.main"
+    train, ev = [], []
+    for j in jobs:
+        run = work / "runs" / j.name
+        args = [str(j.dataset), "--out", str(run), "--force", "--seed", str(j.seed), "--floor", j.floor]
+        if j.loss == "tsdf":
+            args += ["--method", "tsdf"]
+        else:
+            args += ["--loss", j.loss] + (["--huber-delta", str(j.delta)] if j.delta is not None else []) + extra
+        train.append(f"{env} {rnbf} train " + " ".join(shlex.quote(a) for a in args) + " > /dev/null")
+        ev.append(f"{env} {rnbf} eval {shlex.quote(str(run))} --gt {shlex.quote(str(gt))} --out "
+                  f"{shlex.quote(str(work / 'evals' / j.name))} --force{' --over-time' if over_time else ''} --json > /dev/null")
+    return train, ev
+
+
+def write_script(work: Path, train: list[str], ev: list[str], report_cmd: str) -> Path:
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "train_cmds.txt").write_text("\n".join(train) + "\n")
+    (work / "eval_cmds.txt").write_text("\n".join(ev) + "\n")
+    script = work / "sweep.sh"
+    script.write_text("#!/usr/bin/env bash\n# The sweep as separate rnbf train and rnbf eval calls, JOBS at a time.\n"
+                      "set -euo pipefail\ncd \"$(dirname \"$0\")\"\nJOBS=${JOBS:-2}\n"
+                      "xargs -P \"$JOBS\" -I{} sh -c '{}' < train_cmds.txt\n"
+                      "xargs -P \"$JOBS\" -I{} sh -c '{}' < eval_cmds.txt\n" + report_cmd + "\n")
+    script.chmod(0o755)
+    return script
+
+
+def run_all(cmds: list[str], jobs: int, on_done=None) -> None:
+    def one(c):
+        r = subprocess.run(c, shell=True, stderr=subprocess.PIPE, text=True)
+        if r.returncode != 0:
+            last = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
+            err = RnbfError(f"sweep command failed (exit {r.returncode}): "
+                            f"{c.split(' -m rnbf_cli.cli.main ')[-1][:160]}: {last}")
+            err.exit_code = r.returncode  # the failed run's own code: 2 config, 3 input, ...
+            raise err
+        if on_done:
+            on_done()
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
+        for f in [ex.submit(one, c) for c in cmds]:
+            f.result()
+
+
+def aggregate(work: Path, jobs: list[Job]) -> list[dict]:
+    rows = []
+    groups: dict[tuple, list] = {}
+    for j in jobs:
+        p = work / "evals" / j.name / "metrics.json"
+        if not p.exists():
+            raise InputError(f"{p}: missing; the sweep's eval step did not finish")
+        m = json.loads(p.read_text())["runs"][0]
+        groups.setdefault((j.noise, j.floor, j.loss, j.delta), []).append(m)
+    for (noise, floor, loss, delta), ms in groups.items():
+        def stat(f):
+            v = np.array([f(m) for m in ms], float)
+            v = v[np.isfinite(v)]
+            return {"mean": float(v.mean()) if len(v) else None, "std": float(v.std()) if len(v) else None}
+        rows.append({"noise": noise, "floor": floor, "loss": loss if delta is None else f"huber {delta:g}",
+                     "seeds": len(ms), "visible_l1": stat(lambda m: m["visible"]["observed"]["l1"]),
+                     "visible_l1_whole": stat(lambda m: m["visible"]["whole_mesh"]["l1"]),
+                     "signed": stat(lambda m: m["visible"]["observed"]["signed"]),
+                     "grad_cos": stat(lambda m: m["visible"]["grad_cosine_distance"]),
+                     "f_score": stat(lambda m: (m.get("mesh") or {}).get("f_score", np.nan)),
+                     "barrier_l1": stat(lambda m: m["barrier"]["value_l1"]),
+                     "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan)})
+    return rows
+
+
+def report(rows: list[dict], out: Path) -> Path:
+    from rnbf_cli.io import atomic_write_json, atomic_write_text
+
+    def ms(s, k=100, fmt=".2f"):
+        return "-" if s["mean"] is None else f"{k * s['mean']:{fmt}} ± {k * s['std']:{fmt}}"
+    lines = ["# Huber against L1: the loss ablation", "",
+             "Means ± standard deviation over seeds. Visible-region L1 is against the observed surfaces (the main "
+             "figure; see docs/ARCHITECTURE.md), also against the whole mesh. Lower is better except F-score.", "",
+             "| noise | floor | near-surface loss | seeds | visible L1 (cm) | whole-mesh L1 (cm) | signed (cm) "
+             "| grad cos dist | F-score @5 cm | barrier L1 (cm) | train s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"])):
+        lines.append(f"| {r['noise']} | {r['floor']} | {r['loss']} | {r['seeds']} | {ms(r['visible_l1'])} "
+                     f"| {ms(r['visible_l1_whole'])} | {ms(r['signed'])} | {ms(r['grad_cos'], 1, '.3f')} "
+                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1'])} | {ms(r['wall_s'], 1, '.0f')} |")
+    lines += ["", "## Which wins where", ""]
+    for key in sorted({(r["noise"], r["floor"]) for r in rows}):
+        cand = [r for r in rows if (r["noise"], r["floor"]) == key and r["loss"] != "tsdf"
+                and r["visible_l1"]["mean"] is not None]
+        if len(cand) < 2:
+            continue
+        cand.sort(key=lambda r: r["visible_l1"]["mean"])
+        a, b = cand[0], cand[1]
+        gap = b["visible_l1"]["mean"] - a["visible_l1"]["mean"]
+        spread = max(a["visible_l1"]["std"], b["visible_l1"]["std"])
+        verdict = "clearly" if gap > 2 * spread else "within the seed spread, so not clearly"
+        lines.append(f"- {key[0]} noise, floor {key[1]}: **{a['loss']}** has the lowest visible-region error "
+                     f"({100 * a['visible_l1']['mean']:.2f} cm), {verdict} ahead of {b['loss']} "
+                     f"({100 * b['visible_l1']['mean']:.2f} cm).")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "sweep.json", rows)
+    _plot(rows, out / "huber_vs_l1.png")
+    lines += ["", "![Huber against L1](huber_vs_l1.png)", ""]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return out / "report.md"
+
+
+def _plot(rows, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rnbf_cli.io import atomic_path
+    rows = sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"]))
+    labels = [f"{r['noise']}\n{r['floor']}\n{r['loss']}" for r in rows]
+    mean = [100 * (r["visible_l1"]["mean"] or np.nan) for r in rows]
+    std = [100 * (r["visible_l1"]["std"] or 0) for r in rows]
+    fig, ax = plt.subplots(figsize=(max(6, len(rows) * 0.9), 4), dpi=110)
+    ax.bar(range(len(rows)), mean, yerr=std, capsize=3,
+           color=["tab:gray" if r["loss"] == "tsdf" else "tab:blue" if r["loss"] == "l1" else "tab:orange" for r in rows])
+    ax.set_xticks(range(len(rows)), labels, fontsize=7)
+    ax.set_ylabel("visible-region L1, observed (cm)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def threads_per_job(jobs: int) -> int:
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))

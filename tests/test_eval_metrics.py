@@ -1,0 +1,98 @@
+"""Metrics on analytic cases, and the noise models' statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
+from rnbf_cli.fields.analytic import OffsetField, PlaneField, SphereField
+
+
+def _sphere_mesh(r=1.0):
+    return trimesh.creation.icosphere(subdivisions=6, radius=r)
+
+
+def _mesh_distance(mesh, pts):
+    import open3d as o3d
+
+    from rnbf_cli.render.raycast import MeshRenderer
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+    return MeshRenderer(m).unsigned_distance(pts)
+
+
+def test_sphere_mesh_and_exact_sphere_sdf_give_zero_error():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(5000, 3))
+    pts = pts / np.linalg.norm(pts, axis=1, keepdims=True) * rng.uniform(1.05, 3.0, (5000, 1))
+    gt = _mesh_distance(_sphere_mesh(), pts)  # outside the sphere: positive
+    s, _ = SphereField((0, 0, 0), 1.0).query(pts)
+    e = sdf_errors(s, gt)
+    assert e["l1"] < 5e-4  # the icosphere's faceting, nothing else
+    assert sum(b["n"] for b in e["bins"]) == 5000
+
+
+def test_offset_by_1cm_gives_1cm():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-2, 2, (3000, 3))
+    exact = SphereField((0, 0, 0), 0.5)
+    gt = exact.query(pts)[0]
+    e = sdf_errors(OffsetField(exact, 0.01).query(pts)[0], gt)
+    assert e["l1"] == pytest.approx(0.01, abs=1e-6) and e["signed"] == pytest.approx(0.01, abs=1e-6)
+    assert e["overestimated"] == 1.0
+
+
+def test_tilted_plane_gives_the_known_cosine_distance():
+    tilt = np.radians(10)
+    pts = np.random.default_rng(2).uniform(-1, 1, (100, 3))
+    true = PlaneField((0, 0, 1)).query(pts)[1]
+    pred = PlaneField((np.sin(tilt), 0, np.cos(tilt))).query(pts)[1]
+    assert cosine_distance(pred, true) == pytest.approx(1 - np.cos(tilt), rel=1e-5)
+
+
+def test_identical_meshes_give_f_score_1():
+    m = _sphere_mesh(0.8)
+    r = mesh_metrics(m, m.copy(), threshold=0.05, n=20000)
+    assert r["f_score"] == pytest.approx(1.0) and r["accuracy"] < 1e-6 and r["completion"] < 1e-6
+    shifted = m.copy()
+    shifted.apply_translation((0.2, 0, 0))  # 20 cm off: far from perfect
+    assert mesh_metrics(shifted, m, 0.05, 20000)["f_score"] < 0.5
+
+
+@pytest.mark.parametrize("preset", ["kinect", "d435"])
+def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
+    from rnbf_cli.render.noise import load_noise
+    model = load_noise(preset)
+    model.lateral_px = model.flying_prob = 0.0  # a flat wall: no edges; axial noise + quantisation
+    rng = np.random.default_rng(0)
+    for z in (1.0, 3.0):
+        clean = np.full((400, 400), z, np.float32)
+        noisy = model.apply(clean, rng)
+        ok = noisy > 0
+        std = float((noisy[ok] - z).std())
+        assert std == pytest.approx(float(model.expected_std(z)), rel=0.10), (preset, z, std)
+        assert abs(float((noisy[ok] - z).mean())) < 0.1 * float(model.expected_std(z)) + 1e-4
+        assert (~ok).mean() == pytest.approx(model.dropout, abs=0.003)
+
+
+def test_noise_is_seeded_and_models_differ():
+    from rnbf_cli.render.noise import load_noise
+    clean = np.full((64, 64), 2.0, np.float32)
+    clean[:, 32:] = 3.0  # an edge for lateral noise and flying pixels
+    a = load_noise("d435").apply(clean, np.random.default_rng(5))
+    b = load_noise("d435").apply(clean, np.random.default_rng(5))
+    c = load_noise("kinect").apply(clean, np.random.default_rng(5))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    edge = a[:, 30:34]
+    assert ((edge > 2.05) & (edge < 2.95)).any()  # flying pixels between the two surfaces
+
+
+def test_noise_from_a_yaml_file(tmp_path):
+    from rnbf_cli.errors import ConfigError
+    from rnbf_cli.render.noise import load_noise
+    (tmp_path / "mine.yaml").write_text("axial: quadratic\nc: 0.01\ndropout: 0.1\n")
+    m = load_noise(str(tmp_path / "mine.yaml"))
+    assert m.name == "mine" and m.sigma(2.0) == pytest.approx(0.04)
+    with pytest.raises(ConfigError):
+        load_noise("hdr-sensor")

@@ -1,0 +1,107 @@
+"""`rnbf render`, `rnbf eval` and the TSDF baseline on the fixture mesh."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import FIXTURES, error_line
+from rnbf_cli.errors import EXIT_INPUT
+
+
+@pytest.fixture(scope="module")
+def noisy_dataset(cli, tmp_path_factory, fixture_info):
+    out = tmp_path_factory.mktemp("render") / "ds"
+    i = fixture_info["intrinsics"]
+    cli("render", FIXTURES / "scene_mesh.ply", out, "--poses", FIXTURES / "tum" / "groundtruth.txt",
+        "--intrinsics", f"{i['fx']} {i['fy']} {i['cx']} {i['cy']} {i['width']} {i['height']}",
+        "--noise", "d435", "--seed", 3)
+    return out
+
+
+def test_render_writes_a_noisy_dataset_with_its_ground_truth(noisy_dataset, rendered_frames):
+    from rnbf_cli.dataset.store import Dataset
+    ds = Dataset(noisy_dataset)
+    m = ds.manifest
+    assert len(ds) == 40 and m["gt_mesh"].endswith("scene_mesh.ply") and m["noise"]["name"] == "d435"
+    d, clean = ds[20].depth, rendered_frames[20].depth
+    both = (d > 0) & (clean > 0)
+    err = d[both] - clean[both]
+    assert 0.002 < np.median(np.abs(err)) < 0.05  # noisy, but the same scene
+    assert (d == 0).mean() > 0.01  # dropouts
+    np.testing.assert_allclose(ds.timestamps, [f.stamp for f in rendered_frames], atol=1e-6)
+
+
+def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
+    out = tmp_path / "report"
+    r = json.loads(cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
+                       "--over-time", "--json").stdout)
+    run = r["runs"][0]
+    assert run["visible"]["observed"]["l1"] < 0.05 and run["visible"]["whole_mesh"]["l1"] < 0.06
+    assert 0 <= run["visible"]["grad_cosine_distance"] < 0.3
+    assert run["mesh"]["f_score"] > 0.6
+    assert run["barrier"]["positions"] == 40 and run["barrier"]["value_l1"] < 0.1
+    assert len(run["over_time"]) >= 3
+    assert run["over_time"][-1]["l1"] <= run["over_time"][0]["l1"]  # it learns as frames arrive
+    for name in ("metrics.json", "report.md", "error_by_distance.png", "error_over_time.png"):
+        assert (out / name).exists(), name
+    assert "visible L1, observed" in (out / "report.md").read_text()
+
+
+def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path):
+    import open3d as o3d
+    m = o3d.io.read_triangle_mesh(str(FIXTURES / "scene_mesh.ply"))
+    m.translate((1.5, 0.0, 0.7))
+    o3d.io.write_triangle_mesh(str(tmp_path / "moved.ply"), m)
+    line = error_line(cli("eval", trained_fixture_run, "--gt", tmp_path / "moved.ply", "--out", tmp_path / "r",
+                          expect=EXIT_INPUT))
+    assert "another frame" in line
+
+
+def test_eval_over_time_needs_snapshots(cli, fixture_dataset, tmp_path):
+    from conftest import TEST_CONFIG
+    from rnbf_cli.config import Config
+    from rnbf_cli.sdf.run import train_run
+    cfg = Config.from_dict(TEST_CONFIG)
+    cfg.train.snapshot_every_s = 0.0
+    cfg.train.max_updates = 5
+    train_run(fixture_dataset, tmp_path / "nosnap", cfg)
+    line = error_line(cli("eval", tmp_path / "nosnap", "--gt", FIXTURES / "scene_mesh.ply", "--over-time",
+                          "--out", tmp_path / "r", expect=EXIT_INPUT))
+    assert "--over-time needs snapshots" in line
+
+
+def test_tsdf_baseline_is_a_distance_field(cli, noisy_dataset, tmp_path):
+    r = json.loads(cli("train", noisy_dataset, "--out", tmp_path / "tsdf", "--method", "tsdf", "--json").stdout)
+    assert r["method"] == "tsdf" and r["triangles"] > 1000 and r["ms_per_frame"] > 0
+    from rnbf_cli.fields.neural import Run
+    field = Run(tmp_path / "tsdf").field()
+    s, g = field.query(np.array([[0.0, 0.0, 1.2], [-0.3, 0.4, 1.0]]))  # the middle of the room
+    assert (s > 0.3).all() and np.allclose(np.linalg.norm(g, axis=1), 1.0, atol=0.1)
+    rep = json.loads(cli("eval", tmp_path / "tsdf", "--out", tmp_path / "rep", "--no-mesh", "--json").stdout)
+    assert rep["runs"][0]["method"] == "tsdf" and rep["runs"][0]["visible"]["observed"]["l1"] < 0.1
+
+
+def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
+    tiny = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=32", "--set", "model.concat_layer=1",
+            "--set", "sampling.rays_per_frame=40", "--set", "keyframes.test_rays=40", "--set", "train.rate=5"]
+    work = tmp_path / "sweep"
+    cli("compare-losses", noisy_dataset, "--gt", FIXTURES / "scene_mesh.ply", "--work", work, "--deltas", "0.05",
+        "--seeds", "0 1", "--floor", "off", "--jobs", 2, *tiny)
+    text = (work / "report" / "report.md").read_text()
+    assert "| d435 | none | l1 | 2 |" in text and "| d435 | none | huber 0.05 | 2 |" in text
+    assert "Which wins where" in text and "lowest visible-region error" in text
+    assert (work / "report" / "huber_vs_l1.png").exists()
+    lines = (work / "train_cmds.txt").read_text().splitlines()
+    assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100
+    # one line of the script, run on its own by the shell, reproduces that run's weights exactly
+    import subprocess
+    import torch
+    line = lines[0].replace(str(work / "runs"), str(tmp_path / "again"))
+    subprocess.run(line, shell=True, check=True)
+    name = lines[0].split("--out ")[1].split()[0].split("/")[-1]
+    a = torch.load(work / "runs" / name / "model.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "again" / name / "model.pt", weights_only=False)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
