@@ -37,8 +37,10 @@ sysdeps:
 demo: setup
 	bash scripts/demo.sh $(DEMO_OUT)
 
+# pytest exits 5 when it collects no tests: that is a failure here, never a silent pass.
 test: setup
-	$(PY) -m pytest -q tests
+	@$(PY) -m pytest -q tests; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests"; fi; exit $$rc
 
 fixtures: setup
 	$(PY) fixtures/make_fixtures.py fixtures

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import trimesh
-from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -27,6 +26,7 @@ from rnbf_cli.config import Config  # noqa: E402
 from rnbf_cli.dataset.store import Dataset, write_dataset  # noqa: E402
 from rnbf_cli.eval.visible import points_along_rays  # noqa: E402
 from rnbf_cli.fields.neural import Run  # noqa: E402
+from rnbf_cli.geometry.nearest import NearestPoints  # noqa: E402
 from rnbf_cli.readers.base import ReadOptions  # noqa: E402
 from rnbf_cli.readers.registry import open_source  # noqa: E402
 from rnbf_cli.render.raycast import MeshRenderer  # noqa: E402
@@ -50,7 +50,7 @@ with tempfile.TemporaryDirectory() as tmp:
         e = field.query(pts)[0] - gt.unsigned_distance(pts)
         subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", "export-mesh", str(tmp / loss), "--out",
                         str(tmp / f"{loss}.ply"), "--resolution", "0.03"], check=True, capture_output=True)
-        obs = cKDTree(Run(tmp / loss).observed_points(max_points=100_000))
+        obs = NearestPoints(Run(tmp / loss).observed_points(max_points=100_000))
         ours = trimesh.load(tmp / f"{loss}.ply", force="mesh")
         po, pg = ours.sample(100_000, seed=1), trimesh.load(GT, force="mesh").sample(100_000, seed=2)
         po, pg = po[obs.query(po)[0] < 0.05], pg[obs.query(pg)[0] < 0.05]

@@ -96,6 +96,8 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert (work / "report" / "huber_vs_l1.png").exists()
     lines = (work / "train_cmds.txt").read_text().splitlines()
     assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100
+    assert "--report-only" in (work / "sweep.sh").read_text().splitlines()[-1]
+    assert (work / "report" / "runs" / lines[0].split("--out ")[1].split()[0].split("/")[-1] / "report.md").exists()
     # one line of the script, run on its own by the shell, reproduces that run's weights exactly
     import subprocess
     import torch

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from conftest import FIXTURES, error_line
 from rnbf_cli.errors import EXIT_INPUT, EXIT_USAGE
@@ -20,14 +19,14 @@ def test_mesh_matches_ground_truth_within_3cm(cli, trained_fixture_run, tmp_path
     """Symmetric mean surface distance (point-to-mesh both ways), cropped to the observed region."""
     import open3d as o3d
     import trimesh
-    from scipy.spatial import cKDTree
+    from rnbf_cli.geometry.nearest import NearestPoints
     from rnbf_cli.render.raycast import MeshRenderer
     out = tmp_path / "mesh.ply"
     r = cli("export-mesh", trained_fixture_run, "--out", out, "--resolution", 0.03, "--json")
     assert json.loads(r.stdout)["faces"] > 1000
     ours = trimesh.load(out, force="mesh")
     gt = trimesh.load(FIXTURES / "scene_mesh.ply", force="mesh")
-    obs = cKDTree(_observed(trained_fixture_run))
+    obs = NearestPoints(_observed(trained_fixture_run))
     p_ours = ours.sample(100_000, seed=1)
     p_gt = gt.sample(100_000, seed=2)
     p_ours = p_ours[obs.query(p_ours)[0] < 0.05]

@@ -81,7 +81,9 @@ def fuse_run(dataset_path: Path, out: Path, cfg: Config, *, force: bool = False,
         atomic_write_json(out / "floor.json", floor.plane.to_dict() | {"method": floor.name})
     summary = {"method": "tsdf", "voxel": voxel, "trunc_m": voxel * TRUNC_VOXELS, "frames_used": len(ds), "wall_s": round(wall, 3),
                "ms_per_frame": round(1000 * wall / len(ds), 2), "python_peak_bytes": int(peak),
-               "voxel_blocks": int(vbg.hashmap().size()), "triangles": int(len(mesh.triangles))}
+               "voxel_blocks": int(vbg.hashmap().size()), "triangles": int(len(mesh.triangles)),
+               # the grid's own memory: blocks of 16^3 voxels with a float32 tsdf and weight each
+               "grid_bytes": int(vbg.hashmap().size()) * 16 ** 3 * 8}
     atomic_write_json(out / "run.json", {"rnbf": __version__, "dataset": str(Path(dataset_path).resolve()),
                                          "status": "complete", "seed": cfg.train.seed} | summary)
     return summary
@@ -93,14 +95,13 @@ class TsdfField:
     only free space was integrated; gradients by central differences."""
 
     def __init__(self, run: Path, delta: float = 0.01):
-        from scipy.spatial import cKDTree
-
+        from rnbf_cli.geometry.nearest import NearestPoints
         from rnbf_cli.fields.mesh_field import SignedMeshField
         run = Path(run)
         self.mesh = SignedMeshField(run / TSDF_MESH, delta, label="tsdf")
         v = np.load(run / TSDF_VOXELS)
         self.voxel = float(v["voxel"])
-        self.tree = cKDTree(v["coords"])
+        self.tree = NearestPoints(v["coords"])
         self.tsdf = v["tsdf"].astype(np.float32)
         self.delta = delta
         self.time = None
@@ -109,8 +110,8 @@ class TsdfField:
     def sdf(self, points) -> np.ndarray:
         p = np.asarray(points, np.float32).reshape(-1, 3)
         unsigned = np.abs(self.mesh.sdf(p))
-        dist, idx = self.tree.query(p, k=1, distance_upper_bound=1.5 * self.voxel)
-        near = np.isfinite(dist)
+        dist, idx = self.tree.query(p)
+        near = dist <= 1.5 * self.voxel
         sign = np.ones(len(p), np.float32)
         sign[near] = np.where(self.tsdf[idx[near]] < 0, -1.0, 1.0)
         band = unsigned < TRUNC_VOXELS * self.voxel
@@ -120,10 +121,5 @@ class TsdfField:
         return sign * unsigned
 
     def query(self, points):
-        p = np.asarray(points, np.float32).reshape(-1, 3)
-        g = np.zeros_like(p)
-        for k in range(3):
-            e = np.zeros(3, np.float32)
-            e[k] = self.delta
-            g[:, k] = (self.sdf(p + e) - self.sdf(p - e)) / (2 * self.delta)
-        return self.sdf(p), g
+        from rnbf_cli.fields.base import central_difference_gradient
+        return self.sdf(points), central_difference_gradient(self.sdf, points, self.delta).astype(np.float32)

@@ -25,12 +25,14 @@ def register(app: typer.Typer) -> None:
         jobs: int = typer.Option(1, "--jobs", help="Runs in parallel (torch threads are split between them)."),
         sets: Optional[List[str]] = typer.Option(None, "--set", help="Config overrides for every neural run."),
         script_only: bool = typer.Option(False, "--script-only", help="Only write WORK/sweep.sh and the command lists."),
+        report_only: bool = typer.Option(False, "--report-only", help="Only aggregate the evaluations already in WORK."),
         over_time: bool = typer.Option(False, "--over-time", help="Evaluate every snapshot too (needs --set train.snapshot_every_s=S)."),
     ):
         """Huber (several deltas) against L1, with and without floor segmentation, over seeds and noise levels."""
         from rnbf_cli.cli.common import parse_floats
         from rnbf_cli.errors import ConfigError
-        from rnbf_cli.eval.sweep import aggregate, commands, plan, report, run_all, threads_per_job, write_script
+        from rnbf_cli.eval.sweep import (aggregate, collect_run_reports, commands, plan, report, run_all,
+                                         threads_per_job, write_script)
         floors = {"on": ["geometric"], "off": ["none"], "both": ["geometric", "none"]}.get(floor)
         if floors is None:
             raise ConfigError(f"--floor must be on, off or both (got '{floor}')")
@@ -48,7 +50,13 @@ def register(app: typer.Typer) -> None:
         js = plan(datasets, dl, floors, sl, tsdf)
         train, ev = commands(js, work.resolve(), gt.resolve(), extra, threads_per_job(jobs), over_time)
         rep = (report_dir or work / "report").resolve()
-        script = write_script(work, train, ev, "echo 'now aggregate: rnbf compare-losses ... (same arguments)'")
+        if report_only:
+            stdout.print(f"report: {report(aggregate(work, js), rep, collect_run_reports(work, js, rep))}")
+            return
+        import shlex
+        import sys
+        again = [sys.executable, "-m", "rnbf_cli.cli.main"] + sys.argv[1:] + ["--report-only"]
+        script = write_script(work, train, ev, " ".join(shlex.quote(a) for a in again if a != "--script-only"))
         stdout.print(f"{len(js)} runs; the same sweep as a script: {script}")
         if script_only:
             return
@@ -57,5 +65,5 @@ def register(app: typer.Typer) -> None:
             run_all(train, jobs, lambda: bar.advance(t))
             e = bar.add_task("eval", total=len(ev), rate="")
             run_all(ev, jobs, lambda: bar.advance(e))
-        path = report(aggregate(work, js), rep)
+        path = report(aggregate(work, js), rep, collect_run_reports(work, js, rep))
         stdout.print(f"report: {path}")

@@ -62,8 +62,6 @@ def barrier_at_robot(field, gt: MeshGT, ds, offset) -> dict:
 
 def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 100_000) -> dict:
     import trimesh
-    from scipy.spatial import cKDTree
-
     from rnbf_cli.export.grid import Grid, observed_bounds, sample_field
     from rnbf_cli.export.mesh import extract_mesh
     from rnbf_cli.geometry.camera import backproject
@@ -72,7 +70,8 @@ def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 10
     lo, hi = observed_bounds(obs_pts, 0.1)
     grid = Grid.from_bounds(lo, hi, voxel)
     ours = extract_mesh(sample_field(field, grid), grid)
-    tree = cKDTree(obs_pts)
+    from rnbf_cli.geometry.nearest import NearestPoints
+    tree = NearestPoints(obs_pts)
     gt_mesh = trimesh.Trimesh(np.asarray(gt.mesh.vertices), np.asarray(gt.mesh.triangles), process=False)
     return mesh_metrics(ours, gt_mesh, 0.05, n, crop=lambda p: tree.query(p)[0] < 0.05)
 
@@ -85,7 +84,7 @@ def error_map(field, gt: MeshGT, ds, frames, png: Path, voxel: float = 0.04) -> 
 
     from rnbf_cli.export.grid import observed_bounds
     from rnbf_cli.export.slice import SliceSpec
-    from rnbf_cli.io import atomic_path
+    from rnbf_cli.eval.report import save_figure
     from rnbf_cli.perception.floor import guess_up
     up = guess_up(ds.poses)
     k = int(np.argmax(np.abs(up)))
@@ -107,9 +106,7 @@ def error_map(field, gt: MeshGT, ds, frames, png: Path, voxel: float = 0.04) -> 
     ax.set_ylabel(f"{b} (m)")
     ax.set_title(f"error map, {spec.axis} = {spec.at:.2f} m (camera height)")
     fig.tight_layout()
-    with atomic_path(Path(png)) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, png)
 
 
 def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = False, every: int = 5,
@@ -137,7 +134,7 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     out = {"run": str(run_path), "gt": str(gt_path), "method": "tsdf" if tsdf else "neural",
            "loss": "tsdf" if tsdf else loss, "floor": cfg.floor.method, "seed": cfg.train.seed,
            "wall_s": run.meta.get("wall_s"), "updates": run.meta.get("updates"),
-           "memory_bytes": run.meta.get("python_peak_bytes") if tsdf else
+           "memory_bytes": run.meta.get("grid_bytes") if tsdf else
            int(sum(p.numel() * p.element_size() for p in field.model.parameters())),
            "visible": visible_region(field, gt, ds, frames, every, per_frame),
            "volume": observed_volume(field, gt, ds, frames),

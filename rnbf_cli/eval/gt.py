@@ -90,14 +90,10 @@ def label_volume(gt: MeshGT, points: np.ndarray, poses, intr: Intrinsics, band: 
     small = intr.scaled(0.5)
     free = np.zeros(len(points), bool)
     behind = np.zeros(len(points), bool)
+    from rnbf_cli.geometry.camera import project
     for T in poses:
         depth = gt.render_depth(T, small).depth
-        pc = (points - T[:3, 3]) @ T[:3, :3]
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.round(pc[:, 0] / z * small.fx + small.cx).astype(np.int64)
-            v = np.round(pc[:, 1] / z * small.fy + small.cy).astype(np.int64)
-        ok = (z > 0.05) & (u >= 0) & (u < small.width) & (v >= 0) & (v < small.height)
+        u, v, z, ok = project(points, T, small, min_z=0.05)
         dz = np.full(len(points), np.nan)
         dz[ok] = depth[v[ok], u[ok]]
         hit = ok & (dz > 0)
@@ -108,9 +104,5 @@ def label_volume(gt: MeshGT, points: np.ndarray, poses, intr: Intrinsics, band: 
 
 def gt_gradient(renderer: MeshRenderer, points: np.ndarray, sign: np.ndarray, delta: float = 0.01) -> np.ndarray:
     """Central differences of the signed GT distance (iSDF's practice, delta = 1 cm)."""
-    g = np.zeros((len(points), 3))
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = delta
-        g[:, k] = (renderer.unsigned_distance(points + e) - renderer.unsigned_distance(points - e)) / (2 * delta)
-    return g * sign[:, None]
+    from rnbf_cli.fields.base import central_difference_gradient
+    return central_difference_gradient(renderer.unsigned_distance, points, delta) * sign[:, None]

@@ -14,7 +14,7 @@ def _cm(v):
 def markdown(results: list[dict]) -> str:
     head = ("| run | loss | floor | seed | visible L1, observed (cm) | visible L1, whole mesh (cm) | signed (cm) "
             "| over-estimated | grad cos dist | volume L1 (cm) | mesh acc / comp (cm) | F-score @5 cm "
-            "| barrier L1 at robot (cm) | train s |")
+            "| barrier L1 at robot (cm) | train s | memory (MB) |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
     for r in results:
         v, m, b = r["visible"], r.get("mesh") or {}, r.get("barrier") or {}
@@ -23,7 +23,8 @@ def markdown(results: list[dict]) -> str:
                      f"| {100 * v['observed']['overestimated']:.0f} % | {v['grad_cosine_distance']:.3f} "
                      f"| {_cm(r['volume']['l1'])} | {_cm(m.get('accuracy'))} / {_cm(m.get('completion'))} "
                      f"| {m.get('f_score', float('nan')):.3f} | {_cm(b.get('value_l1'))} "
-                     f"| {r['wall_s'] if r['wall_s'] is not None else '-'} |")
+                     f"| {r['wall_s'] if r['wall_s'] is not None else '-'} "
+                     f"| {'-' if not r.get('memory_bytes') else format(r['memory_bytes'] / 1e6, '.1f')} |")
     bins = ["", "Visible-region L1 (observed surfaces) by true distance, cm:", "",
             "| run | " + " | ".join(f"{b['from']:g}-{'inf' if b['to'] is None else format(b['to'], 'g')} m"
                                      for b in results[0]["visible"]["observed"]["bins"]) + " |",
@@ -31,6 +32,15 @@ def markdown(results: list[dict]) -> str:
     for r in results:
         bins.append(f"| {Path(r['run']).name} | " + " | ".join(_cm(b["l1"]) for b in r["visible"]["observed"]["bins"]) + " |")
     return "\n".join(lines + bins) + "\n"
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure atomically as PNG and close it."""
+    import matplotlib.pyplot as plt
+    with atomic_path(Path(path)) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return Path(path)
 
 
 def plots(results: list[dict], out: Path) -> list[Path]:
@@ -51,10 +61,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     ax.set_ylabel("mean |SDF error| (cm)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(out / "error_by_distance.png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
-    made.append(out / "error_by_distance.png")
+    made.append(save_figure(fig, out / "error_by_distance.png"))
     if any(r.get("over_time") for r in results):
         fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
         for r in results:
@@ -64,10 +71,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
         ax.set_ylabel("visible-region L1, observed (cm)")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        with atomic_path(out / "error_over_time.png") as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
-        made.append(out / "error_over_time.png")
+        made.append(save_figure(fig, out / "error_over_time.png"))
     return made
 
 

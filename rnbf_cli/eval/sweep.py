@@ -117,11 +117,27 @@ def aggregate(work: Path, jobs: list[Job]) -> list[dict]:
                      "grad_cos": stat(lambda m: m["visible"]["grad_cosine_distance"]),
                      "f_score": stat(lambda m: (m.get("mesh") or {}).get("f_score", np.nan)),
                      "barrier_l1": stat(lambda m: m["barrier"]["value_l1"]),
-                     "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan)})
+                     "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan),
+                     "memory_mb": stat(lambda m: (m.get("memory_bytes") or np.nan) / 1e6)})
     return rows
 
 
-def report(rows: list[dict], out: Path) -> Path:
+def collect_run_reports(work: Path, jobs: list[Job], out: Path) -> list[str]:
+    """Copy each run's own report and plots (error over time, error map) under OUT/runs/."""
+    import shutil
+    links = []
+    for j in jobs:
+        src = work / "evals" / j.name
+        dst = out / "runs" / j.name
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in list(src.glob("*.png")) + [src / "report.md"]:
+            if f.exists():
+                shutil.copy2(f, dst / f.name)
+        links.append(f"- [{j.name}](runs/{j.name}/report.md)")
+    return links
+
+
+def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> Path:
     from rnbf_cli.io import atomic_write_json, atomic_write_text
 
     def ms(s, k=100, fmt=".2f"):
@@ -130,12 +146,13 @@ def report(rows: list[dict], out: Path) -> Path:
              "Means ± standard deviation over seeds. Visible-region L1 is against the observed surfaces (the main "
              "figure; see docs/ARCHITECTURE.md), also against the whole mesh. Lower is better except F-score.", "",
              "| noise | floor | near-surface loss | seeds | visible L1 (cm) | whole-mesh L1 (cm) | signed (cm) "
-             "| grad cos dist | F-score @5 cm | barrier L1 (cm) | train s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| grad cos dist | F-score @5 cm | barrier L1 (cm) | train s | memory (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"])):
         lines.append(f"| {r['noise']} | {r['floor']} | {r['loss']} | {r['seeds']} | {ms(r['visible_l1'])} "
                      f"| {ms(r['visible_l1_whole'])} | {ms(r['signed'])} | {ms(r['grad_cos'], 1, '.3f')} "
-                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1'])} | {ms(r['wall_s'], 1, '.0f')} |")
+                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1'])} | {ms(r['wall_s'], 1, '.0f')} "
+                     f"| {ms(r['memory_mb'], 1, '.1f')} |")
     lines += ["", "## Which wins where", ""]
     for key in sorted({(r["noise"], r["floor"]) for r in rows}):
         cand = [r for r in rows if (r["noise"], r["floor"]) == key and r["loss"] != "tsdf"
@@ -154,6 +171,8 @@ def report(rows: list[dict], out: Path) -> Path:
     atomic_write_json(out / "sweep.json", rows)
     _plot(rows, out / "huber_vs_l1.png")
     lines += ["", "![Huber against L1](huber_vs_l1.png)", ""]
+    if run_links:
+        lines += ["## Each run", "", "Per-run tables, error over time and error maps:", ""] + run_links + [""]
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     return out / "report.md"
 
@@ -163,7 +182,7 @@ def _plot(rows, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from rnbf_cli.io import atomic_path
+    from rnbf_cli.eval.report import save_figure
     rows = sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"]))
     labels = [f"{r['noise']}\n{r['floor']}\n{r['loss']}" for r in rows]
     mean = [100 * (r["visible_l1"]["mean"] or np.nan) for r in rows]
@@ -174,9 +193,7 @@ def _plot(rows, path: Path) -> None:
     ax.set_xticks(range(len(rows)), labels, fontsize=7)
     ax.set_ylabel("visible-region L1, observed (cm)")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def threads_per_job(jobs: int) -> int:

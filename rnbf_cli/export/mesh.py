@@ -24,8 +24,8 @@ def extract_mesh(sdf: np.ndarray, grid: Grid, level: float = 0.0):
 
 def crop_to_observed(mesh, observed: np.ndarray, max_dist: float):
     """Drop faces whose centroid is farther than `max_dist` from every observed point (iSDF)."""
-    from scipy.spatial import cKDTree
-    d, _ = cKDTree(observed).query(mesh.triangles_center, k=1, workers=-1)
+    from rnbf_cli.geometry.nearest import NearestPoints
+    d, _ = NearestPoints(observed).query(mesh.triangles_center)
     mesh.update_faces(d <= max_dist)
     mesh.remove_unreferenced_vertices()
     return mesh
@@ -52,6 +52,7 @@ def color_by_normals(mesh, field):
 
 def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
     """Vertex colours averaged over the frames that see each vertex (depth test within `tol`)."""
+    from rnbf_cli.geometry.camera import project
     v = np.asarray(mesh.vertices)
     acc = np.zeros((len(v), 3))
     cnt = np.zeros(len(v))
@@ -60,13 +61,8 @@ def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
         rgb = dataset.rgb(i)
         if rgb is None:
             raise InputError(f"{dataset.root}: the dataset has no colour images")
-        depth, T = dataset.depth(i), dataset.poses[i]
-        pc = (v - T[:3, 3]) @ T[:3, :3]
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.round(pc[:, 0] / z * intr.fx + intr.cx).astype(np.int64)
-            w = np.round(pc[:, 1] / z * intr.fy + intr.cy).astype(np.int64)
-        ok = (z > 0) & (u >= 0) & (u < intr.width) & (w >= 0) & (w < intr.height)
+        depth = dataset.depth(i)
+        u, w, z, ok = project(v, dataset.poses[i], intr)
         idx = np.nonzero(ok)[0]
         d = depth[w[idx], u[idx]]
         seen = (d > 0) & (np.abs(d - z[idx]) < tol)

@@ -32,10 +32,5 @@ class SignedMeshField:
         return (sign * d).astype(np.float32)
 
     def query(self, points):
-        p = np.asarray(points, np.float32).reshape(-1, 3)
-        g = np.zeros_like(p)
-        for k in range(3):
-            e = np.zeros(3, np.float32)
-            e[k] = self.delta
-            g[:, k] = (self.sdf(p + e) - self.sdf(p - e)) / (2 * self.delta)
-        return self.sdf(p), g
+        from rnbf_cli.fields.base import central_difference_gradient
+        return self.sdf(points), central_difference_gradient(self.sdf, points, self.delta).astype(np.float32)

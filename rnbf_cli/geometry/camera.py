@@ -53,3 +53,16 @@ def backproject(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = N
     if pose is not None:
         pts = pts @ pose[:3, :3].T + pose[:3, 3]
     return pts
+
+
+def project(points: np.ndarray, pose: np.ndarray, intr: Intrinsics, min_z: float = 0.0):
+    """World points into a camera: pixel columns u, rows v (rounded), depth z, and in-image mask."""
+    pc = (np.asarray(points, np.float64) - pose[:3, 3]) @ pose[:3, :3]
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(pc[:, 0] / z * intr.fx + intr.cx)
+        v = np.round(pc[:, 1] / z * intr.fy + intr.cy)
+    ok = (z > min_z) & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    u = np.where(ok, u, 0).astype(np.int64)
+    v = np.where(ok, v, 0).astype(np.int64)
+    return u, v, z, ok

@@ -13,7 +13,7 @@ import numpy as np
 
 from rnbf_cli.config import FloorConfig
 from rnbf_cli.errors import ConfigError
-from rnbf_cli.geometry.camera import Intrinsics, pixel_directions
+from rnbf_cli.geometry.camera import pixel_directions
 
 _AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
 

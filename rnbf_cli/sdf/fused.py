@@ -16,7 +16,6 @@ Notation (layer l = 0..L-1, c = the layer that takes the embedding again):
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
 
 def _act(z: torch.Tensor, beta: float, relu: bool):
@@ -47,7 +46,7 @@ class _FusedSDF(torch.autograd.Function):
         arg = ((xs @ dirs)[:, None, :] * freqs[None, :, None]).reshape(n, -1)
         sn, cs = torch.sin(arg), torch.cos(arg)
         emb = torch.cat([sn, cs, xs], dim=1)
-        ins, d1s, d2s = [], [], []
+        ins, d1s = [], []
         h = emb
         for l, (W, b) in enumerate(zip(Ws, bs)):
             inp = torch.cat([h, emb], dim=1) if (l == concat and l > 0) else h
@@ -92,7 +91,7 @@ class _FusedSDF(torch.autograd.Function):
         gs = saved[5 + 2 * L:5 + 3 * L]
         us = saved[5 + 3 * L:5 + 4 * L]
         params = saved[5 + 4 * L:]
-        Ws, bs = params[0:-2:2], params[1:-2:2]
+        Ws = params[0:-2:2]
         w_out = params[-2]
         n = sn.shape[0]
         K = Ws[0].shape[0]

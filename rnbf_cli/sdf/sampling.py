@@ -35,7 +35,7 @@ def sample_pixels(frame: TrainFrame, n: int, gen: torch.Generator) -> torch.Tens
 def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
                 gen: torch.Generator) -> RayBatch:
     dev = rays.dirs.device
-    idx, fid, dirs, origins, depth, normals = [], [], [], [], [], []
+    fid, dirs, origins, depth, normals = [], [], [], [], []
     for k, f in enumerate(frames):
         pix = sample_pixels(f, cfg.rays_per_frame, gen)
         R = f.pose[:3, :3]
