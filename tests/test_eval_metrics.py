@@ -64,7 +64,7 @@ def test_identical_meshes_give_f_score_1():
 def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
     from rnbf_cli.render.noise import load_noise
     model = load_noise(preset)
-    model.lateral_px = model.flying_prob = 0.0  # a flat wall: no edges; axial noise + quantisation
+    model.lateral_px = model.flying_prob = model.holes_per_mpx = 0.0  # a flat wall: axial noise + quantisation
     rng = np.random.default_rng(0)
     for z in (1.0, 3.0):
         clean = np.full((400, 400), z, np.float32)
@@ -74,6 +74,16 @@ def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
         assert std == pytest.approx(float(model.expected_std(z)), rel=0.10), (preset, z, std)
         assert abs(float((noisy[ok] - z).mean())) < 0.1 * float(model.expected_std(z)) + 1e-4
         assert (~ok).mean() == pytest.approx(model.dropout, abs=0.003)
+
+
+def test_holes_are_clustered_discs():
+    from rnbf_cli.render.noise import NoiseModel
+    m = NoiseModel(holes_per_mpx=50, hole_radius_px=6)
+    holes = m.apply(np.full((500, 500), 2.0, np.float32), np.random.default_rng(1)) == 0
+    assert 0.005 < holes.mean() < 0.1
+    # clustered: a missing pixel's neighbour is missing far more often than the base rate
+    both = (holes[:, 1:] & holes[:, :-1]).sum() / max(holes[:, :-1].sum(), 1)
+    assert both > 0.7
 
 
 def test_noise_is_seeded_and_models_differ():

@@ -33,6 +33,8 @@ class NoiseModel:
     flying_prob: float = 0.0  # chance an edge pixel takes a value between foreground and background
     edge_jump: float = 0.1  # a depth jump larger than this (m) between neighbours is an edge
     dropout: float = 0.0  # fraction of pixels lost at random
+    holes_per_mpx: float = 0.0  # clustered holes (discs of no reading) per million pixels
+    hole_radius_px: float = 0.0  # their mean radius (exponentially distributed)
     quantisation: str = "none"  # none | mm | disparity
     disparity_step: float = 0.0  # quantisation step of f * b / z (px) for 'disparity'
     focal_baseline: float = 0.0  # f (px) * baseline (m) for 'disparity'
@@ -80,8 +82,22 @@ class NoiseModel:
                 d = np.where(valid, self.focal_baseline / np.maximum(disp, 1e-9), 0.0)
         if self.dropout > 0:
             d[rng.random(d.shape) < self.dropout] = 0.0
+        if self.holes_per_mpx > 0 and self.hole_radius_px > 0:
+            d[self._holes(d.shape, rng)] = 0.0
         d[(d <= 0) | (d > self.max_depth) | ~valid] = 0.0
         return d.astype(np.float32)
+
+    def _holes(self, shape, rng) -> np.ndarray:
+        """Discs of missing depth at random places (specular or dark patches, IR shadows)."""
+        H, W = shape
+        n = rng.poisson(self.holes_per_mpx * H * W / 1e6)
+        mask = np.zeros(shape, bool)
+        yy, xx = np.mgrid[0:H, 0:W]
+        for cy, cx, r in zip(rng.uniform(0, H, n), rng.uniform(0, W, n), rng.exponential(self.hole_radius_px, n)):
+            y0, y1 = int(max(cy - r, 0)), int(min(cy + r + 1, H))
+            x0, x1 = int(max(cx - r, 0)), int(min(cx + r + 1, W))
+            mask[y0:y1, x0:x1] |= (yy[y0:y1, x0:x1] - cy) ** 2 + (xx[y0:y1, x0:x1] - cx) ** 2 <= r * r
+        return mask
 
     def _edges(self, d, valid, rng):
         """Lateral noise and flying pixels where neighbouring depths jump by more than edge_jump."""
@@ -112,10 +128,12 @@ class NoiseModel:
 PRESETS = {
     "none": NoiseModel(),
     "kinect": NoiseModel(name="kinect", axial="quadratic_offset", a=0.0012, b=0.0019, z0=0.4,
-                         lateral_px=0.8, flying_prob=0.3, dropout=0.01, quantisation="disparity",
+                         lateral_px=0.8, flying_prob=0.3, dropout=0.01, holes_per_mpx=20, hole_radius_px=6,
+                         quantisation="disparity",
                          disparity_step=0.125, focal_baseline=580 * 0.075, max_depth=4.5),
     "d435": NoiseModel(name="d435", axial="quadratic", c=0.08 / (430 * 0.050), lateral_px=1.0,
-                       flying_prob=0.5, dropout=0.02, quantisation="mm", max_depth=10.0),
+                       flying_prob=0.5, dropout=0.02, holes_per_mpx=30, hole_radius_px=5, quantisation="mm",
+                       max_depth=10.0),
 }
 
 
