@@ -106,7 +106,7 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Overwrite existing files."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
     ):
-        """Write an axis-aligned SDF slice: .npy + JSON sidecar, and a PNG heat map with contours."""
+        """Write an SDF slice (axis-aligned, or parallel to the fitted floor): .npy + JSON, PNG heat map."""
         import numpy as np
 
         from rnbf_cli.errors import ConfigError

@@ -1,7 +1,7 @@
 """iSDF's positional embedding: project on 21 icosahedron directions, then sin/cos octaves.
 
-Size 2 * 21 * (n + 1) + 3: 297 dims for n = 6. The analytic Jacobian is provided so the fast
-model path can carry input derivatives forward without autograd.
+Size 2 * 21 * (n + 1) + 3: 297 dims for n = 6. The fast path (sdf/fused.py) applies the
+embedding's Jacobian analytically; this module is the reference.
 """
 
 from __future__ import annotations
@@ -49,16 +49,3 @@ class PositionalEmbedding(torch.nn.Module):
         arg = (proj[:, None, :] * self.freqs[None, :, None]).reshape(x.shape[0], -1)  # (N, F*21)
         return torch.cat([torch.sin(arg), torch.cos(arg), xs], dim=-1)
 
-    def forward_with_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Embedding and its Jacobian d(emb)/dx as (3, N, D): one tangent slab per input axis."""
-        xs = x * self.scale
-        proj = xs @ self.dirs
-        arg = (proj[:, None, :] * self.freqs[None, :, None]).reshape(x.shape[0], -1)
-        s, c = torch.sin(arg), torch.cos(arg)
-        emb = torch.cat([s, c, xs], dim=-1)
-        # d(arg)/dx_k = scale * freq * dirs[k]  (F*21,) per axis
-        darg = (self.scale * self.freqs[None, :, None] * self.dirs[:, None, :]).reshape(3, -1)  # (3, F*21)
-        eye = torch.eye(3, dtype=x.dtype, device=x.device) * self.scale  # d(xs)/dx
-        jac = torch.cat([c[None] * darg[:, None, :], -s[None] * darg[:, None, :],
-                         eye[:, None, :].expand(3, x.shape[0], 3)], dim=-1)
-        return emb, jac

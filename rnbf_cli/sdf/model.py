@@ -39,12 +39,8 @@ class SDFModel(torch.nn.Module):
             torch.nn.init.xavier_normal_(lin.weight)
             torch.nn.init.zeros_(lin.bias)
 
-    # -- activation and its derivative ------------------------------------------------------
     def _act(self, z):
         return F.relu(z) if self.relu else F.softplus(z, beta=self.beta)
-
-    def _dact(self, z):
-        return (z > 0).to(z.dtype) if self.relu else torch.sigmoid(self.beta * z)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """SDF values (N,) at world points x (N, 3)."""
@@ -63,23 +59,6 @@ class SDFModel(torch.nn.Module):
             s = self.forward(x)
             (g,) = torch.autograd.grad(s.sum(), x, create_graph=create_graph)
         return s, g
-
-    def sdf_and_grad_forward_mode(self, x: torch.Tensor):
-        """Forward-mode tangents carried layer by layer (kept for comparison in benchmarks)."""
-        n = x.shape[0]
-        emb, jac = self.embed.forward_with_jacobian(x - self.origin)  # (N, E), (3, N, E)
-        h, t = emb, jac
-        for i, lin in enumerate(self.layers):
-            if i == self.cfg.concat_layer and i > 0:
-                h = torch.cat([h, emb], dim=-1)
-                t = torch.cat([t, jac], dim=-1)
-            z = lin(h)
-            tz = (t.reshape(3 * n, -1) @ lin.weight.T).reshape(3, n, -1)  # tangents carry no bias
-            h = self._act(z)
-            t = tz * self._dact(z)[None]
-        w = self.out.weight[0] * self.scale_output
-        s = self.out(h)[:, 0] * self.scale_output
-        return s, (t @ w).T
 
     def sdf_and_grad_fast(self, x: torch.Tensor):
         """The fused pass with a hand-derived backward (sdf/fused.py): same function, faster."""

@@ -196,7 +196,7 @@ class OnlineSDF:
 
 @torch.no_grad()
 def query_model(model: SDFModel, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-    """Chunked SDF and gradient through the fast forward-mode path, never building a graph."""
+    """Chunked SDF and gradient through the fused path (sdf/fused.py), never building a graph."""
     dev = next(model.parameters()).device
     pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
     sdf = np.empty(pts.shape[0], np.float32)
