@@ -82,3 +82,22 @@ def test_memory_budget_and_empty_bounds_are_refused():
         Grid.from_bounds([0, 0, 0], [1, 0, 1], voxel=0.1)
     with pytest.raises(ConfigError, match="empty bounds"):
         SliceSpec.make("z", 0, [0, 0, 0], [0, 1, 1], 0.1)
+
+
+def test_series_assembles_into_gif_and_mp4(tmp_path):
+    import cv2
+    from PIL import Image
+
+    from rnbf_cli.export.slice import assemble_animation
+    pngs = []
+    for k, r in enumerate((0.4, 0.6, 0.8)):
+        spec = SliceSpec.make("z", 0.0, [-1, -1, -1], [1, 1, 1], 0.05)
+        sdf, grad = compute_slice(SphereField((0, 0, 0), r), spec)
+        plot_slice(sdf, grad, spec, tmp_path / f"{k}.png")
+        pngs.append(tmp_path / f"{k}.png")
+    assemble_animation(pngs, tmp_path / "a.gif")
+    assemble_animation(pngs, tmp_path / "a.mp4")
+    assert Image.open(tmp_path / "a.gif").n_frames == 3
+    assert int(cv2.VideoCapture(str(tmp_path / "a.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    with pytest.raises(ConfigError, match="gif or .mp4"):
+        assemble_animation(pngs, tmp_path / "a.avi")
