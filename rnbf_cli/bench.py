@@ -74,8 +74,8 @@ def _trainer(ds, cfg_over: dict, fast: bool, device: str):
     for i in (0, 8, 16, 24, 32):  # five frames: 2 newest + 3 keyframes in the window, as iSDF
         f = d[i]
         sdf.add_frame(f)
-        if len(sdf.keyframes.frames) < 5:  # force all five into the window for a full batch
-            sdf.keyframes.add(sdf.latest[-1]) if sdf.latest[-1] not in sdf.keyframes.frames else None
+        if sdf.latest[-1] not in sdf.keyframes.frames:  # all five in the window: a full batch
+            sdf.keyframes.add(sdf.latest[-1])
     return sdf
 
 

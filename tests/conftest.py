@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -72,10 +71,6 @@ def fixture_dataset(tmp_path_factory, cli) -> Path:
     out = tmp_path_factory.mktemp("ds") / "fixture"
     cli("ingest", FIXTURES / "tum", out)
     return out
-
-
-def quat_close(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
-    return float(np.abs(a - b).max()) < tol
 
 
 # The small test config: a 3 x 64 network, 100 rays per frame, every frame with iSDF's schedule,

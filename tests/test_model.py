@@ -88,3 +88,18 @@ def test_query_matches_autograd_and_keeps_no_graph():
     s_ref, g_ref = model.sdf_and_grad_reference(torch.from_numpy(pts), create_graph=False)
     np.testing.assert_allclose(s, s_ref.detach().numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-4, atol=1e-6)
+
+
+def test_a_loaded_field_answers_small_batches_like_large_ones():
+    """NeuralField sends a controller's few points through the numpy path: same answers."""
+    from rnbf_cli.fields.neural import NeuralField
+    from rnbf_cli.sdf.online import query_model
+    torch.manual_seed(2)
+    model = SDFModel(ModelConfig())
+    field = NeuralField(model)
+    pts = np.random.default_rng(3).normal(size=(NeuralField.SMALL, 3)).astype(np.float32)
+    s_small, g_small = field.query(pts)
+    s_big, g_big = query_model(model, pts)
+    np.testing.assert_allclose(s_small, s_big, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(g_small, g_big, rtol=1e-4, atol=1e-6)
+    assert field._small is not None  # the small path really served it

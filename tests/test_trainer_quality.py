@@ -8,7 +8,7 @@ import pytest
 
 from conftest import FIXTURES, shared_data
 from rnbf_cli.dataset.store import Dataset
-from rnbf_cli.eval.floor_score import floor_triangles, score_mask
+from rnbf_cli.eval.floor_score import score_sequence
 from rnbf_cli.eval.visible import points_along_rays
 from rnbf_cli.fields.neural import Run
 from rnbf_cli.render.raycast import MeshRenderer
@@ -38,33 +38,14 @@ def test_huber_default_loss_also_below_5cm(fixture_dataset, tmp_path):
     assert err.mean() < 0.05, f"mean |error| {err.mean():.4f} m"
 
 
-def _scores(renderer, floor_tri, poses, intr, cfg, every):
-    from rnbf_cli.geometry.normals import depth_normals
-    from rnbf_cli.perception.floor import guess_up, make_floor
-    seg = make_floor(cfg)
-    if cfg.up == "auto":
-        seg.up = guess_up(poses)
-    totals = np.zeros(4)
-    for T in poses[::every]:
-        r = renderer.render(T, intr)
-        gt = (r.triangle >= 0) & floor_tri[np.maximum(r.triangle, 0)]
-        m = seg.mask(r.rgb, r.depth, T, intr, depth_normals(r.depth, intr, T))
-        s = score_mask(m, gt, r.depth > 0)
-        totals += [s["floor_masked"] * s["floor_pixels"], s["floor_pixels"],
-                   s["other_masked"] * s["other_pixels"], s["other_pixels"]]
-    return totals[0] / totals[1], totals[2] / totals[3]
-
-
 @pytest.mark.parametrize("method", ["geometric", "color"])
 def test_floor_masks_on_the_fixture(method, fixture_info):
     from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory
     from rnbf_cli.config import FloorConfig
-    renderer = MeshRenderer(build_scene_mesh())
-    ft = floor_triangles(renderer.vertices, renderer.triangles)
     spec = SceneSpec()
     _, poses = trajectory(spec)
-    floor, other = _scores(renderer, ft, poses, spec.intrinsics, FloorConfig(method=method), 1)
-    assert floor >= 0.95 and other <= 0.02, (floor, other)
+    s = score_sequence(MeshRenderer(build_scene_mesh()), poses, spec.intrinsics, FloorConfig(method=method))
+    assert s["floor_masked"] >= 0.95 and s["other_masked"] <= 0.02, s
 
 
 def test_geometric_floor_on_replica_office0():
@@ -75,7 +56,5 @@ def test_geometric_floor_on_replica_office0():
     src = shared_data("replica-office0")
     intr, _ = load_cam_params(src / "cam_params.json")
     poses = load_matrix_poses(src / "traj.txt")[:300]
-    renderer = MeshRenderer(src / "mesh.ply")
-    ft = floor_triangles(renderer.vertices, renderer.triangles)
-    floor, other = _scores(renderer, ft, poses, intr.scaled(0.5), FloorConfig(method="geometric"), 10)
-    assert floor >= 0.95 and other <= 0.02, (floor, other)
+    s = score_sequence(MeshRenderer(src / "mesh.ply"), poses[::10], intr.scaled(0.5), FloorConfig(method="geometric"))
+    assert s["floor_masked"] >= 0.95 and s["other_masked"] <= 0.02, s

@@ -30,7 +30,7 @@ def fuse_run(dataset_path: Path, out: Path, cfg: Config, *, force: bool = False,
     import open3d.core as o3c
 
     from rnbf_cli.geometry.normals import depth_normals
-    from rnbf_cli.perception.floor import guess_up, make_floor
+    from rnbf_cli.perception.floor import make_floor
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not force:
@@ -39,11 +39,7 @@ def fuse_run(dataset_path: Path, out: Path, cfg: Config, *, force: bool = False,
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     ds = Dataset(dataset_path)
-    floor = make_floor(cfg.floor, cfg.train.seed)
-    if cfg.floor.up == "auto" and hasattr(floor, "up"):
-        floor.up = guess_up(ds.poses)
-        if getattr(floor, "teacher", None) is not None:
-            floor.teacher.up = floor.up
+    floor = make_floor(cfg.floor, cfg.train.seed, poses=ds.poses)
     intr = ds.intrinsics
     K = o3c.Tensor(intr.K, o3c.float64)
     vbg = o3d.t.geometry.VoxelBlockGrid(["tsdf", "weight"], [o3c.float32, o3c.float32], [[1], [1]],
@@ -117,7 +113,8 @@ class TsdfField:
         band = unsigned < TRUNC_VOXELS * self.voxel
         unknown = band & ~near  # in the band but no integrated voxel: the closest face decides
         if unknown.any():
-            sign[unknown] = np.sign(self.mesh.sdf(p[unknown])) + (self.mesh.sdf(p[unknown]) == 0)
+            by_face = self.mesh.sdf(p[unknown])
+            sign[unknown] = np.where(by_face < 0, -1.0, 1.0)
         return sign * unsigned
 
     def query(self, points):

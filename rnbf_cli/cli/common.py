@@ -42,10 +42,6 @@ def progress(transient: bool = False):
                     TimeRemainingColumn(), console=console, transient=transient)
 
 
-def rate_text(task) -> str:
-    return f"{task.speed:.1f}/s" if task.speed else "-/s"
-
-
 def emit_json(obj) -> None:
     """Machine-readable result on stdout."""
     sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")

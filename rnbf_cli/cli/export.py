@@ -9,7 +9,13 @@ import typer
 
 from rnbf_cli.cli.common import emit_json, handle_errors, progress, stdout
 
+# Options both export commands take (typer needs them in each signature).
+RunArg = typer.Argument(..., help="A run folder from `rnbf train`.")
 BoundsOpt = typer.Option(None, "--bounds", help="xmin ymin zmin xmax ymax zmax (default: observed region + margin).")
+MarginOpt = typer.Option(0.2, help="Margin (m) around the observed region for default bounds.")
+SnapshotOpt = typer.Option(None, "--snapshot", help="Use snapshot K.")
+ForceOpt = typer.Option(False, "--force", help="Overwrite existing outputs.")
+JsonOpt = typer.Option(False, "--json", help="Print a JSON summary on stdout.")
 
 
 def _bounds(run, text, margin, until=None):
@@ -27,22 +33,22 @@ def register(app: typer.Typer) -> None:
     @app.command("export-mesh")
     @handle_errors
     def export_mesh(
-        run: Path = typer.Argument(..., help="A run folder from `rnbf train`."),
+        run: Path = RunArg,
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output file (default RUN/mesh_<which>.<format>)."),
         resolution: Optional[float] = typer.Option(None, help="Voxel size in metres (default: 0.02)."),
         grid: Optional[int] = typer.Option(None, "--grid", help="Voxels along the longest side, instead of --resolution."),
         bounds: Optional[str] = BoundsOpt,
-        margin: float = typer.Option(0.2, help="Margin (m) around the observed region for default bounds."),
+        margin: float = MarginOpt,
         level: float = typer.Option(0.0, help="Isosurface value; the safety margin shows the barrier's boundary."),
         crop_observed: Optional[float] = typer.Option(None, "--crop-observed", help="Drop faces farther than this (m) from observed points."),
         at: Optional[float] = typer.Option(None, "--at", help="Use the snapshot at this replay time (s)."),
-        snapshot: Optional[int] = typer.Option(None, "--snapshot", help="Use snapshot K."),
+        snapshot: Optional[int] = SnapshotOpt,
         simplify_to: Optional[int] = typer.Option(None, "--simplify", help="Decimate to about N faces."),
         color: str = typer.Option("none", "--color", help="none | normals | images."),
         fmt: str = typer.Option("ply", "--format", help="ply | obj | glb."),
         max_memory_gb: float = typer.Option(2.0, help="Refuse grids needing more memory than this."),
-        force: bool = typer.Option(False, "--force", help="Overwrite OUT."),
-        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        force: bool = ForceOpt,
+        json_out: bool = JsonOpt,
     ):
         """Extract the SDF's level set as a mesh (marching cubes), for any standard viewer."""
         from rnbf_cli.errors import ConfigError
@@ -89,22 +95,22 @@ def register(app: typer.Typer) -> None:
     @app.command("export-slice")
     @handle_errors
     def export_slice(
-        run: Path = typer.Argument(..., help="A run folder from `rnbf train`."),
+        run: Path = RunArg,
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default RUN/slices)."),
         axis: str = typer.Option("z", help="The plane's normal axis: x, y or z."),
         at: Optional[float] = typer.Option(None, "--at", help="Plane coordinate along the axis (world, m)."),
         above_floor: Optional[float] = typer.Option(None, "--above-floor", help="Plane height above the fitted floor (m)."),
         bounds: Optional[str] = BoundsOpt,
-        margin: float = typer.Option(0.2, help="Margin (m) around the observed region for default bounds."),
+        margin: float = MarginOpt,
         resolution: float = typer.Option(0.02, help="Cell size in metres."),
         time: Optional[float] = typer.Option(None, "--time", help="Use the snapshot at this replay time (s)."),
-        snapshot: Optional[int] = typer.Option(None, "--snapshot", help="Use snapshot K."),
+        snapshot: Optional[int] = SnapshotOpt,
         every: Optional[float] = typer.Option(None, "--every", help="A series: one slice every S seconds of replay."),
         animation: Optional[str] = typer.Option(None, help="With --every: assemble into NAME.gif or NAME.mp4."),
         safety_margin: float = typer.Option(0.3, help="Draw this contour too (the barrier's boundary)."),
         quiver: bool = typer.Option(False, "--quiver", help="Draw gradient arrows."),
-        force: bool = typer.Option(False, "--force", help="Overwrite existing files."),
-        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        force: bool = ForceOpt,
+        json_out: bool = JsonOpt,
     ):
         """Write an SDF slice (axis-aligned, or parallel to the fitted floor): .npy + JSON, PNG heat map."""
         import numpy as np

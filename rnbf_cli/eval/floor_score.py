@@ -27,6 +27,23 @@ def floor_triangles(vertices: np.ndarray, triangles: np.ndarray, up=(0, 0, 1), t
     return facing & (np.abs(h - floor_h) < tol)
 
 
+def score_sequence(renderer, poses, intr, cfg) -> dict:
+    """Render the mesh at each pose, segment the floor with `cfg`, and pool the scores over all
+    frames: floor pixels masked and other pixels masked, against the mesh's floor faces."""
+    from rnbf_cli.geometry.normals import depth_normals
+    from rnbf_cli.perception.floor import make_floor
+    floor_tri = floor_triangles(renderer.vertices, renderer.triangles)
+    seg = make_floor(cfg, poses=np.asarray(poses))
+    t = np.zeros(4)
+    for T in poses:
+        r = renderer.render(T, intr)
+        gt = (r.triangle >= 0) & floor_tri[np.maximum(r.triangle, 0)]
+        s = score_mask(seg.mask(r.rgb, r.depth, T, intr, depth_normals(r.depth, intr, T)), gt, r.depth > 0)
+        t += [s["floor_masked"] * s["floor_pixels"], s["floor_pixels"],
+              s["other_masked"] * s["other_pixels"], s["other_pixels"]]
+    return {"floor_masked": t[0] / t[1], "other_masked": t[2] / t[3], "frames": len(poses)}
+
+
 def score_mask(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict:
     """Recall on floor pixels and false-positive rate on the other valid pixels."""
     pred, gt, valid = pred & valid, gt & valid, valid

@@ -65,6 +65,7 @@ def signed_along_rays(gt: MeshGT, dataset, frames, per_frame: int = 400, near: f
     """iSDF's visible region: points on the rays of `frames` from `near` to `band` behind the
     surface (the GT mesh's own depth), with GT signed distance (to `renderer`'s triangles, by
     default the whole mesh). Returns (points (N, 3), signed distance (N,))."""
+    from rnbf_cli.eval.visible import sample_on_rays
     from rnbf_cli.geometry.camera import pixel_directions
     rng = np.random.default_rng(seed)
     intr = dataset.intrinsics
@@ -73,13 +74,11 @@ def signed_along_rays(gt: MeshGT, dataset, frames, per_frame: int = 400, near: f
     for i in frames:
         T = dataset.poses[i]
         d = gt.render_depth(T, intr).depth.reshape(-1)
-        idx = np.nonzero(d > near)[0]
-        if not len(idx):
+        got = sample_on_rays(T, dirs, d, d > near, per_frame, near, band, rng)
+        if got is None:
             continue
-        pix = rng.choice(idx, per_frame)
-        z = rng.uniform(near, d[pix] + band)
-        pts.append(T[:3, 3] + (dirs[pix] * z[:, None]) @ T[:3, :3].T)
-        sign.append(np.where(z <= d[pix], 1.0, -1.0))
+        pts.append(got[0])
+        sign.append(np.where(got[1] <= got[2], 1.0, -1.0))
     pts, sign = np.concatenate(pts), np.concatenate(sign)
     dist = (renderer or gt.full).unsigned_distance(pts)
     return pts, sign * dist

@@ -14,14 +14,24 @@ from rnbf_cli.errors import InputError
 
 
 class NeuralField:
+    SMALL = 64  # up to this many points, the numpy path (sdf/query.py) is faster than torch
+
     def __init__(self, model, time: float | None = None, label: str = "final"):
         self.model = model.eval()
         self.time = time
         self.label = label
+        self._small = None
 
     def query(self, points, chunk: int = 65536):
+        """SDF and gradient; a controller's few points go through the small-batch path."""
+        pts = np.asarray(points, np.float32).reshape(-1, 3)
+        if len(pts) <= self.SMALL and next(self.model.parameters()).device.type == "cpu":
+            if self._small is None:  # the weights of a loaded run never change: copy them once
+                from rnbf_cli.sdf.query import SmallBatchQuery
+                self._small = SmallBatchQuery(self.model)
+            return self._small(pts)
         from rnbf_cli.sdf.online import query_model
-        return query_model(self.model, points, chunk)
+        return query_model(self.model, pts, chunk)
 
     @torch.no_grad()
     def sdf(self, points, chunk: int = 131072) -> np.ndarray:
@@ -48,11 +58,14 @@ class Run:
         self.floor = json.loads(floor.read_text()) if floor.exists() else None
 
     def dataset(self):
-        from rnbf_cli.dataset.store import Dataset
-        p = Path(self.meta["dataset"])
-        if not p.exists():
-            raise InputError(f"{self.path}: its dataset {p} is gone; observed bounds and colours need it")
-        return Dataset(p)
+        """The run's dataset, loaded once (exports and eval ask for it repeatedly)."""
+        if getattr(self, "_dataset", None) is None:
+            from rnbf_cli.dataset.store import Dataset
+            p = Path(self.meta["dataset"])
+            if not p.exists():
+                raise InputError(f"{self.path}: its dataset {p} is gone; observed bounds and colours need it")
+            self._dataset = Dataset(p)
+        return self._dataset
 
     def _load(self, file: Path, label: str, time: float | None) -> NeuralField:
         from rnbf_cli.sdf.model import SDFModel

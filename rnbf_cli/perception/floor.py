@@ -136,11 +136,11 @@ class GeometricFloor(NoFloor):
                 return np.zeros(depth.shape, bool)
         pts = pixel_directions(intr) * depth[..., None]
         pts = pts @ pose[:3, :3].T + pose[:3, 3]
-        near = np.abs(self.plane.height(pts)) < self.cfg.tolerance
+        dist = np.abs(self.plane.height(pts))
         facing = (normals @ self.plane.normal) > self.cfg.normal_cos
         # where normals are unknown (edges, holes), a point on the plane still counts
         unknown = ~np.any(normals != 0, axis=-1)
-        return (depth > 0) & near & (facing | (unknown & (np.abs(self.plane.height(pts)) < self.cfg.tolerance / 2)))
+        return (depth > 0) & (dist < self.cfg.tolerance) & (facing | (unknown & (dist < self.cfg.tolerance / 2)))
 
     def state(self) -> dict:
         return {"method": self.name, "plane": self.plane.to_dict() if self.plane else None,
@@ -201,8 +201,12 @@ class ColorFloor(NoFloor):
             self.teacher.load_state(d["teacher"])
 
 
-def make_floor(cfg: FloorConfig, seed: int = 0):
+def make_floor(cfg: FloorConfig, seed: int = 0, poses: np.ndarray | None = None):
+    """The configured segmenter; with `up: auto`, the up axis is guessed from `poses` when given
+    (the geometric teacher of a colour segmenter gets it too)."""
     up = parse_up(cfg.up)
+    if up is None and poses is not None:
+        up = guess_up(poses)
     if cfg.method == "none":
         return NoFloor()
     geo = GeometricFloor(cfg, up, seed)

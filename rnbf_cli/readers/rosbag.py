@@ -289,8 +289,9 @@ class BagReader(Reader):
             return self.opts.intrinsics
         if self.info is None:
             raise InputError(f"{self.path}: camera info topic '{info_topic}' has no messages")
-        K = np.asarray(getattr(self.info, "k", None) if hasattr(self.info, "k") else self.info.K, float)
-        D = np.asarray(getattr(self.info, "d", None) if hasattr(self.info, "d") else self.info.D, float)
+        # ROS2 names the fields k, d; rosbags' ROS1 types keep K, D
+        K = np.asarray(self.info.k if hasattr(self.info, "k") else self.info.K, float)
+        D = np.asarray(self.info.d if hasattr(self.info, "d") else self.info.D, float)
         self.distortion = D.tolist()
         return Intrinsics(int(self.info.width), int(self.info.height), K[0], K[4], K[2], K[5])
 
