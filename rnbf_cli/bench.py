@@ -109,7 +109,7 @@ def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
     """Where a fast update's time goes: window + sampling, bounds, model + loss + backward, optimiser."""
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.keyframes import window
-    from rnbf_cli.sdf.losses import total_loss
+    from rnbf_cli.sdf.online import batch_loss
     from rnbf_cli.sdf.sampling import sample_rays
     sdf = _trainer(ds, cfg_over, True, device)
     cfg = sdf.cfg
@@ -121,8 +121,8 @@ def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
         t1 = time.perf_counter()
         b, gt, gv = compute_bounds(batch, cfg.sampling.bounds)
         t2 = time.perf_counter()
-        s, g = sdf.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=True)
-        loss, _, _ = total_loss(s, g, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg.loss)
+        loss, _, _ = batch_loss(sdf.model, batch.points.reshape(-1, 3), b.reshape(-1), gt.reshape(-1, 3),
+                                gv.reshape(-1), cfg)
         sdf.optim.zero_grad()
         loss.backward()
         t3 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""The fast forward-mode path computes the reference's function, gradient, loss and parameter
+"""The fast path computes the reference's function, gradient, loss and parameter
 gradients; the embedding has the paper's size."""
 
 from __future__ import annotations
@@ -50,13 +50,18 @@ def test_fast_equals_reference_on_random_points(cfg):
         assert _rel(a, b) < 1e-4
 
 
-def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset):
-    """The full RNBF loss on a real batch from the fixture: same loss, same parameter gradients."""
+@pytest.mark.parametrize("chunk", [None, 1000])
+def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk):
+    """The full RNBF loss on a real batch from the fixture, at the paper's size: same loss, same
+    per-sample losses and terms, same parameter gradients; also when the batch is cut in chunks
+    that do not divide it."""
     from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.bounds import compute_bounds
-    from rnbf_cli.sdf.losses import total_loss
-    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.online import OnlineSDF, batch_loss
     from rnbf_cli.sdf.sampling import sample_rays
+    if chunk:
+        monkeypatch.setattr(fused, "CPU_CHUNK", chunk)
     ds = Dataset(fixture_dataset)
     cfg = Config()
     cfg.train.device = "cpu"
@@ -69,13 +74,17 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset):
     b, gt, gv = compute_bounds(batch, "pc")
     out = {}
     for fast in (False, True):
+        cfg.train.fast = fast
         online.model.zero_grad()
-        s, g = online.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=fast)
-        loss, _, _ = total_loss(s, g, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg.loss)
+        loss, per, terms = batch_loss(online.model, batch.points.reshape(-1, 3), b.reshape(-1), gt.reshape(-1, 3),
+                                      gv.reshape(-1), cfg)
         loss.backward()
-        out[fast] = (loss.item(), [p.grad.clone() for p in online.model.parameters()])
+        out[fast] = (loss.item(), per.detach(), terms, [p.grad.clone() for p in online.model.parameters()])
     assert out[True][0] == pytest.approx(out[False][0], rel=1e-4)
-    for a, c in zip(out[True][1], out[False][1]):
+    assert _rel(out[True][1], out[False][1]) < 1e-4
+    for k, v in out[False][2].items():
+        assert float(out[True][2][k]) == pytest.approx(float(v.detach()), rel=1e-4, abs=1e-7), k
+    for a, c in zip(out[True][3], out[False][3]):
         assert _rel(a, c) < 1e-4
 
 

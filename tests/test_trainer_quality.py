@@ -38,6 +38,20 @@ def test_huber_default_loss_also_below_5cm(fixture_dataset, tmp_path):
     assert err.mean() < 0.05, f"mean |error| {err.mean():.4f} m"
 
 
+def test_fast_and_reference_training_reach_the_same_sdf_error(trained_fixture_run, fixture_dataset, tmp_path):
+    """The same run with the plain autograd reference: the fast path's error within noise (1 cm)."""
+    from conftest import TEST_CONFIG
+    from rnbf_cli.config import Config
+    from rnbf_cli.sdf.run import train_run
+    cfg = Config.from_dict(TEST_CONFIG)
+    cfg.train.fast = False
+    train_run(fixture_dataset, tmp_path / "reference", cfg)
+    err_ref, _ = _sdf_error(tmp_path / "reference", fixture_dataset)
+    err_fast, _ = _sdf_error(trained_fixture_run, fixture_dataset)
+    assert err_ref.mean() < 0.05
+    assert abs(err_fast.mean() - err_ref.mean()) < 0.01, (err_fast.mean(), err_ref.mean())
+
+
 @pytest.mark.parametrize("method", ["geometric", "color"])
 def test_floor_masks_on_the_fixture(method, fixture_info):
     from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory

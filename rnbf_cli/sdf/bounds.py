@@ -13,7 +13,23 @@ import torch
 from rnbf_cli.sdf.sampling import RayBatch
 
 
-def compute_bounds(batch: RayBatch, method: str, chunk: int = 8192) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
+    """Index of each point's nearest surface point, brute force.
+
+    |p - s|^2 - |p|^2 = -2 p.s + |s|^2, as one plain matmul per chunk of points of [p, 1] with
+    [-2 s, |s|^2] (|p|^2 does not change the argmin). The chunk keeps the (chunk x surface)
+    matrix in cache: 2048 x 1000 floats is 8 MB, against 33 MB for 8192 rows, which ran at half
+    the speed. The caller measures the distance to the chosen point directly, which is exact,
+    where the expansion loses ~1 mm to cancellation."""
+    s_aug = torch.cat([surf * -2.0, (surf * surf).sum(1, keepdim=True)], dim=1)  # (M, 4)
+    p_aug = torch.cat([pts, torch.ones_like(pts[:, :1])], dim=1)
+    near = torch.empty(pts.shape[0], dtype=torch.long, device=pts.device)
+    for i in range(0, pts.shape[0], chunk):
+        near[i:i + chunk] = (p_aug[i:i + chunk] @ s_aug.T).min(dim=1).indices
+    return near
+
+
+def compute_bounds(batch: RayBatch, method: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(bounds (R, S), target direction (R, S, 3), target valid (R, S))."""
     behind = batch.z > batch.depth[:, None]
     dnorm = batch.dirs.norm(dim=-1, keepdim=True)
@@ -21,13 +37,8 @@ def compute_bounds(batch: RayBatch, method: str, chunk: int = 8192) -> tuple[tor
     if method == "pc":
         surf = batch.points[:, 0]  # (R, 3)
         pts = batch.points.reshape(-1, 3)
-        dist = torch.empty(pts.shape[0], device=pts.device)
-        near = torch.empty(pts.shape[0], dtype=torch.long, device=pts.device)
-        for i in range(0, pts.shape[0], chunk):  # matmul-based cdist, in chunks to bound memory
-            d = torch.cdist(pts[i:i + chunk], surf, compute_mode="use_mm_for_euclid_dist")
-            dist[i:i + chunk], near[i:i + chunk] = d.min(dim=1)
-        bounds = dist.reshape(batch.z.shape)
-        direction = (pts - surf[near]).reshape(batch.points.shape)
+        direction = (pts - surf[nearest_surface(pts, surf)]).reshape(batch.points.shape)
+        bounds = direction.norm(dim=-1)
     else:
         ray = (batch.depth[:, None] - batch.z) * dnorm
         direction = -unit[:, None, :].expand_as(batch.points).clone()

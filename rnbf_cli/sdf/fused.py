@@ -1,149 +1,245 @@
-"""The fast path: SDF value and input gradient in one pass, with a hand-derived backward.
+"""The fast path: SDF value and input gradient in one pass, with a hand-derived backward, run
+over the batch in cache-sized row chunks with the loss inside the loop.
 
 Why: the loss needs d(sdf)/dx, and the reference gets it with autograd.grad(create_graph=True),
 whose double-backward graph is mostly elementwise work and bookkeeping. Here the forward pass
 computes the value, then walks the layers back once for the input gradient; the backward pass
-applies the chain rule to both results directly. Per hidden layer that is about six matmuls of
-the batch, which is the FLOP bound, and a handful of fused-by-hand elementwise passes.
+applies the chain rule to both results directly: six matmuls per hidden layer, the FLOP bound.
+What is left is elementwise work, and on a CPU that is memory-bound: a 28,000 x 256 float32
+tensor is 29 MB, so each elementwise pass streams from DRAM. `fused_loss` therefore runs the
+forward pass, the loss and the backward pass on one chunk of rows at a time (the loss is a mean
+of per-sample terms, so each chunk's share of it is local); each chunk's activations stay in
+cache, and the weight gradients are summed over chunks. The result is the same loss and the same
+parameter gradients, up to float summation order.
 
-Notation (layer l = 0..L-1, c = the layer that takes the embedding again):
+Notation (layer l = 0..L-1, c = the layer that takes the embedding again, K = hidden width):
   in_l = h_{l-1} (in_0 = emb; in_c = [h_{c-1}, emb]);  z_l = in_l W_l^T + b_l;  h_l = sp(z_l)
   s    = so (h_{L-1} . w + b)
   g_l  = ds/dh_l;  g_{L-1} = so w;  u_l = g_l * sp'(z_l);  ds/d(in_l) = u_l W_l
   grad = J_emb^T (ds/d(in_0) + ds/d(emb part of in_c))
+Layer c's weight is used as two column blocks (h part, embedding part), so its input is never
+concatenated.
 """
 
 from __future__ import annotations
 
 import torch
 
+CPU_CHUNK = 1024  # rows per chunk on a CPU; on a GPU the batch is one chunk
+
 
 def _act(z: torch.Tensor, beta: float, relu: bool):
-    """Softplus(beta) and its derivative sigmoid(beta z): (h, sp').
+    """Softplus(beta) and its derivative sigmoid(beta z), in place of z: (h, sp').
 
-    Built from cheap vectorised primitives: F.softplus costs ~4x exp + log1p here, and sigmoid
-    ~3x tanh. softplus(z) = relu(z) + log1p(exp(-beta |z|)) / beta, and
-    sigmoid(x) = (1 + tanh(x / 2)) / 2. The exponent is clamped at -40, which keeps every value
-    (and every product of them downstream) a normal float: denormals cost ~10x on x86 CPUs, and
-    torch.set_flush_denormal reaches only the calling thread, not torch's OpenMP workers. The
-    clamp changes h by less than 1e-19.
+    sp' = sigmoid(beta z), and softplus(z) = z - log(sigmoid(beta z)) / beta: five vectorised
+    passes, against ~2x that for F.softplus plus a sigmoid here (log1p and expm1 are slow on
+    this CPU). z is first clamped at -40 / beta, so every value (and every product downstream)
+    stays a normal float: denormals cost ~10x on x86, and torch.set_flush_denormal reaches only
+    the calling thread, not torch's OpenMP workers. Below the clamp the true h is under 1e-19 and
+    sp' under 5e-18; the formula's own error is ~3e-8 in h, relative ~1e-6 in sp'.
     """
     if relu:
-        return torch.relu(z), (z > 0).to(z.dtype)
-    e = torch.abs(z).mul_(-beta).clamp_min_(-40.0).exp_()
-    h = e.log1p_().div_(beta).add_(torch.relu(z))  # reuses e's buffer
-    d1 = torch.mul(z, 0.5 * beta).tanh_().mul_(0.5).add_(0.5)
+        d1 = (z > 0).to(z.dtype)
+        return z.relu_(), d1
+    zc = z.clamp_min_(-40.0 / beta)
+    d1 = torch.mul(zc, beta).sigmoid_()
+    h = zc.sub_(torch.log(d1), alpha=1.0 / beta)  # z's buffer becomes h
     return h, d1
 
 
-class _FusedSDF(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, x, origin, dirs, freqs, scale, so, beta, relu, concat, need_backward, *params):
-        Ws, bs = params[0:-2:2], params[1:-2:2]
-        w_out, b_out = params[-2], params[-1]
+class FusedNet:
+    """The model's parameters as the fused passes use them (views, no copies)."""
+
+    def __init__(self, model):
+        emb = model.embed
+        self.Ws = [lin.weight for lin in model.layers]
+        self.bs = [lin.bias for lin in model.layers]
+        self.w_out, self.b_out = model.out.weight, model.out.bias
+        self.params = [t for pair in zip(self.Ws, self.bs) for t in pair] + [self.w_out, self.b_out]
+        self.origin, self.dirs, self.freqs = model.origin, emb.dirs, emb.freqs
+        self.scale, self.so = float(emb.scale), float(model.scale_output)
+        self.beta, self.relu = float(model.beta), bool(model.relu)
+        self.L, self.K = len(self.Ws), self.Ws[0].shape[0]
+        self.c = int(model.cfg.concat_layer) if model.cfg.concat_layer > 0 else -1
+        self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
+        self.E = 2 * self.FD + 3
+
+    def w_in(self, l: int) -> torch.Tensor:
+        """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
+        return self.Ws[l][:, :self.K] if l == self.c else self.Ws[l]
+
+    def w_emb(self) -> torch.Tensor:
+        return self.Ws[self.c][:, self.K:]
+
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """[sin(arg), cos(arg), xs], written into one buffer."""
         n = x.shape[0]
-        xs = (x - origin) * scale
-        arg = ((xs @ dirs)[:, None, :] * freqs[None, :, None]).reshape(n, -1)
-        sn, cs = torch.sin(arg), torch.cos(arg)
-        emb = torch.cat([sn, cs, xs], dim=1)
+        xs = (x - self.origin).mul_(self.scale)
+        arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
+        emb = torch.empty(n, self.E, dtype=x.dtype, device=x.device)
+        torch.sin(arg, out=emb[:, :self.FD])
+        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
+        emb[:, 2 * self.FD:] = xs
+        return emb
+
+    def forward(self, x: torch.Tensor, keep: bool):
+        """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
+        n, K = x.shape[0], self.K
+        emb = self.embed(x)
         ins, d1s = [], []
         h = emb
-        for l, (W, b) in enumerate(zip(Ws, bs)):
-            inp = torch.cat([h, emb], dim=1) if (l == concat and l > 0) else h
-            z = torch.addmm(b, inp, W.T)
-            h, d1 = _act(z, beta, relu)
-            ins.append(inp)
+        for l in range(self.L):
+            z = torch.addmm(self.bs[l], h, self.w_in(l).T)
+            if l == self.c:
+                z.addmm_(emb, self.w_emb().T)
+            ins.append(h)
+            h, d1 = _act(z, self.beta, self.relu)
             d1s.append(d1)
-        s = (h @ w_out[0] + b_out[0]) * so
-        # input gradient: walk back once
-        K = Ws[0].shape[0]
-        g = (w_out[0] * so).expand(n, K)
-        gs, us = [None] * len(Ws), [None] * len(Ws)
+        s = torch.mv(h, self.w_out[0]).add_(self.b_out[0]).mul_(self.so)
+        # input gradient: walk back once; u_l = g_l * sp'(z_l)
+        us = [None] * self.L
         g_emb = None
-        for l in range(len(Ws) - 1, -1, -1):
-            gs[l] = g
-            u = g * d1s[l]
+        u = d1s[-1] * (self.w_out[0] * self.so)
+        for l in range(self.L - 1, -1, -1):
             us[l] = u
-            gin = u @ Ws[l]
-            if l == concat and l > 0:
-                g, ge = gin[:, :K], gin[:, K:]
-                g_emb = ge if g_emb is None else g_emb + ge
+            if l == self.c:
+                g_emb = torch.mm(u, self.w_emb())
+            if l == 0:
+                g_emb = torch.mm(u, self.Ws[0]) if g_emb is None else g_emb.addmm_(u, self.Ws[0])
             else:
-                g = gin
-        g_emb = g if g_emb is None else g_emb + g  # layer 0's input is the embedding
-        F21 = sn.shape[1]
-        g_sin, g_cos, g_raw = g_emb[:, :F21], g_emb[:, F21:2 * F21], g_emb[:, 2 * F21:]
-        q = (g_sin * cs - g_cos * sn).reshape(n, -1, dirs.shape[1])
-        qf = (q * freqs[None, :, None]).sum(1)
-        grad = scale * (qf @ dirs.T + g_raw)
-        if need_backward:
-            ctx.save_for_backward(sn, cs, freqs, dirs, h, *ins, *d1s, *gs, *us, *params)
-            ctx.meta = (scale, so, beta, relu, concat, len(Ws))
+                u = torch.mm(u, self.w_in(l)).mul_(d1s[l - 1])
+        sn, cs = emb[:, :self.FD], emb[:, self.FD:2 * self.FD]
+        q = (g_emb[:, :self.FD] * cs).sub_(g_emb[:, self.FD:2 * self.FD] * sn).reshape(n, -1, self.dirs.shape[1])
+        qf = torch.einsum("nfd,f->nd", q, self.freqs)
+        grad = torch.addmm(g_emb[:, 2 * self.FD:], qf, self.dirs.T).mul_(self.scale)
+        return s, grad, ((emb, h, ins, d1s, us) if keep else None)
+
+    def new_accumulators(self) -> list[torch.Tensor]:
+        return [torch.zeros_like(p) for p in self.params]
+
+    def backward(self, saved, s_bar: torch.Tensor, grad_bar: torch.Tensor, acc: list[torch.Tensor]) -> None:
+        """Add d(s_bar . s + grad_bar . grad)/d(params) to `acc` (laid out as self.params)."""
+        emb, h_last, ins, d1s, us = saved
+        n, K, FD, L, c, beta = emb.shape[0], self.K, self.FD, self.L, self.c, self.beta
+        dW = acc[0:2 * L:2]
+        db = acc[1:2 * L:2]
+        dw_out, db_out = acc[-2], acc[-1]
+        # -- the gradient path, in forward order: adjoint of the input-gradient walk ----------
+        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        qf_bar = (grad_bar @ self.dirs).mul_(self.scale)  # (n, 21)
+        q_bar = (qf_bar[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
+        ge_bar = torch.empty(n, self.E, dtype=emb.dtype, device=emb.device)  # d/d(g_emb)
+        torch.mul(q_bar, cs, out=ge_bar[:, :FD])
+        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
+        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
+        zbar = [None] * L  # the gradient path's share of d/dz_l
+        g_bar = None  # d/dg_{l-1}, from layer l-1
+        for l in range(L):
+            u = us[l]
+            if l == 0:
+                u_bar = ge_bar @ self.Ws[0].T
+                dW[0].addmm_(u.T, ge_bar)
+            else:
+                u_bar = g_bar @ self.w_in(l).T
+                dW[l][:, :K].addmm_(u.T, g_bar)
+            if l == c:
+                u_bar.addmm_(ge_bar, self.w_emb().T)
+                dW[l][:, K:].addmm_(u.T, ge_bar)
+            d1 = d1s[l]
+            if not self.relu:  # d(sp')/dz = beta sp' (1 - sp'), and u = g sp'
+                p = torch.mul(u_bar, u)
+                zbar[l] = p.addcmul_(p, d1, value=-1.0).mul_(beta)
+            g_bar = u_bar.mul_(d1)
+        dw_out[0].add_(g_bar.sum(0), alpha=self.so)
+        # -- the value path, in reverse order -----------------------------------------------
+        dw_out[0].addmv_(h_last.T, s_bar, alpha=self.so)
+        db_out.add_(s_bar.sum(), alpha=self.so)
+        h_bar = torch.outer(s_bar, self.w_out[0]).mul_(self.so)
+        for l in range(L - 1, -1, -1):
+            zb = h_bar.mul_(d1s[l]) if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
+            if l == c:
+                dW[l][:, :K].addmm_(zb.T, ins[l])
+                dW[l][:, K:].addmm_(zb.T, emb)
+            else:
+                dW[l].addmm_(zb.T, ins[l])
+            db[l].add_(zb.sum(0))
+            if l > 0:  # the embedding needs no gradient
+                h_bar = zb @ self.w_in(l)
+
+
+class _FusedSDF(torch.autograd.Function):
+    """(s, grad) as a differentiable function of the weights, the batch as one chunk."""
+
+    @staticmethod
+    def forward(ctx, x, net, *params):
+        need = any(ctx.needs_input_grad[2:])
+        s, grad, saved = net.forward(x, keep=need)
+        ctx.net, ctx.saved = net, saved
         return s, grad
 
     @staticmethod
     def backward(ctx, s_bar, grad_bar):
-        scale, so, beta, relu, concat, L = ctx.meta
-        saved = ctx.saved_tensors
-        sn, cs, freqs, dirs, h_last = saved[:5]
-        ins = saved[5:5 + L]
-        d1s = saved[5 + L:5 + 2 * L]
-        gs = saved[5 + 2 * L:5 + 3 * L]
-        us = saved[5 + 3 * L:5 + 4 * L]
-        params = saved[5 + 4 * L:]
-        Ws = params[0:-2:2]
-        w_out = params[-2]
-        n = sn.shape[0]
-        K = Ws[0].shape[0]
-        dW = [None] * L
-        zbar = [None] * L
-        if grad_bar is None:
-            grad_bar = torch.zeros(n, 3, dtype=sn.dtype, device=sn.device)
-        if s_bar is None:
-            s_bar = torch.zeros(n, dtype=sn.dtype, device=sn.device)
-        # -- the gradient path, in forward order --------------------------------------------
-        qf_bar = scale * (grad_bar @ dirs)  # (n, 21)
-        q_bar = (qf_bar[:, None, :] * freqs[None, :, None]).reshape(n, -1)
-        ge_bar = torch.cat([q_bar * cs, -q_bar * sn, scale * grad_bar], dim=1)  # d/d(g_emb)
-        gin_bar = ge_bar
-        for l in range(L):
-            u_bar = gin_bar @ Ws[l].T
-            dW[l] = us[l].T @ gin_bar
-            d1 = d1s[l]
-            g_bar = u_bar * d1
-            if relu:
-                zbar[l] = None
-            else:  # d(sp')/dz = beta sp' (1 - sp'):  zbar = u_bar * g * beta * (d1 - d1^2)
-                t = torch.addcmul(d1, d1, d1, value=-1.0)
-                zbar[l] = t.mul_(u_bar).mul_(gs[l]).mul_(beta)
-            if l + 1 < L:
-                gin_bar = torch.cat([g_bar, ge_bar], dim=1) if (l + 1 == concat) else g_bar
-        dw_out = so * g_bar.sum(0)
-        # -- the value path, in reverse order -------------------------------------------------
-        dw_out = dw_out + so * (s_bar @ h_last)
-        db_out = so * s_bar.sum()
-        h_bar = (so * s_bar)[:, None] * w_out[0][None, :]
-        dbs = [None] * L
-        for l in range(L - 1, -1, -1):
-            zb = h_bar * d1s[l] if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
-            dW[l] = dW[l] + zb.T @ ins[l]
-            dbs[l] = zb.sum(0)
-            if l > 0:  # the embedding part of the concat layer's input needs no gradient
-                h_bar = zb @ (Ws[l][:, :K] if l == concat else Ws[l])
-        grads = []
-        for l in range(L):
-            grads += [dW[l], dbs[l]]
-        grads += [dw_out[None, :], db_out.reshape(1)]
-        return (None,) * 10 + tuple(grads)
+        net = ctx.net
+        n = ctx.saved[0].shape[0]
+        ref = ctx.saved[0]
+        s_bar = torch.zeros(n, dtype=ref.dtype, device=ref.device) if s_bar is None else s_bar.contiguous()
+        grad_bar = torch.zeros(n, 3, dtype=ref.dtype, device=ref.device) if grad_bar is None else grad_bar.contiguous()
+        acc = net.new_accumulators()
+        net.backward(ctx.saved, s_bar, grad_bar, acc)
+        ctx.saved = None
+        return (None, None) + tuple(acc)
 
 
 def fused_sdf_and_grad(model, x: torch.Tensor):
-    """(sdf (N,), grad (N, 3)) through the fused Function; differentiable in the weights."""
-    params = []
-    for lin in model.layers:
-        params += [lin.weight, lin.bias]
-    params += [model.out.weight, model.out.bias]
-    need = torch.is_grad_enabled() and any(p.requires_grad for p in params)
-    emb = model.embed
-    return _FusedSDF.apply(x, model.origin, emb.dirs, emb.freqs, float(emb.scale), float(model.scale_output),
-                           float(model.beta), bool(model.relu), int(model.cfg.concat_layer), need, *params)
+    """(sdf (N,), grad (N, 3)) through the fused pass; differentiable in the weights."""
+    net = FusedNet(model)
+    if not (torch.is_grad_enabled() and any(p.requires_grad for p in net.params)):
+        s, grad, _ = net.forward(x, keep=False)
+        return s, grad
+    return _FusedSDF.apply(x, net, *net.params)
+
+
+class _FusedLoss(torch.autograd.Function):
+    """The mean loss over the batch, computed chunk by chunk; the weight gradients are computed
+    in the forward pass already and only scaled by the incoming gradient in backward."""
+
+    @staticmethod
+    def forward(ctx, x, inputs, loss_fn, chunk, info, net, *params):
+        n = x.shape[0]
+        acc = net.new_accumulators()
+        per = torch.empty(n, dtype=x.dtype, device=x.device)
+        total = torch.zeros((), dtype=x.dtype, device=x.device)
+        terms: dict[str, torch.Tensor] = {}
+        for i in range(0, n, chunk):
+            j = min(i + chunk, n)
+            s, grad, saved = net.forward(x[i:j], keep=True)
+            s = s.requires_grad_(True)
+            grad = grad.requires_grad_(True)
+            with torch.enable_grad():
+                _, per_c, terms_c = loss_fn(s, grad, *(t[i:j] for t in inputs))
+                s_bar, grad_bar = torch.autograd.grad(per_c.sum() / n, (s, grad), allow_unused=True,
+                                                      materialize_grads=True)
+            net.backward(saved, s_bar.contiguous(), grad_bar.contiguous(), acc)
+            per[i:j] = per_c.detach()
+            total += per_c.detach().sum()
+            for k, v in terms_c.items():  # each term is a mean over the chunk
+                terms[k] = terms.get(k, 0) + v.detach() * ((j - i) / n)
+        info["per"], info["terms"] = per, terms
+        ctx.acc = acc
+        return total / n
+
+    @staticmethod
+    def backward(ctx, loss_bar):
+        acc, ctx.acc = ctx.acc, None
+        return (None,) * 6 + tuple(a.mul_(loss_bar) for a in acc)
+
+
+def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None):
+    """(mean loss, per-sample loss, {term: mean}) with `loss_fn(s, grad, *inputs)` as in
+    losses.total_loss; `loss.backward()` fills the weights' .grad as the reference would."""
+    net = FusedNet(model)
+    if chunk is None:
+        chunk = CPU_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])
+    info: dict = {}
+    loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), loss_fn, int(chunk), info, net, *net.params)
+    return loss, info["per"], info["terms"]

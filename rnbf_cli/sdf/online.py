@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from rnbf_cli.perception.floor import make_floor
 from rnbf_cli.readers.base import Frame
 from rnbf_cli.sdf.bounds import compute_bounds
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
+from rnbf_cli.sdf.fused import fused_loss
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss
 from rnbf_cli.sdf.model import SDFModel
@@ -111,9 +113,8 @@ class OnlineSDF:
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
         bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds)  # batch-distance bounds
-        s, g = self.model.sdf_and_grad(batch.points.reshape(-1, 3), fast=cfg.train.fast)
-        loss, per, terms = total_loss(s, g, bounds.reshape(-1), g_target.reshape(-1, 3),
-                                      g_valid.reshape(-1), cfg.loss)  # the RNBF loss
+        loss, per, terms = batch_loss(self.model, batch.points.reshape(-1, 3), bounds.reshape(-1),
+                                      g_target.reshape(-1, 3), g_valid.reshape(-1), cfg)  # the RNBF loss
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         self.optim.step()
@@ -192,6 +193,16 @@ class OnlineSDF:
         else:
             obj.restore(state, frame_source)
         return obj
+
+
+def batch_loss(model: SDFModel, points, bounds, g_target, g_valid, cfg: Config):
+    """(mean loss, per-sample loss, {term: mean}) of the RNBF loss on one batch, ready for
+    loss.backward(): the fused chunked pass (sdf/fused.py) or the plain autograd reference."""
+    loss_fn = partial(total_loss, cfg=cfg.loss)
+    if cfg.train.fast:
+        return fused_loss(model, points, (bounds, g_target, g_valid), loss_fn)
+    s, g = model.sdf_and_grad_reference(points)
+    return loss_fn(s, g, bounds, g_target, g_valid)
 
 
 @torch.no_grad()
