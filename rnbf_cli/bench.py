@@ -158,6 +158,33 @@ def bench_query(cfg_over: dict, name: str) -> list[dict]:
     return out
 
 
+def bench_cbf(cfg_over: dict) -> list[dict]:
+    """The CBF-QP: closed form against Clarabel on the same random problems; then one whole
+    filter step (SDF + gradient at the robot's point, constraint, QP) at the paper's size."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.control import qp
+    from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
+    from rnbf_cli.fields.neural import NeuralField
+    from rnbf_cli.sdf.model import SDFModel
+    cfg = CBFConfig()
+    rng = np.random.default_rng(0)
+    probs = [(rng.normal(size=2), rng.normal(size=2), float(rng.normal())) for _ in range(200)]
+    it = iter(range(10**9))
+    pick = lambda: probs[next(it) % len(probs)]  # noqa: E731
+    ref = timed(lambda: qp.solve_reference(*pick(), cfg.lo, cfg.hi), 200, warm=5)
+    fast = timed(lambda: qp.solve(*pick(), cfg.lo, cfg.hi), 2000, warm=20)
+    torch.manual_seed(0)
+    field = NeuralField(SDFModel(Config.from_dict(cfg_over).model))
+    filt = SafetyFilter(field, PlanarFrame.from_up([0, 0, 1], [0, 0, 0]), cfg)
+    state, u_nom = np.array([0.2, -0.1, 0.3]), np.array([0.5, 0.2])
+    whole = timed(lambda: filt(state, u_nom), 300, warm=10)
+    return [{"name": "CBF-QP solve (2 inputs, barrier + box constraints)", "reference": "Clarabel (interior point)",
+             "reference_ms": statistics.median(ref) * 1e3, "fast_ms": statistics.median(fast) * 1e3,
+             "ratio": statistics.median(ref) / statistics.median(fast)},
+            {"name": "safety filter step: SDF + gradient at the robot (paper size) + closed-form QP",
+             "fast_ms": statistics.median(whole) * 1e3, "rate_hz": 1 / statistics.median(whole)}]
+
+
 def bench_ingest(tmp: Path) -> list[dict]:
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
@@ -223,6 +250,8 @@ def main(argv=None) -> None:
         if args.device == "cpu":
             print("queries ...", flush=True)
             res["query"] = bench_query(PAPER, "paper size") + bench_query(CPU_PRESET, "CPU preset")
+            print("CBF-QP ...", flush=True)
+            res["cbf"] = bench_cbf(PAPER)
             print("ingest ...", flush=True)
             res["ingest"] = bench_ingest(tmp)
             if not args.no_e2e:
@@ -269,7 +298,12 @@ def markdown(res: dict) -> str:
         lines.append(f"| {e['name']} | | {e['wall_s']:.0f} s for a {e['sequence_s']:.1f} s sequence "
                      f"({e['updates']} updates, {e['train_updates_per_s']:.2f} updates/s) | | real-time factor "
                      f"{e['real_time_factor']:.1f} |")
-    lines.append("| CBF-QP solve | | not measured: the controller arrives with its own issue | | |")
+    for c in res.get("cbf", []):
+        if "reference_ms" in c:
+            lines.append(f"| {c['name']} | {c['reference_ms']:.3f} ms ({c['reference']}) | {c['fast_ms'] * 1e3:.1f} us "
+                         f"(closed form) | {c['ratio']:.0f}x | same solutions to 1e-6 (tests/test_control.py) |")
+        else:
+            lines.append(f"| {c['name']} | | {c['fast_ms']:.3f} ms = {c['rate_hz']:,.0f} Hz | | the paper asks >= 20 Hz |")
     return "\n".join(lines) + "\n"
 
 

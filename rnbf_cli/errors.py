@@ -12,6 +12,7 @@ EXIT_INTERNAL = 1  # a bug: a traceback is printed
 EXIT_USAGE = 2  # bad flags or config (typer also uses 2 for usage errors)
 EXIT_INPUT = 3  # bad input data: missing/corrupt file, missing topic, bad encoding ...
 EXIT_EXISTS = 4  # output exists and --force was not given
+EXIT_CHECK_FAILED = 5  # a check ran to the end and failed (cbf-check: the robot came too close)
 EXIT_INTERRUPTED = 130  # Ctrl-C / SIGTERM; a checkpoint was written where it applies
 
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import typer
 
 from rnbf_cli import __version__
-from rnbf_cli.cli import evaluate, export, ingest, render, sweep, train
+from rnbf_cli.cli import control, evaluate, export, ingest, render, sweep, train
 
 app = typer.Typer(name="rnbf", rich_markup_mode="rich", no_args_is_help=True, add_completion=False,
                   help="Real-time RGB-D neural barrier functions from recorded datasets.\n\n"
                        "Exit codes: 0 ok, 1 internal error, 2 bad flags or config, 3 bad input data, "
-                       "4 output exists (use --force), 130 interrupted.")
+                       "4 output exists (use --force), 5 a check failed (cbf-check), 130 interrupted.")
 
 
 def _version(value: bool):
@@ -25,7 +25,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     pass
 
 
-for module in (ingest, train, export, render, evaluate, sweep):
+for module in (ingest, train, export, render, evaluate, sweep, control):
     module.register(app)
 
 

@@ -1,0 +1,1 @@
+"""The controller side: the shifted unicycle, the CBF-QP safety filter and its offline check."""

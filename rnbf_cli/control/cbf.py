@@ -1,0 +1,103 @@
+"""The CBF-QP safety filter: the SDF and its gradient at the robot's point feed one barrier
+constraint on the shifted unicycle's input.
+
+    h(xi) = SDF(xi) - margin             (margin: at least the camera-to-robot-centre distance)
+    h' = grad h . G(theta) u >= -gamma h  (a linear extended class-K function)
+
+The robot moves in a plane: `PlanarFrame` maps planar points and headings to the world frame
+of the field, which need not be z-up (7-Scenes' world is its first camera's frame), and takes
+the in-plane part of the 3-D SDF gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rnbf_cli.control import qp
+from rnbf_cli.control.unicycle import input_matrix
+
+
+@dataclass
+class CBFConfig:
+    a: float = 0.3  # look-ahead of the controlled point (the RNBF code's value)
+    margin: float = 0.25  # metres subtracted from the SDF
+    gamma: float = 1.0  # alpha(h) = gamma h
+    v_min: float = -0.5  # input bounds of the RNBF code
+    v_max: float = 1.0
+    w_min: float = -1.5
+    w_max: float = 1.5
+    rate: float = 20.0  # controller rate (Hz)
+    gain: float = 1.0  # nominal tracking gain (1/s)
+
+    @property
+    def lo(self) -> tuple[float, float]:
+        return (self.v_min, self.w_min)
+
+    @property
+    def hi(self) -> tuple[float, float]:
+        return (self.v_max, self.w_max)
+
+
+@dataclass
+class PlanarFrame:
+    """The robot's plane: a world point on it and two orthonormal in-plane axes."""
+
+    origin: np.ndarray  # (3,)
+    e1: np.ndarray  # (3,) heading 0
+    e2: np.ndarray  # (3,) heading pi/2; e1 x e2 is the up axis
+
+    @classmethod
+    def from_up(cls, up, origin) -> "PlanarFrame":
+        up = np.asarray(up, float) / np.linalg.norm(up)
+        seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+        e1 = seed - (seed @ up) * up
+        e1 /= np.linalg.norm(e1)
+        return cls(np.asarray(origin, float), e1, np.cross(up, e1))
+
+    def to_world(self, xi) -> np.ndarray:
+        xi = np.asarray(xi, float).reshape(-1, 2)
+        return self.origin + xi[:, :1] * self.e1 + xi[:, 1:] * self.e2
+
+    def to_plane(self, points) -> np.ndarray:
+        d = np.asarray(points, float).reshape(-1, 3) - self.origin
+        return np.stack([d @ self.e1, d @ self.e2], axis=1)
+
+    def vector_to_plane(self, vecs) -> np.ndarray:
+        v = np.asarray(vecs, float).reshape(-1, 3)
+        return np.stack([v @ self.e1, v @ self.e2], axis=1)
+
+    def heading(self, forward) -> float:
+        f = self.vector_to_plane(forward)[0]
+        return math.atan2(f[1], f[0])
+
+
+@dataclass
+class FilterStep:
+    u: np.ndarray  # the filtered input (v, omega)
+    h: float  # barrier value at the robot's point
+    grad: np.ndarray  # in-plane barrier gradient
+    constraint: tuple[np.ndarray, float]  # (c, d) of c . u >= d
+    active: bool
+    feasible: bool
+
+
+class SafetyFilter:
+    def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig):
+        self.field, self.frame, self.cfg = field, frame, cfg
+
+    def barrier(self, xi) -> tuple[float, np.ndarray]:
+        """h and its in-plane gradient at the planar point xi."""
+        s, g = self.field.query(self.frame.to_world(xi).astype(np.float32))
+        return float(s[0]) - self.cfg.margin, self.frame.vector_to_plane(g)[0]
+
+    def constraint(self, state, h: float, grad: np.ndarray) -> tuple[np.ndarray, float]:
+        return input_matrix(float(state[2]), self.cfg.a).T @ grad, -self.cfg.gamma * h
+
+    def __call__(self, state, u_nom) -> FilterStep:
+        h, grad = self.barrier(state[:2])
+        c, d = self.constraint(state, h, grad)
+        sol = qp.solve(u_nom, c, d, self.cfg.lo, self.cfg.hi)
+        return FilterStep(sol.u, h, grad, (c, d), sol.active, sol.feasible)

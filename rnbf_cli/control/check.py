@@ -1,0 +1,158 @@
+"""`rnbf cbf-check`: the CBF-QP safety filter run offline against a trained run.
+
+Two questions, answered at the controller's rate along the recorded trajectory:
+- closed loop: a shifted-unicycle robot starts at the first recorded pose and tracks the
+  recorded path (its nominal input), the CBF-QP filters every input with the SDF the run had
+  learnt by then (its latest snapshot, as the 5-15 Hz SDF updates would deliver it), and the
+  robot moves by the filtered input. Does it keep its distance from the true surfaces, and
+  how far does the filter pull it off the path?
+- recorded decisions: at the recorded pose itself, with the recorded motion as the nominal
+  input, would the filter have intervened, and was the recorded motion inside the CBF
+  condition?
+The robot's point is the camera position plus the run's probe offset, moving in the plane
+through its mean height, perpendicular to the floor normal (or the guessed up axis).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
+from rnbf_cli.control.unicycle import input_matrix, step, tracking_input
+
+
+@dataclass
+class Reference:
+    """The recorded trajectory of the robot's point, in the robot's plane."""
+
+    t: np.ndarray  # (N,) seconds from the first frame
+    xi: np.ndarray  # (N, 2)
+    heading: np.ndarray  # (N,) the camera's forward axis projected on the plane
+    frame: PlanarFrame
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """Position, velocity and heading at time t (linear between frames)."""
+        k = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
+        dt = max(self.t[k + 1] - self.t[k], 1e-9)
+        w = float(np.clip((t - self.t[k]) / dt, 0.0, 1.0))
+        vel = (self.xi[k + 1] - self.xi[k]) / dt
+        dh = np.angle(np.exp(1j * (self.heading[k + 1] - self.heading[k])))
+        return self.xi[k] + w * (self.xi[k + 1] - self.xi[k]), vel, float(self.heading[k] + w * dh)
+
+
+def recorded_reference(poses: np.ndarray, stamps: np.ndarray, offset, up) -> Reference:
+    pts = poses[:, :3, 3] + np.asarray(offset, float)
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    frame = PlanarFrame.from_up(up, pts.mean(0))  # the plane through the robot's mean height
+    xi = frame.to_plane(pts)
+    heading = np.array([frame.heading(p[:3, 2]) for p in poses])
+    return Reference(np.asarray(stamps, float) - float(stamps[0]), xi, np.unwrap(heading), frame)
+
+
+def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) -> dict:
+    """Closed loop and recorded decisions at cfg.rate; `field_at(t)` gives the field to use at
+    replay time t, `truth(points)` the true distance to judge by. Returns per-tick arrays."""
+    dt = 1.0 / cfg.rate
+    n = int(np.floor(ref.t[-1] / dt)) + 1
+    x0, _, th0 = ref.at(0.0)
+    state = np.array([x0[0], x0[1], th0])
+    filt = SafetyFilter(None, ref.frame, cfg)
+    keys = ("t", "x", "y", "theta", "ref_x", "ref_y", "v_nom", "w_nom", "v", "w", "h", "active", "feasible",
+            "rec_h", "rec_active", "rec_violates", "solve_ms")
+    rec = {k: np.zeros(n) for k in keys}
+    for k in range(n):
+        t = k * dt
+        filt.field = field_at(t)
+        r, rv, rh = ref.at(t)
+        u_nom = tracking_input(state, r, rv, cfg.a, cfg.gain)
+        t0 = time.perf_counter()
+        st = filt(state, u_nom)
+        solve = time.perf_counter() - t0
+        rs = np.array([r[0], r[1], rh])
+        u_rec = np.linalg.solve(input_matrix(rh, cfg.a), rv)  # the recorded motion as an input
+        rst = filt(rs, u_rec)
+        c, d = rst.constraint
+        for key, val in (("t", t), ("x", state[0]), ("y", state[1]), ("theta", state[2]), ("ref_x", r[0]),
+                         ("ref_y", r[1]), ("v_nom", u_nom[0]), ("w_nom", u_nom[1]), ("v", st.u[0]), ("w", st.u[1]),
+                         ("h", st.h), ("active", st.active), ("feasible", st.feasible), ("rec_h", rst.h),
+                         ("rec_active", rst.active), ("rec_violates", float(c @ u_rec < d - 1e-9)),
+                         ("solve_ms", solve * 1e3)):
+            rec[key][k] = val
+        state = step(state, st.u, dt, cfg.a)
+        if progress:
+            progress()
+    rec["true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["x"], rec["y"]], 1))), float)
+    rec["rec_true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["ref_x"], rec["ref_y"]], 1))), float)
+    return rec
+
+
+def summarise(rec: dict, cfg: CBFConfig, truth_name: str, fail_below: float) -> dict:
+    """The figures of a check; it passes when the closed-loop robot's true clearance (from
+    `truth`, see run_check) never drops below `fail_below`."""
+    track = np.hypot(rec["x"] - rec["ref_x"], rec["y"] - rec["ref_y"])
+    p99 = float(np.percentile(rec["solve_ms"], 99))
+    clearance = float(rec["true"].min())
+    return {"ticks": int(len(rec["t"])), "rate_hz": cfg.rate, "duration_s": float(rec["t"][-1]), "config": asdict(cfg),
+            "truth": truth_name, "fail_below_m": fail_below, "passed": bool(clearance >= fail_below),
+            "closed_loop": {"min_clearance_m": clearance, "inside_margin_ticks": int((rec["true"] < cfg.margin).sum()),
+                            "min_h": float(rec["h"].min()), "interventions": float(rec["active"].mean()),
+                            "infeasible_ticks": int((rec["feasible"] == 0).sum()),
+                            "tracking_error_mean_m": float(track.mean()), "tracking_error_max_m": float(track.max()),
+                            "final_error_m": float(track[-1])},
+            "recorded": {"min_clearance_m": float(rec["rec_true"].min()), "min_h": float(rec["rec_h"].min()),
+                         "would_intervene": float(rec["rec_active"].mean()),
+                         "violating_ticks": int(rec["rec_violates"].sum())},
+            "timing": {"filter_step_ms_median": float(np.median(rec["solve_ms"])), "filter_step_ms_p99": p99,
+                       "max_rate_hz": 1e3 / max(p99, 1e-6)}}
+
+
+def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_time: Path) -> None:
+    """The paths over the final field's barrier on the robot's plane; h and inputs over time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rnbf_cli.io import atomic_path
+    xy = np.concatenate([np.stack([rec["x"], rec["y"]], 1), ref.xi])
+    lo, hi = xy.min(0) - 1.0, xy.max(0) + 1.0
+    n = 160
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    s, _ = field.query(ref.frame.to_world(np.stack([gx.ravel(), gy.ravel()], 1)).astype(np.float32))
+    h = s.reshape(n, n) - cfg.margin
+    fig, ax = plt.subplots(figsize=(7, 6))
+    m = ax.pcolormesh(gx, gy, h, cmap="RdBu", vmin=-1, vmax=1, shading="auto")
+    fig.colorbar(m, ax=ax, label="h = SDF - margin (m), final field")
+    ax.contour(gx, gy, h, levels=[0.0], colors="k", linewidths=1.2)
+    ax.plot(ref.xi[:, 0], ref.xi[:, 1], "--", color="0.3", label="recorded")
+    ax.plot(rec["x"], rec["y"], "-", color="tab:green", label="CBF-QP closed loop")
+    act = rec["active"] > 0
+    ax.plot(rec["x"][act], rec["y"][act], ".", color="tab:orange", ms=3, label="filter active")
+    ax.set_aspect("equal")
+    ax.set_xlabel("plane x (m)")
+    ax.set_ylabel("plane y (m)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("cbf-check: paths on the robot's plane")
+    with atomic_path(png_traj) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    t = rec["t"]
+    axs[0].plot(t, rec["h"], label="h closed loop (field at the time)")
+    axs[0].plot(t, rec["rec_h"], "--", label="h at the recorded pose")
+    axs[0].plot(t, rec["true"] - cfg.margin, label="true distance - margin (closed loop)")
+    axs[0].axhline(0, color="k", lw=0.8)
+    axs[0].set_ylabel("barrier (m)")
+    axs[0].legend(fontsize=8)
+    for i, (key, name) in enumerate((("v", "v (m/s)"), ("w", "omega (rad/s)"))):
+        axs[i + 1].plot(t, rec[key + "_nom"], color="0.6", label="nominal")
+        axs[i + 1].plot(t, rec[key], label="filtered")
+        axs[i + 1].set_ylabel(name)
+        axs[i + 1].legend(fontsize=8)
+    axs[2].set_xlabel("replay time (s)")
+    with atomic_path(png_time) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
