@@ -80,28 +80,38 @@ def _trainer(ds, cfg_over: dict, fast: bool, device: str):
 
 
 def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dict:
-    """Training update time: reference at default settings, reference flushed, fast."""
+    """Training update time: fast, reference with flushed denormals, reference at default settings.
+
+    Fast and flushed-reference updates alternate, so that both see the same machine state (these
+    machines are shared, and their speed drifts over minutes); the default-settings reference,
+    10-20x slower, runs on its own afterwards."""
     sync = torch.cuda.synchronize if device == "cuda" else None
-    rows = {}
-    plan = [("fast", True, True), ("reference_flushed", False, True), ("reference_default", False, False)]
-    if device == "cuda":
-        plan = [("fast", True, True), ("reference_default", False, True)]
-    for label, fast, flush in plan:
-        sdf = _trainer(ds, cfg_over, fast, device)
-        if device == "cpu":
-            torch.set_flush_denormal(flush)
-        n = reps if label != "reference_default" else max(3, reps // 2)
-        ts = timed(sdf.step, n, warm=2, sync=sync)
-        rows[label] = {"median_s": statistics.median(ts), "runs_s": [round(t, 4) for t in ts]}
-    torch.set_flush_denormal(True)
-    s = _trainer(ds, cfg_over, True, device)
-    pts = s.cfg.sampling.rays_per_frame * 5 * (s.cfg.sampling.n_strat + s.cfg.sampling.n_surf)
-    fast = rows["fast"]["median_s"]
+    fast, ref = _trainer(ds, cfg_over, True, device), _trainer(ds, cfg_over, False, device)
+    if device == "cpu":
+        torch.set_flush_denormal(True)
+    for _ in range(2):
+        fast.step(), ref.step()
+    t_fast, t_ref = [], []
+    for _ in range(reps):
+        t_fast += timed(fast.step, 1, warm=0, sync=sync)
+        t_ref += timed(ref.step, 1, warm=0, sync=sync)
+    label = "reference_flushed" if device == "cpu" else "reference_default"
+    rows = {"fast": {"median_s": statistics.median(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
+            label: {"median_s": statistics.median(t_ref), "runs_s": [round(t, 4) for t in t_ref]}}
+    if device == "cpu":
+        torch.set_flush_denormal(False)
+        slow = _trainer(ds, cfg_over, False, device)
+        torch.set_flush_denormal(False)  # the trainer flushes on creation; the default setting is off
+        ts = timed(slow.step, max(3, reps // 2), warm=1)
+        rows["reference_default"] = {"median_s": statistics.median(ts), "runs_s": [round(t, 4) for t in ts]}
+        torch.set_flush_denormal(True)
+    pts = fast.cfg.sampling.rays_per_frame * 5 * (fast.cfg.sampling.n_strat + fast.cfg.sampling.n_surf)
+    f = rows["fast"]["median_s"]
     out = {"name": name, "points_per_update": pts, **rows,
-           "fast_updates_per_s": 1 / fast, "fast_points_per_s": pts / fast,
-           "ratio_vs_reference_default": rows["reference_default"]["median_s"] / fast}
+           "fast_updates_per_s": 1 / f, "fast_points_per_s": pts / f,
+           "ratio_vs_reference_default": rows["reference_default"]["median_s"] / f}
     if "reference_flushed" in rows:
-        out["ratio_vs_reference_flushed"] = rows["reference_flushed"]["median_s"] / fast
+        out["ratio_vs_reference_flushed"] = rows["reference_flushed"]["median_s"] / f
     return out
 
 
@@ -229,7 +239,7 @@ CPU_PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "bench.json"))
-    ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--reps", type=int, default=11)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-e2e", action="store_true", help="skip the 7-Scenes end-to-end run (minutes)")
     ap.add_argument("--no-markdown", action="store_true")

@@ -63,6 +63,8 @@ class FusedNet:
         self.c = int(model.cfg.concat_layer) if model.cfg.concat_layer > 0 else -1
         self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
         self.E = 2 * self.FD + 3
+        # d(arg)/d(xs) as one (FD, 3) matrix: arg[:, f * 21 + d] = freqs[f] * (xs . dirs[:, d])
+        self.J_arg = (self.freqs[:, None, None] * self.dirs.T[None, :, :]).reshape(self.FD, 3)
 
     def w_in(self, l: int) -> torch.Tensor:
         """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
@@ -109,9 +111,8 @@ class FusedNet:
             else:
                 u = torch.mm(u, self.w_in(l)).mul_(d1s[l - 1])
         sn, cs = emb[:, :self.FD], emb[:, self.FD:2 * self.FD]
-        q = (g_emb[:, :self.FD] * cs).sub_(g_emb[:, self.FD:2 * self.FD] * sn).reshape(n, -1, self.dirs.shape[1])
-        qf = torch.einsum("nfd,f->nd", q, self.freqs)
-        grad = torch.addmm(g_emb[:, 2 * self.FD:], qf, self.dirs.T).mul_(self.scale)
+        q = torch.mul(g_emb[:, :self.FD], cs).addcmul_(g_emb[:, self.FD:2 * self.FD], sn, value=-1.0)  # ds/d(arg)
+        grad = torch.addmm(g_emb[:, 2 * self.FD:], q, self.J_arg).mul_(self.scale)
         return s, grad, ((emb, h, ins, d1s, us) if keep else None)
 
     def new_accumulators(self) -> list[torch.Tensor]:
@@ -126,8 +127,7 @@ class FusedNet:
         dw_out, db_out = acc[-2], acc[-1]
         # -- the gradient path, in forward order: adjoint of the input-gradient walk ----------
         sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
-        qf_bar = (grad_bar @ self.dirs).mul_(self.scale)  # (n, 21)
-        q_bar = (qf_bar[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
+        q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
         ge_bar = torch.empty(n, self.E, dtype=emb.dtype, device=emb.device)  # d/d(g_emb)
         torch.mul(q_bar, cs, out=ge_bar[:, :FD])
         torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
@@ -154,7 +154,7 @@ class FusedNet:
         # -- the value path, in reverse order -----------------------------------------------
         dw_out[0].addmv_(h_last.T, s_bar, alpha=self.so)
         db_out.add_(s_bar.sum(), alpha=self.so)
-        h_bar = torch.outer(s_bar, self.w_out[0]).mul_(self.so)
+        h_bar = torch.outer(s_bar * self.so, self.w_out[0])
         for l in range(L - 1, -1, -1):
             zb = h_bar.mul_(d1s[l]) if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
             if l == c:
