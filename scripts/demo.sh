@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # `make demo`: the whole pipeline on the shipped fixture (a ROS2 mcap bag of a synthetic room):
-# inspect, ingest, train (small network, every frame), export a mesh, slices and an animation.
+# inspect, ingest, train (small network, every frame), export a mesh, slices and an animation,
+# and replay the CBF-QP safety filter along the recorded path.
 set -euo pipefail
 OUT=${1:-demo-out}
 RNBF=${RNBF:-.venv/bin/rnbf}
@@ -19,6 +20,8 @@ $RNBF export-mesh "$OUT/run" --resolution 0.03 --crop-observed 0.15 --color imag
 echo "== rnbf export-slice"
 $RNBF export-slice "$OUT/run" --above-floor 0.3 --quiver --out "$OUT/slices" --force
 $RNBF export-slice "$OUT/run" --above-floor 0.3 --every 1 --animation build.gif --out "$OUT/series" --force
+echo "== rnbf cbf-check (the fixture's camera moves at up to 3 m/s: wider input bounds than the paper's robot)"
+$RNBF cbf-check "$OUT/run" --gt fixtures/scene_mesh.ply --v-range "-0.5 4" --w-range "-10 10" --out "$OUT/cbf-check" --force
 echo "== a picture of the mesh"
 $PY scripts/render_mesh_png.py "$OUT/mesh.ply" "$OUT/mesh.png"
-echo "demo outputs in $OUT/: dataset/, run/, mesh.ply, mesh.png, slices/, series/build.gif"
+echo "demo outputs in $OUT/: dataset/, run/, mesh.ply, mesh.png, slices/, series/build.gif, cbf-check/"
