@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import torch
 
-CPU_CHUNK = 1024  # rows per chunk on a CPU; on a GPU the batch is one chunk
+CPU_CHUNK = 2048  # rows per chunk on a CPU (2 MB per 256-wide activation); on a GPU the batch is one chunk
 
 
 def _act(z: torch.Tensor, beta: float, relu: bool):
