@@ -99,7 +99,6 @@ def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dic
     rows = {"fast": {"median_s": statistics.median(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
             label: {"median_s": statistics.median(t_ref), "runs_s": [round(t, 4) for t in t_ref]}}
     if device == "cpu":
-        torch.set_flush_denormal(False)
         slow = _trainer(ds, cfg_over, False, device)
         torch.set_flush_denormal(False)  # the trainer flushes on creation; the default setting is off
         ts = timed(slow.step, max(3, reps // 2), warm=1)

@@ -4,6 +4,7 @@ its differential equation, and the safety filter keeping a robot out of known ob
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,7 +141,7 @@ def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_pa
     s = json.loads(r.stdout)
     assert s["ticks"] == int(np.floor(s["duration_s"] * 20)) + 1 and s["field"] == "snapshots"
     for f in ("trajectory_png", "barrier_png", "summary", "ticks"):
-        assert (tmp_path / "a" / __import__("pathlib").Path(s["files"][f]).name).stat().st_size > 1000
+        assert (tmp_path / "a" / Path(s["files"][f]).name).stat().st_size > 1000
     ticks = np.load(tmp_path / "a" / "ticks.npz")
     plane = PlanarFrame(*(np.asarray(s["plane"][k]) for k in ("origin", "e1", "e2")))
     world = plane.to_world(np.stack([ticks["x"], ticks["y"]], 1))

@@ -75,33 +75,28 @@ def register(app: typer.Typer) -> None:
         snaps = r.snapshots if field == "snapshots" else []
         if field == "snapshots" and not snaps:
             raise InputError(f"{run}: the run has no snapshots; train with --snapshot-every S, or pass --field final")
-        t0 = r.start_time()
-        snap_t = np.array([s["time"] - t0 for s in snaps])
         cache: dict[int, object] = {}
 
         def field_at(t: float):
             if not snaps:
                 return final
-            k = max(int(np.searchsorted(snap_t, t + 1e-9, side="right")) - 1, 0)  # before the first: the first
+            k = r.snapshot_index_at(t)
+            k = 0 if k is None else k  # before the first snapshot: the first
             if k not in cache:
                 cache.clear()
                 cache[k] = r.field(snapshot=k)
             return cache[k]
 
-        gt_path = Path(gt) if gt else (Path(ds.manifest["gt_mesh"]) if ds.manifest.get("gt_mesh") else None)
-        if gt_path is not None and not gt_path.exists():
-            raise InputError(f"{gt_path}: ground-truth mesh not found")
-        if gt_path is not None:
-            from rnbf_cli.render.raycast import MeshRenderer
-            renderer = MeshRenderer(gt_path)
-            truth, truth_name = renderer.unsigned_distance, str(gt_path)
+        from rnbf_cli.eval.gt import run_ground_truth
+        mesh = run_ground_truth(r, gt, required=False)
+        if mesh is not None:
+            truth, truth_name = mesh.full.unsigned_distance, str(mesh.path)
         else:
             truth, truth_name = (lambda p: final.query(p.astype(np.float32))[0]), "final field"
         out = Path(out) if out else r.path / "cbf-check"
-        n = int(np.floor(ref.t[-1] * rate)) + 1
         with atomic_dir(out, force) as tmp:
             with progress() as bar:
-                task = bar.add_task("cbf-check", total=n, rate="")
+                task = bar.add_task("cbf-check", total=ref.ticks(rate), rate="")
                 rec = run_check(field_at, ref, cfg, truth, progress=lambda: bar.advance(task))
             summary = summarise(rec, cfg, truth_name, fail_below)
             plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}

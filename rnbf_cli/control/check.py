@@ -34,6 +34,10 @@ class Reference:
     heading: np.ndarray  # (N,) the camera's forward axis projected on the plane
     frame: PlanarFrame
 
+    def ticks(self, rate: float) -> int:
+        """Controller ticks at `rate` Hz from the first frame to the last, both included."""
+        return int(np.floor(self.t[-1] * rate + 1e-9)) + 1
+
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         """Position, velocity and heading at time t (linear between frames)."""
         k = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
@@ -57,7 +61,7 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) ->
     """Closed loop and recorded decisions at cfg.rate; `field_at(t)` gives the field to use at
     replay time t, `truth(points)` the true distance to judge by. Returns per-tick arrays."""
     dt = 1.0 / cfg.rate
-    n = int(np.floor(ref.t[-1] / dt)) + 1
+    n = ref.ticks(cfg.rate)
     x0, _, th0 = ref.at(0.0)
     state = np.array([x0[0], x0[1], th0])
     filt = SafetyFilter(None, ref.frame, cfg)

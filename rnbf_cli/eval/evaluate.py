@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import InputError
-from rnbf_cli.eval.gt import MeshGT, gt_gradient, label_volume, signed_along_rays
+from rnbf_cli.eval.gt import MeshGT, gt_gradient, label_volume, run_ground_truth, signed_along_rays
 from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
 
 
@@ -114,15 +114,7 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     from rnbf_cli.fields.neural import Run
     run = Run(run_path)
     ds = run.dataset()
-    gt_path = Path(gt_path or ds.manifest.get("gt_mesh") or "")
-    if not gt_path.is_file():
-        raise InputError(f"{run_path}: no ground-truth mesh; pass --gt MESH")
-    gt = MeshGT(gt_path)
-    probe = list(range(0, len(ds), max(1, len(ds) // 5)))[:5]
-    mismatch = gt.check_frame(ds.poses[probe], ds.intrinsics, [ds.depth(i) for i in probe])
-    if mismatch > 0.1:
-        raise InputError(f"{run_path}: its frames do not line up with {gt_path} (median depth disagreement "
-                         f"{mismatch:.2f} m): is the mesh in another frame than the run?")
+    gt = run_ground_truth(run, gt_path)
     if over_time and not run.snapshots and run.meta.get("method") != "tsdf":
         raise InputError(f"{run_path}: --over-time needs snapshots; train with --snapshot-every S")
     from rnbf_cli.config import Config
@@ -131,7 +123,7 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     frames = _frames_until(ds, None)
     tsdf = run.meta.get("method") == "tsdf"
     loss = cfg.loss.near_surface + (f" {cfg.loss.huber_delta:g}" if cfg.loss.near_surface == "huber" else "")
-    out = {"run": str(run_path), "gt": str(gt_path), "method": "tsdf" if tsdf else "neural",
+    out = {"run": str(run_path), "gt": str(gt.path), "method": "tsdf" if tsdf else "neural",
            "loss": "tsdf" if tsdf else loss, "floor": cfg.floor.method, "seed": cfg.train.seed,
            "wall_s": run.meta.get("wall_s"), "updates": run.meta.get("updates"),
            "memory_bytes": run.meta.get("grid_bytes") if tsdf else

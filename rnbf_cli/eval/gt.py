@@ -60,6 +60,28 @@ class MeshGT:
         return float(np.median(errs)) if errs else float("inf")
 
 
+def run_ground_truth(run, gt_path: Path | None, required: bool = True) -> MeshGT | None:
+    """The mesh to score a run against: `gt_path`, else its dataset's `gt_mesh`, checked to
+    line up with the run's frames (a mesh in another frame gives meaningless distances).
+    None when there is none and it is not `required`."""
+    ds = run.dataset()
+    path = gt_path or ds.manifest.get("gt_mesh")
+    if not path:
+        if required:
+            raise InputError(f"{run.path}: no ground-truth mesh; pass --gt MESH")
+        return None
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: ground-truth mesh not found")
+    gt = MeshGT(path)
+    probe = list(range(0, len(ds), max(1, len(ds) // 5)))[:5]
+    mismatch = gt.check_frame(ds.poses[probe], ds.intrinsics, [ds.depth(i) for i in probe])
+    if mismatch > 0.1:
+        raise InputError(f"{run.path}: its frames do not line up with {path} (median depth disagreement "
+                         f"{mismatch:.2f} m): is the mesh in another frame than the run?")
+    return gt
+
+
 def signed_along_rays(gt: MeshGT, dataset, frames, per_frame: int = 400, near: float = 0.07, band: float = 0.1,
                       seed: int = 0, renderer: MeshRenderer | None = None):
     """iSDF's visible region: points on the rays of `frames` from `near` to `band` behind the

@@ -95,13 +95,19 @@ class Run:
                 raise InputError(f"{self.path}: no snapshot {snapshot}; it has 0..{len(self.snapshots) - 1}")
             s = self.snapshots[snapshot]
         else:
-            t0 = self.start_time()
-            ok = [s for s in self.snapshots if s["time"] - t0 <= at + 1e-6]
-            if not ok:
+            k = self.snapshot_index_at(at)
+            if k is None:
                 raise InputError(f"{self.path}: no snapshot at or before t = {at} s "
-                                 f"(first is at {self.snapshots[0]['time'] - t0:.2f} s)")
-            s = ok[-1]
+                                 f"(first is at {self.snapshots[0]['time'] - self.start_time():.2f} s)")
+            s = self.snapshots[k]
         return self._load(self.path / "snapshots" / s["file"], f"snapshot {s['snapshot']}", s["time"])
+
+    def snapshot_index_at(self, at: float) -> int | None:
+        """Index of the latest snapshot taken at or before replay time `at` (seconds from the
+        first frame), or None when the first one came later."""
+        t0 = self.start_time()
+        ok = [k for k, s in enumerate(self.snapshots) if s["time"] - t0 <= at + 1e-6]
+        return ok[-1] if ok else None
 
     def start_time(self) -> float:
         return float(self.dataset().timestamps[0])

@@ -35,8 +35,9 @@ def warm_up_math_kernels() -> None:
     if _warmed_up:
         return
     t = torch.linspace(-30.0, 30.0, 1 << 16)
-    for fn in (torch.sin, torch.cos, torch.exp, torch.tanh, torch.sigmoid, lambda v: torch.log(v.abs() + 1.0),
-               lambda v: torch.log1p(v.abs()), torch.expm1, lambda v: F.softplus(v, beta=100.0)):
+    # the ones the embedding, both model paths and the losses use
+    for fn in (torch.sin, torch.cos, torch.exp, torch.sigmoid, lambda v: torch.log(v.abs() + 1.0),
+               lambda v: F.softplus(v, beta=100.0)):
         fn(t)
     _warmed_up = True
 

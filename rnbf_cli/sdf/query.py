@@ -2,7 +2,8 @@
 
 At these sizes torch's per-operation overhead dominates, so the network is evaluated with numpy
 on weights copied once (`refresh()` after training steps), into buffers allocated once per batch
-size: a call allocates nothing but its outputs. Same maths as sdf/fused.py's forward.
+size: a call allocates nothing but its outputs. The same function as sdf/fused.py's forward
+(tests/test_model.py compares them), written with numpy's primitives.
 """
 
 from __future__ import annotations
