@@ -15,6 +15,12 @@ SOURCES = {"tum": (FIXTURES / "tum", 1 / 5000), "ros1": (FIXTURES / "scene.bag",
            "mcap": (FIXTURES / "scene_mcap", 1 / 1000), "sqlite3": (FIXTURES / "scene_sqlite3", 1 / 5000)}
 
 
+def recorded_rgb(i: int) -> np.ndarray:
+    """Frame i's colour as the fixture generator recorded it (read without rnbf's readers)."""
+    path = sorted((FIXTURES / "tum" / "rgb").glob("*.png"))[i]
+    return cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
 @pytest.mark.parametrize("name", list(SOURCES))
 def test_each_fixture_format_matches_the_rendered_source(name, tmp_path, cli, rendered_frames, fixture_info):
     src, quantum = SOURCES[name]
@@ -29,7 +35,11 @@ def test_each_fixture_format_matches_the_rendered_source(name, tmp_path, cli, re
         f = ds[i]
         # source quantisation plus the stored 1/5000 m (or source-scale) step
         assert np.abs(f.depth - rendered_frames[i].depth).max() <= quantum / 2 + 1 / ds.depth_scale / 2 + 1e-6
-        assert np.array_equal(f.rgb, rendered_frames[i].rgb)
+        # colour bit for bit as recorded: all four formats were written from the same frames, whose
+        # lossless copy is the TUM folder's PNGs. (A fresh render is not the reference for colour:
+        # Embree's intersection code path depends on the CPU, and on an AVX-512 EPYC it moved
+        # 0.5 % of the pixels by one level against the machine that wrote the fixtures.)
+        assert np.array_equal(f.rgb, recorded_rgb(i))
     assert ds.intrinsics.width == 160 and ds.intrinsics.fx == pytest.approx(fixture_info["intrinsics"]["fx"])
 
 
