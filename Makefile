@@ -9,7 +9,7 @@ TORCH_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
 TORCH_SPEC ?= $(if $(TORCH_WHEEL),$(TORCH_WHEEL),torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu)
 DEMO_OUT ?= demo-out
 
-.PHONY: setup demo test bench eval fixtures clean
+.PHONY: setup demo test lint format bench eval fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -37,16 +37,24 @@ sysdeps:
 demo: setup
 	bash scripts/demo.sh $(DEMO_OUT)
 
+# The linter first (ruff, configured in pyproject.toml), then the suite.
 # pytest exits 5 when it collects no tests: that is a failure here, never a silent pass.
-test: setup
+test: setup lint
 	@$(PY) -m pytest -q tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests"; fi; exit $$rc
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+# Reformat in place with ruff's formatter (not enforced by CI: the code predates it).
+format: setup
+	$(VENV)/bin/ruff format rnbf_cli tests benchmarks scripts fixtures
 
 fixtures: setup
 	$(PY) fixtures/make_fixtures.py fixtures
 
 bench: setup
-	$(PY) -m rnbf_cli.bench
+	$(PY) benchmarks/bench.py
 
 # Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
 # Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.

@@ -1,11 +1,16 @@
 """Typed configuration: one dataclass per concern, defaults from the paper and iSDF (METHOD.md).
 
-A run's effective config is dumped to `config.yaml` and can be loaded back unchanged.
+Every field declares its type (the annotation) and, where it has one, its range or choices (the
+`spec` metadata). `Config.validate` checks all of them in one place, so a value from a YAML file,
+a `--set key=value` or a flag is refused with the same one-line message naming the key and what
+it expects. A run's effective config is dumped to `config.yaml` and can be loaded back unchanged.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,91 +20,155 @@ import yaml
 from rnbf_cli.errors import ConfigError
 
 
+def spec(default, *, ge=None, gt=None, le=None, choices=None, length=None):
+    """A config field with its accepted range (`ge`/`gt`/`le`, for lists each item) or choices."""
+    meta = {"ge": ge, "gt": gt, "le": le, "choices": choices, "length": length}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
 @dataclass
 class ModelConfig:
-    hidden_layers: int = 4
-    hidden_dim: int = 256
-    embed_freqs: int = 6  # n: frequencies 2^0..2^n; 2*21*(n+1)+3 = 297 dims for n = 6
-    concat_layer: int = 2  # 0-based hidden layer that takes the embedding again (the third)
-    activation: str = "softplus"  # softplus | relu (relu has no useful gradient; for ablations)
-    softplus_beta: float = 100.0
-    scale_input: float = 0.04  # RNBF's value; iSDF used 0.0594
-    scale_output: float = 0.14
+    hidden_layers: int = spec(4, ge=1, le=64)
+    hidden_dim: int = spec(256, ge=1, le=8192)
+    embed_freqs: int = spec(6, ge=0, le=16)  # n: frequencies 2^0..2^n; 2*21*(n+1)+3 = 297 dims for n = 6
+    concat_layer: int = spec(2, ge=0)  # 0-based hidden layer that takes the embedding again (the third)
+    activation: str = spec("softplus", choices=("softplus", "relu"))  # relu has no useful gradient
+    softplus_beta: float = spec(100.0, gt=0)
+    scale_input: float = spec(0.04, gt=0)  # RNBF's value; iSDF used 0.0594
+    scale_output: float = spec(0.14, gt=0)
 
 
 @dataclass
 class SamplingConfig:
-    rays_per_frame: int = 200
-    window_latest: int = 2  # newest frames always in the window
-    window_keyframes: int = 3  # keyframes drawn in proportion to their loss
-    n_strat: int = 19
-    n_surf: int = 8  # one at the measured depth, the rest at depth + N(0, surf_std)
-    surf_std: float = 0.1
-    min_depth: float = 0.07
-    max_depth: float = 8.0  # depth range limit: farther readings are not supervised
-    dist_behind_surf: float = 0.1
-    bounds: str = "pc"  # ray | normal | pc
+    rays_per_frame: int = spec(200, ge=1, le=1_000_000)
+    window_latest: int = spec(2, ge=1)  # newest frames always in the window
+    window_keyframes: int = spec(3, ge=0)  # keyframes drawn in proportion to their loss
+    n_strat: int = spec(19, ge=0, le=1000)
+    n_surf: int = spec(8, ge=1, le=1000)  # one at the measured depth, the rest at depth + N(0, surf_std)
+    surf_std: float = spec(0.1, ge=0)
+    min_depth: float = spec(0.07, gt=0)
+    max_depth: float = spec(8.0, gt=0)  # depth range limit: farther readings are not supervised
+    dist_behind_surf: float = spec(0.1, ge=0)
+    bounds: str = spec("pc", choices=("ray", "normal", "pc"))
 
 
 @dataclass
 class LossConfig:
-    near_surface: str = "huber"  # huber | l1
-    huber_delta: float = 0.05
-    trunc_distance: float = 0.28327  # bound below which the near-surface loss applies
-    trunc_weight: float = 5.38344
-    free_space_factor: float = 5.0  # beta in exp(-beta * s) - 1
-    grad_weight: float = 0.018
-    eik_weight: float = 0.268
-    eik_apply_dist: float = 0.1  # Eikonal only where the bound is at least this
+    near_surface: str = spec("huber", choices=("huber", "l1"))
+    huber_delta: float = spec(0.05, gt=0)
+    trunc_distance: float = spec(0.28327, gt=0)  # bound below which the near-surface loss applies
+    trunc_weight: float = spec(5.38344, ge=0)
+    free_space_factor: float = spec(5.0, ge=0)  # beta in exp(-beta * s) - 1
+    grad_weight: float = spec(0.018, ge=0)
+    eik_weight: float = spec(0.268, ge=0)
+    eik_apply_dist: float = spec(0.1, ge=0)  # Eikonal only where the bound is at least this
 
 
 @dataclass
 class OptimConfig:
-    lr: float = 0.0004  # RNBF's value; iSDF used 0.0013
-    weight_decay: float = 0.012
+    lr: float = spec(0.0004, gt=0)  # RNBF's value; iSDF used 0.0013
+    weight_decay: float = spec(0.012, ge=0)
 
 
 @dataclass
 class KeyframeConfig:
-    test_rays: int = 400
-    rel_depth_tol: float = 0.10
-    min_good_fraction: float = 0.65  # a keyframe when fewer rays than this render well
-    force_every_s: float = 5.0
-    iters_first: int = 200
-    iters_keyframe: int = 60
-    iters_other: int = 10
-    render_samples: int = 64
+    test_rays: int = spec(400, ge=1)
+    rel_depth_tol: float = spec(0.10, gt=0)
+    min_good_fraction: float = spec(0.65, ge=0, le=1)  # a keyframe when fewer rays than this render well
+    force_every_s: float = spec(5.0, gt=0)
+    iters_first: int = spec(200, ge=1)
+    iters_keyframe: int = spec(60, ge=1)
+    iters_other: int = spec(10, ge=1)
+    render_samples: int = spec(64, ge=1, le=4096)
 
 
 @dataclass
 class FloorConfig:
-    method: str = "geometric"  # color | geometric | none
+    method: str = spec("geometric", choices=("color", "geometric", "none"))
     up: str = "auto"  # auto | x | y | z | -x | -y | -z | "a b c"
-    tolerance: float = 0.05  # metres from the plane
-    normal_cos: float = 0.85  # pixel normals within ~32 deg of up count as floor
-    ransac_dist: float = 0.02
-    ransac_iters: int = 500
-    max_tilt_deg: float = 15.0  # accepted plane tilt from the up axis
+    tolerance: float = spec(0.05, gt=0)  # metres from the plane
+    normal_cos: float = spec(0.85, ge=0, le=1)  # pixel normals within ~32 deg of up count as floor
+    ransac_dist: float = spec(0.02, gt=0)
+    ransac_iters: int = spec(500, ge=1)
+    max_tilt_deg: float = spec(15.0, ge=0, le=90)  # accepted plane tilt from the up axis
     # HSV range in OpenCV units (H 0-180, S and V 0-255) for the colour segmenter. The default is
     # the RNBF code's Gazebo floor, RGB (202, 204, 205) +- 10; real floors need their own range.
-    hsv_low: list[int] = field(default_factory=lambda: [0, 0, 190])
-    hsv_high: list[int] = field(default_factory=lambda: [180, 25, 216])
-    learn_color_frames: int = 3  # >0: learn the HSV range from geometric labels of N frames
+    hsv_low: list[int] = spec([0, 0, 190], ge=0, le=255, length=3)
+    hsv_high: list[int] = spec([180, 25, 216], ge=0, le=255, length=3)
+    learn_color_frames: int = spec(3, ge=0)  # >0: learn the HSV range from geometric labels of N frames
 
 
 @dataclass
 class TrainConfig:
-    method: str = "neural"  # neural | tsdf (open3d TSDF fusion baseline, same frames and floor mask)
-    clock: str = "simulated"  # simulated | wall | every-frame
-    rate: float = 10.0  # declared SDF update rate (Hz) for the simulated clock
-    max_updates: int = 0  # 0 = until the sequence ends
-    checkpoint_every: int = 100
-    snapshot_every_s: float = 0.0  # 0 = no snapshots
-    probe_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # camera -> robot
-    log_every: int = 1
+    method: str = spec("neural", choices=("neural", "tsdf"))  # tsdf: open3d TSDF fusion baseline
+    clock: str = spec("simulated", choices=("simulated", "wall", "every-frame"))
+    rate: float = spec(10.0, gt=0)  # declared SDF update rate (Hz) for the simulated clock
+    max_updates: int = spec(0, ge=0)  # 0 = until the sequence ends
+    checkpoint_every: int = spec(100, ge=1)
+    snapshot_every_s: float = spec(0.0, ge=0)  # 0 = no snapshots
+    probe_offset: list[float] = spec([0.0, 0.0, 0.0], length=3)  # camera -> robot
+    log_every: int = spec(1, ge=1)
     device: str = "auto"
-    seed: int = 0
+    seed: int = spec(0, ge=0, le=2**63 - 1)
     fast: bool = True  # the fused forward/backward path; False = plain autograd reference
+
+
+_TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
+
+
+def _expected(tp, meta: dict) -> str:
+    """What a field accepts, in words: 'an integer >= 1', 'a list of 3 numbers', ..."""
+    item = typing.get_args(tp)[0] if typing.get_origin(tp) is list else tp
+    words = _TYPE_NAMES[item]
+    if meta.get("choices"):
+        return "one of " + ", ".join(meta["choices"])
+    bounds = [f"{op} {meta[k]}" for k, op in (("ge", ">="), ("gt", ">"), ("le", "<=")) if meta.get(k) is not None]
+    if bounds:
+        words += " " + " and ".join(bounds)
+    if typing.get_origin(tp) is list:
+        n = meta.get("length")
+        return f"a list of {n or 'some'} items, each {words}"
+    return words
+
+
+def _scalar(value, tp, meta: dict):
+    """The value as type `tp` when it is one (ints are numbers too); None when it is not."""
+    if tp is bool:
+        return value if isinstance(value, bool) else None
+    if isinstance(value, bool):
+        return None
+    if tp is int:
+        return value if isinstance(value, int) else None
+    if tp is float:
+        ok = isinstance(value, (int, float)) and math.isfinite(value)
+        return float(value) if ok else None
+    if tp is str:
+        return value if isinstance(value, str) and (not meta.get("choices") or value in meta["choices"]) else None
+    return None
+
+
+def _in_range(v, meta: dict) -> bool:
+    return not ((meta.get("ge") is not None and v < meta["ge"]) or (meta.get("gt") is not None and v <= meta["gt"])
+                or (meta.get("le") is not None and v > meta["le"]))
+
+
+def check_value(key: str, value, tp, meta: dict):
+    """`value` checked against the field's type and range; returns it normalised (int -> float)."""
+    if typing.get_origin(tp) is list:
+        item_tp = typing.get_args(tp)[0]
+        items = list(value) if isinstance(value, (list, tuple)) else None
+        ok = items is not None and (meta.get("length") is None or len(items) == meta["length"])
+        out = [_scalar(v, item_tp, meta) for v in items] if ok else []
+        if ok and all(v is not None and _in_range(v, meta) for v in out):
+            return out
+    else:
+        out = _scalar(value, tp, meta)
+        if out is not None and (tp is str or tp is bool or _in_range(out, meta)):
+            return out
+    shown = "(empty)" if value is None else repr(value)
+    raise ConfigError(f"{key} {shown}: expected {_expected(tp, meta)}")
 
 
 @dataclass
@@ -122,15 +191,15 @@ class Config:
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":
         cfg = cls()
+        if d is not None and not isinstance(d, dict):
+            raise ConfigError(f"a config is a mapping of sections, got {type(d).__name__}")
         for section, values in (d or {}).items():
-            if not hasattr(cfg, section):
-                raise ConfigError(f"unknown config section '{section}'; known: "
-                                  + ", ".join(f.name for f in dataclasses.fields(cfg)))
-            sec = getattr(cfg, section)
+            if section not in cls.sections():
+                raise ConfigError(f"unknown config section '{section}'; known: " + ", ".join(cls.sections()))
+            if values is not None and not isinstance(values, dict):
+                raise ConfigError(f"config section '{section}' must be a mapping of keys")
             for key, value in (values or {}).items():
-                if not hasattr(sec, key):
-                    raise ConfigError(f"unknown config key '{section}.{key}'")
-                setattr(sec, key, value)
+                cfg.set(f"{section}.{key}", value)
         cfg.validate()
         return cfg
 
@@ -140,48 +209,71 @@ class Config:
             data = yaml.safe_load(Path(path).read_text())
         except FileNotFoundError:
             raise ConfigError(f"{path}: config file not found") from None
-        except yaml.YAMLError as err:
+        except (yaml.YAMLError, UnicodeDecodeError) as err:
             raise ConfigError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from None
-        return cls.from_dict(data)
+        try:
+            return cls.from_dict(data)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None
+
+    @classmethod
+    def sections(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def fields(self):
+        """(dotted key, annotation, spec metadata) of every field, in order."""
+        for section in self.sections():
+            sec = type(getattr(self, section))
+            hints = typing.get_type_hints(sec)
+            for f in dataclasses.fields(sec):
+                yield f"{section}.{f.name}", hints[f.name], dict(f.metadata)
 
     def set(self, dotted: str, value: Any) -> None:
         """Set one key by name; values are validated together by `validate()` once all are set."""
         section, _, key = dotted.partition(".")
-        if not hasattr(self, section) or not hasattr(getattr(self, section), key):
+        if section not in self.sections() or key not in {f.name for f in dataclasses.fields(getattr(self, section))}:
             raise ConfigError(f"unknown config key '{dotted}'")
         setattr(getattr(self, section), key, value)
 
     def validate(self) -> None:
-        """Refuse configs that would train nonsense, with the offending key named."""
-        m, s, l, k, t, f = self.model, self.sampling, self.loss, self.keyframes, self.train, self.floor
+        """Check every field's type and range, then the rules between fields; names the key at fault."""
+        for key, tp, meta in self.fields():
+            section, _, name = key.partition(".")
+            setattr(getattr(self, section), name, check_value(key, getattr(getattr(self, section), name), tp, meta))
+        self._check_combinations()
 
-        def need(ok: bool, msg: str) -> None:
-            if not ok:
-                raise ConfigError(msg)
+    def _check_combinations(self) -> None:
+        from rnbf_cli.geometry.up import parse_up
+        m, s, t = self.model, self.sampling, self.train
+        if not m.concat_layer < m.hidden_layers:
+            raise ConfigError(f"model.concat_layer {m.concat_layer}: expected an integer that indexes a hidden "
+                              f"layer, 0 to {m.hidden_layers - 1} (model.hidden_layers - 1)")
+        if not s.min_depth < s.max_depth:
+            raise ConfigError(f"sampling.min_depth {s.min_depth}: expected a number below sampling.max_depth "
+                              f"({s.max_depth})")
+        if not (t.device in ("auto", "cpu", "cuda") or (t.device.startswith("cuda:") and t.device[5:].isdigit())):
+            raise ConfigError(f"train.device '{t.device}': expected auto, cpu, cuda or cuda:N")
+        parse_up(self.floor.up)
 
-        need(m.hidden_layers >= 1 and m.hidden_dim >= 1, "model: hidden_layers and hidden_dim must be >= 1")
-        need(0 <= m.concat_layer < m.hidden_layers, "model.concat_layer must index a hidden layer")
-        need(m.embed_freqs >= 0, "model.embed_freqs must be >= 0")
-        need(m.activation in ("softplus", "relu"), f"model.activation '{m.activation}' unknown (softplus, relu)")
-        need(m.softplus_beta > 0 and m.scale_input > 0 and m.scale_output > 0,
-             "model: softplus_beta, scale_input and scale_output must be > 0")
-        need(s.rays_per_frame > 0, f"sampling.rays_per_frame must be > 0 (got {s.rays_per_frame})")
-        need(s.n_surf >= 1 and s.n_strat >= 0, "sampling: n_surf must be >= 1 and n_strat >= 0")
-        need(s.window_latest >= 1 and s.window_keyframes >= 0, "sampling: window sizes are out of range")
-        need(0 < s.min_depth < s.max_depth, "sampling: need 0 < min_depth < max_depth")
-        need(s.bounds in ("ray", "normal", "pc"), f"sampling.bounds '{s.bounds}' unknown (ray, normal, pc)")
-        need(l.near_surface in ("huber", "l1"), f"loss.near_surface '{l.near_surface}' unknown (huber, l1)")
-        need(l.huber_delta > 0, f"loss.huber_delta must be > 0 (got {l.huber_delta})")
-        need(l.trunc_distance > 0, "loss.trunc_distance must be > 0")
-        need(min(l.trunc_weight, l.grad_weight, l.eik_weight) >= 0, "loss: weights must be >= 0")
-        need(self.optim.lr > 0, "optim.lr must be > 0")
-        need(k.test_rays > 0 and 0 <= k.min_good_fraction <= 1, "keyframes: test_rays > 0 and 0 <= min_good_fraction <= 1")
-        need(min(k.iters_first, k.iters_keyframe, k.iters_other) >= 1, "keyframes: iteration counts must be >= 1")
-        need(f.method in ("color", "geometric", "none"), f"floor.method '{f.method}' unknown (color, geometric, none)")
-        need(len(f.hsv_low) == 3 and len(f.hsv_high) == 3, "floor.hsv_low/hsv_high need 3 values")
-        need(t.method in ("neural", "tsdf"), f"train.method '{t.method}' unknown (neural, tsdf)")
-        need(t.clock in ("simulated", "wall", "every-frame"), f"train.clock '{t.clock}' unknown (simulated, wall, every-frame)")
-        need(t.rate > 0, f"train.rate must be > 0 Hz (got {t.rate})")
-        need(t.device in ("auto", "cpu", "cuda") or t.device.startswith("cuda:"), f"train.device '{t.device}' unknown")
-        need(len(t.probe_offset) == 3, "train.probe_offset needs 3 values")
-        need(t.checkpoint_every >= 1, "train.checkpoint_every must be >= 1")
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """'section.key=value' with the value read as YAML (numbers, true/false, [lists])."""
+    key, eq, text = item.partition("=")
+    if not eq or not key.strip():
+        raise ConfigError(f"--set expects section.key=value, got '{item}'")
+    try:
+        return key.strip(), yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"--set {key.strip()}: value is not valid YAML ({str(err).splitlines()[0]})") from None
+
+
+def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any]) -> Config:
+    """Defaults, then a --config YAML, then --set key=value, then the explicit flags (None: unset)."""
+    cfg = Config.load(config_file) if config_file else Config()
+    for item in sets or []:
+        cfg.set(*parse_set(item))
+    for dotted, value in flags.items():
+        if value is not None:
+            cfg.set(dotted, value)
+    cfg.validate()
+    return cfg

@@ -38,3 +38,9 @@ class OutputExistsError(RnbfError):
     """Refusing to overwrite an earlier result without --force."""
 
     exit_code = EXIT_EXISTS
+
+
+class Interrupted(RnbfError):
+    """Stopped by Ctrl-C or SIGTERM; what could be saved (a checkpoint) was saved."""
+
+    exit_code = EXIT_INTERRUPTED

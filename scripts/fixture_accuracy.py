@@ -19,20 +19,18 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
+from rnbf_cli.config import Config
+from rnbf_cli.dataset.store import Dataset, write_dataset
+from rnbf_cli.eval.visible import points_along_rays
+from rnbf_cli.fields.run import Run
+from rnbf_cli.fixtures.configs import FIXTURE_CONFIG as TEST_CONFIG  # the exact config the tests use
+from rnbf_cli.geometry.nearest import NearestPoints
+from rnbf_cli.readers.base import ReadOptions
+from rnbf_cli.readers.registry import open_source
+from rnbf_cli.render.raycast import MeshRenderer
+from rnbf_cli.sdf.run import train_run
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-from conftest import TEST_CONFIG  # noqa: E402  (the exact config the tests use)
-
-from rnbf_cli.config import Config  # noqa: E402
-from rnbf_cli.dataset.store import Dataset, write_dataset  # noqa: E402
-from rnbf_cli.eval.visible import points_along_rays  # noqa: E402
-from rnbf_cli.fields.neural import Run  # noqa: E402
-from rnbf_cli.geometry.nearest import NearestPoints  # noqa: E402
-from rnbf_cli.readers.base import ReadOptions  # noqa: E402
-from rnbf_cli.readers.registry import open_source  # noqa: E402
-from rnbf_cli.render.raycast import MeshRenderer  # noqa: E402
-from rnbf_cli.sdf.run import train_run  # noqa: E402
-
 GT = ROOT / "fixtures" / "scene_mesh.ply"
 out = {}
 with tempfile.TemporaryDirectory() as tmp:

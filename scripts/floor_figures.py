@@ -8,14 +8,12 @@ import json
 import sys
 from pathlib import Path
 
-
 from rnbf_cli.config import FloorConfig
 from rnbf_cli.eval.floor_score import score_sequence
 from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory
 from rnbf_cli.readers.folders import load_matrix_poses
 from rnbf_cli.readers.replica import load_cam_params
 from rnbf_cli.render.raycast import MeshRenderer
-
 
 out = {}
 spec = SceneSpec()

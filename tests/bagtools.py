@@ -16,7 +16,7 @@ def write_bag(path: Path, frames, *, depth=True, color=True, info=True, pose="po
     """A ROS2 bag of `frames` (RecordedFrame) with each piece switchable."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from rnbf_cli.readers.rosbag import ros2_typestore
+    from rnbf_cli.readers.bag_io import ros2_typestore
     intr = SceneSpec().intrinsics
     m = Msgs(ros2_typestore(), ros1=False)
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]

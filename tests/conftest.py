@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from rnbf_cli.fixtures.configs import FIXTURE_CONFIG
+
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "fixtures"
 SHARED = ROOT.parent / "shared"
@@ -73,17 +75,8 @@ def fixture_dataset(tmp_path_factory, cli) -> Path:
     return out
 
 
-# The small test config: a 3 x 64 network, 150 rays per frame, every frame with iSDF's schedule,
-# snapshots every second. The floor is kept (floor.method none) so the ground truth is the whole
-# mesh; floor masking is scored on its own (test_trainer_quality.py). The fixture's depth is
-# noise-free, so the near-surface loss is L1 here; the Huber default is checked separately
-# (on clean depth its gentler slope leaves the surface 2-4 cm off; see BENCHMARKS.md). 150 rays,
-# not 100: with 100 the mesh distance spread over seeds (2.1-3.1 cm) reached the 3 cm must.
-TEST_CONFIG = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1},
-               "sampling": {"rays_per_frame": 150}, "optim": {"lr": 0.0013},
-               "loss": {"near_surface": "l1"}, "floor": {"method": "none"},
-               "train": {"clock": "every-frame", "device": "cpu", "checkpoint_every": 1000,
-                         "snapshot_every_s": 1.0}}
+# The small test config (rnbf_cli/fixtures/configs.py says why each value).
+TEST_CONFIG = FIXTURE_CONFIG
 
 
 @pytest.fixture(scope="session")

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import error_line
 from rnbf_cli.config import Config
 from rnbf_cli.errors import EXIT_INPUT, EXIT_USAGE, ConfigError
+
+from conftest import error_line
 
 
 def test_defaults_follow_the_paper_and_isdf():

@@ -72,7 +72,7 @@ def _drive(field, cfg, state, u_nom_fn, seconds, filtered=True):
     filt = SafetyFilter(field, PlanarFrame.from_up([0, 0, 1], [0, 0, 0]), cfg)
     hs, active = [], 0
     dt = 1.0 / cfg.rate
-    for k in range(int(seconds * cfg.rate)):
+    for _ in range(int(seconds * cfg.rate)):
         u_nom = u_nom_fn(state)
         st = filt(state, u_nom)
         hs.append(st.h)
@@ -133,8 +133,9 @@ def test_offline_check_stops_a_recorded_path_that_runs_through_a_wall():
 def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_path):
     import json
 
-    from conftest import FIXTURES
     from rnbf_cli.render.raycast import MeshRenderer
+
+    from conftest import FIXTURES
     args = ("cbf-check", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--v-range", "-0.5 4",
             "--w-range", "-10 10", "--json")
     r = cli(*args, "--out", tmp_path / "a")
@@ -159,3 +160,21 @@ def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_pa
     bad = cli(*args, "--out", tmp_path / "a", "--force", "--fail-below", "5", expect=5)
     assert json.loads(bad.stdout)["passed"] is False and (tmp_path / "a" / "cbf_check.json").exists()
     assert "--field" in error_line(cli("cbf-check", trained_fixture_run, "--field", "latest", expect=2))
+
+
+def test_goal_input_drives_the_point_to_the_goal():
+    """The paper's nominal controller: full speed toward the goal, omega = psi / dt (saturated)."""
+    from rnbf_cli.control.unicycle import goal_input
+    a, dt, goal = 0.3, 0.05, np.array([3.0, 2.0])
+    state = np.array([0.0, 0.0, math.pi / 2 + 1.0])  # facing away from the goal
+    u = goal_input(state, goal, 0.5, dt)
+    psi = math.atan2(2.0, 3.0) - state[2]
+    assert u[0] == 0.5 and u[1] == pytest.approx(math.atan2(math.sin(psi), math.cos(psi)) / dt)
+    ticks = 0
+    while np.linalg.norm(state[:2] - goal) >= 0.1 and ticks < 400:
+        u = goal_input(state, goal, 0.5, dt)
+        u[1] = np.clip(u[1], -1.5, 1.5)
+        state = step(state, u, dt, a)
+        ticks += 1
+    assert np.linalg.norm(state[:2] - goal) < 0.1
+    assert ticks * dt < 1.3 * np.linalg.norm(goal) / 0.5 + 3.0  # a straight run plus the turn

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from conftest import FIXTURES, error_line
 from rnbf_cli.errors import EXIT_INPUT
+
+from conftest import FIXTURES, error_line
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +62,10 @@ def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path
 
 
 def test_eval_over_time_needs_snapshots(cli, fixture_dataset, tmp_path):
-    from conftest import TEST_CONFIG
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
+
+    from conftest import TEST_CONFIG
     cfg = Config.from_dict(TEST_CONFIG)
     cfg.train.snapshot_every_s = 0.0
     cfg.train.max_updates = 5
@@ -76,7 +78,7 @@ def test_eval_over_time_needs_snapshots(cli, fixture_dataset, tmp_path):
 def test_tsdf_baseline_is_a_distance_field(cli, noisy_dataset, tmp_path):
     r = json.loads(cli("train", noisy_dataset, "--out", tmp_path / "tsdf", "--method", "tsdf", "--json").stdout)
     assert r["method"] == "tsdf" and r["triangles"] > 1000 and r["ms_per_frame"] > 0
-    from rnbf_cli.fields.neural import Run
+    from rnbf_cli.fields.run import Run
     field = Run(tmp_path / "tsdf").field()
     s, g = field.query(np.array([[0.0, 0.0, 1.2], [-0.3, 0.4, 1.0]]))  # the middle of the room
     assert (s > 0.3).all() and np.allclose(np.linalg.norm(g, axis=1), 1.0, atol=0.1)
@@ -100,6 +102,7 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert (work / "report" / "runs" / lines[0].split("--out ")[1].split()[0].split("/")[-1] / "report.md").exists()
     # one line of the script, run on its own by the shell, reproduces that run's weights exactly
     import subprocess
+
     import torch
     line = lines[0].replace(str(work / "runs"), str(tmp_path / "again"))
     subprocess.run(line, shell=True, check=True)

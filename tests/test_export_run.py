@@ -6,12 +6,13 @@ import json
 
 import numpy as np
 
-from conftest import FIXTURES, error_line
 from rnbf_cli.errors import EXIT_INPUT, EXIT_USAGE
+
+from conftest import FIXTURES, error_line
 
 
 def _observed(run) -> np.ndarray:
-    from rnbf_cli.fields.neural import Run
+    from rnbf_cli.fields.run import Run
     return Run(run).observed_points(max_points=100_000)
 
 
@@ -19,6 +20,7 @@ def test_mesh_matches_ground_truth_within_3cm(cli, trained_fixture_run, tmp_path
     """Symmetric mean surface distance (point-to-mesh both ways), cropped to the observed region."""
     import open3d as o3d
     import trimesh
+
     from rnbf_cli.geometry.nearest import NearestPoints
     from rnbf_cli.render.raycast import MeshRenderer
     out = tmp_path / "mesh.ply"

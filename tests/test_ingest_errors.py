@@ -8,9 +8,10 @@ import shutil
 import numpy as np
 import pytest
 
+from rnbf_cli.errors import EXIT_EXISTS, EXIT_INPUT, EXIT_USAGE
+
 from bagtools import write_bag
 from conftest import FIXTURES, error_line
-from rnbf_cli.errors import EXIT_EXISTS, EXIT_INPUT, EXIT_USAGE
 
 
 def test_missing_path(cli, tmp_path):
@@ -41,7 +42,8 @@ def test_corrupt_mcap_bag(cli, tmp_path):
 
 def test_empty_bag(cli, tmp_path, rendered_frames):
     from rosbags.rosbag2 import Writer
-    from rnbf_cli.readers.rosbag import ros2_typestore
+
+    from rnbf_cli.readers.bag_io import ros2_typestore
     with Writer(tmp_path / "empty", version=9) as w:
         w.add_connection("/cam/depth", "sensor_msgs/msg/Image", typestore=ros2_typestore())
     r = cli("ingest", tmp_path / "empty", tmp_path / "out", expect=EXIT_INPUT)
@@ -56,8 +58,9 @@ def test_no_depth_topic(cli, tmp_path, rendered_frames):
 
 def test_several_depth_topics_list_ready_to_paste_options(cli, tmp_path, rendered_frames):
     from rosbags.rosbag2 import Writer
+
     from rnbf_cli.fixtures.writers import BagOut, Msgs
-    from rnbf_cli.readers.rosbag import ros2_typestore
+    from rnbf_cli.readers.bag_io import ros2_typestore
     m = Msgs(ros2_typestore(), ros1=False)
     with Writer(tmp_path / "b", version=9) as w:
         out = BagOut(w, m)

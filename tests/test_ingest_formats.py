@@ -8,8 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import FIXTURES, shared_data
 from rnbf_cli.dataset.store import Dataset
+
+from conftest import FIXTURES, shared_data
 
 SOURCES = {"tum": (FIXTURES / "tum", 1 / 5000), "ros1": (FIXTURES / "scene.bag", 1 / 1000),
            "mcap": (FIXTURES / "scene_mcap", 1 / 1000), "sqlite3": (FIXTURES / "scene_sqlite3", 1 / 5000)}
@@ -49,7 +50,7 @@ def test_all_four_formats_agree_with_each_other(tmp_path, cli):
         cli("ingest", src, tmp_path / name)
         sets[name] = Dataset(tmp_path / name)
     ref = sets["sqlite3"]  # float depth: the finest
-    for name, ds in sets.items():
+    for ds in sets.values():
         assert len(ds) == len(ref)
         np.testing.assert_allclose(ds.poses, ref.poses, atol=1e-5)
         assert np.abs(ds[7].depth - ref[7].depth).max() < 1e-3

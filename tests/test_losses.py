@@ -8,8 +8,7 @@ import pytest
 import torch
 
 from rnbf_cli.config import LossConfig
-from rnbf_cli.sdf.losses import (eikonal_loss, free_space_loss, gradient_loss, huber, near_surface_loss,
-                                 total_loss)
+from rnbf_cli.sdf.losses import eikonal_loss, free_space_loss, gradient_loss, huber, near_surface_loss, total_loss
 
 T = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
 

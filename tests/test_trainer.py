@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT
 from rnbf_cli.config import Config
 from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock
 from rnbf_cli.sdf.run import Interrupted, StopFlag, train_run
+
+from conftest import ROOT
 
 TINY = {"model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4, "concat_layer": 1},
         "sampling": {"rays_per_frame": 40}, "keyframes": {"test_rays": 50, "render_samples": 16},

@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import FIXTURES, shared_data
 from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.eval.floor_score import score_sequence
 from rnbf_cli.eval.visible import points_along_rays
-from rnbf_cli.fields.neural import Run
+from rnbf_cli.fields.run import Run
 from rnbf_cli.render.raycast import MeshRenderer
+
+from conftest import FIXTURES, shared_data
+
 
 def _sdf_error(run, fixture_dataset):
     ds = Dataset(fixture_dataset)
@@ -29,9 +31,10 @@ def test_sdf_error_in_observed_free_space_below_5cm(trained_fixture_run, fixture
 
 
 def test_huber_default_loss_also_below_5cm(fixture_dataset, tmp_path):
-    from conftest import TEST_CONFIG
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
+
+    from conftest import TEST_CONFIG
     cfg = Config.from_dict(TEST_CONFIG | {"loss": {"near_surface": "huber", "huber_delta": 0.05}})
     train_run(fixture_dataset, tmp_path / "huber", cfg)
     err, _ = _sdf_error(tmp_path / "huber", fixture_dataset)
@@ -43,9 +46,10 @@ def test_fast_and_reference_training_reach_the_same_sdf_error(fixture_dataset, t
     SDF error within its noise. Training is chaotic (Adam turns float rounding into different
     trajectories), so single runs differ by up to ~1.5 cm; the seed means must agree within
     three standard errors of their difference."""
-    from conftest import TEST_CONFIG
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
+
+    from conftest import TEST_CONFIG
     errs = {True: [], False: []}
     for fast in (True, False):
         for seed in (0, 1, 2):
@@ -61,8 +65,8 @@ def test_fast_and_reference_training_reach_the_same_sdf_error(fixture_dataset, t
 
 @pytest.mark.parametrize("method", ["geometric", "color"])
 def test_floor_masks_on_the_fixture(method, fixture_info):
-    from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory
     from rnbf_cli.config import FloorConfig
+    from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory
     spec = SceneSpec()
     _, poses = trajectory(spec)
     s = score_sequence(MeshRenderer(build_scene_mesh()), poses, spec.intrinsics, FloorConfig(method=method))

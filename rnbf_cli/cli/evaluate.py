@@ -10,38 +10,30 @@ import typer
 from rnbf_cli.cli.common import emit_json, handle_errors, progress, stdout
 
 
+def evaluate(
+    runs: List[Path] = typer.Argument(..., help="Run folders from `rnbf train`."),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh (default: the dataset's gt_mesh)."),
+    out: Path = typer.Option(Path("eval-report"), "--out", "-o", help="Report folder."),
+    over_time: bool = typer.Option(False, "--over-time", help="Also evaluate every snapshot."),
+    every: int = typer.Option(5, help="Sample the rays of every N-th frame."),
+    per_frame: int = typer.Option(400, help="Points per sampled frame."),
+    no_mesh: bool = typer.Option(False, "--no-mesh", help="Skip the mesh metrics (faster)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
+    json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON on stdout."),
+):
+    """Visible-region and volume SDF error, gradient cosine distance, mesh F-score, barrier error."""
+    from rnbf_cli.eval.evaluate import evaluate_runs
+    with progress() as bar:
+        task = bar.add_task("eval", total=len(runs), rate="")
+        report = evaluate_runs(runs, gt, out, over_time=over_time, every=every, per_frame=per_frame,
+                               with_mesh=not no_mesh, force=force, on_run=lambda: bar.advance(task))
+    if json_out:
+        emit_json(report)
+    else:
+        from rnbf_cli.eval.report import markdown
+        stdout.print(markdown(report["runs"]), markup=False)
+        stdout.print(f"report: {report['report']}")
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("eval")
-    @handle_errors
-    def evaluate(
-        runs: List[Path] = typer.Argument(..., help="Run folders from `rnbf train`."),
-        gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh (default: the dataset's gt_mesh)."),
-        out: Path = typer.Option(Path("eval-report"), "--out", "-o", help="Report folder."),
-        over_time: bool = typer.Option(False, "--over-time", help="Also evaluate every snapshot."),
-        every: int = typer.Option(5, help="Sample the rays of every N-th frame."),
-        per_frame: int = typer.Option(400, help="Points per sampled frame."),
-        no_mesh: bool = typer.Option(False, "--no-mesh", help="Skip the mesh metrics (faster)."),
-        force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
-        json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON on stdout."),
-    ):
-        """Visible-region and volume SDF error, gradient cosine distance, mesh F-score, barrier error."""
-        from rnbf_cli.eval.evaluate import evaluate_run
-        from rnbf_cli.eval.report import write_report
-        from rnbf_cli.io import check_output_free
-        check_output_free(out / "metrics.json", force)
-        results = []
-        out.mkdir(parents=True, exist_ok=True)
-        with progress() as bar:
-            task = bar.add_task("eval", total=len(runs), rate="")
-            for k, r in enumerate(runs):
-                results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame,
-                                            with_mesh=not no_mesh,
-                                            error_map_png=out / f"error_map_{k}_{Path(r).name}.png"))
-                bar.advance(task)
-        files = write_report(results, out)
-        if json_out:
-            emit_json({"runs": results, **files})
-        else:
-            from rnbf_cli.eval.report import markdown
-            stdout.print(markdown(results), markup=False)
-            stdout.print(f"report: {files['report']}")
+    app.command("eval")(handle_errors(evaluate))

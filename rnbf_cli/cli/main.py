@@ -29,7 +29,13 @@ for module in (ingest, train, export, render, evaluate, sweep, control):
     module.register(app)
 
 
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM ends a command as Ctrl-C does: cleanly, with exit 130
+
+
 def main() -> None:
+    import signal
+    signal.signal(signal.SIGTERM, _sigterm)
     app()
 
 

@@ -32,6 +32,18 @@ class CBFConfig:
     rate: float = 20.0  # controller rate (Hz)
     gain: float = 1.0  # nominal tracking gain (1/s)
 
+    def validate(self) -> "CBFConfig":
+        """Refuse gains and bounds that make no controller (NaN included), naming the flag."""
+        from rnbf_cli.errors import ConfigError
+        vals = [self.a, self.margin, self.gamma, self.rate, self.gain, *self.lo, *self.hi]
+        if not all(math.isfinite(v) for v in vals):
+            raise ConfigError("--rate, --margin, --gamma, --lookahead, --gain and the input ranges must be finite")
+        if not (self.rate > 0 and self.margin >= 0 and self.gamma > 0 and self.a > 0):
+            raise ConfigError("--rate, --gamma and --lookahead must be positive and --margin not negative")
+        if not (self.v_min < self.v_max and self.w_min < self.w_max):
+            raise ConfigError("--v-range and --w-range need min < max")
+        return self
+
     @property
     def lo(self) -> tuple[float, float]:
         return (self.v_min, self.w_min)

@@ -16,6 +16,7 @@ through its mean height, perpendicular to the floor normal (or the guessed up ax
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -23,6 +24,77 @@ import numpy as np
 
 from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
 from rnbf_cli.control.unicycle import input_matrix, step, tracking_input
+from rnbf_cli.errors import InputError
+from rnbf_cli.runfolder import FIELD_SOURCES
+
+REPORT_JSON = "cbf_check.json"  # the report folder's marker: --force replaces only such folders
+
+
+@dataclass
+class CheckOptions:
+    """What `rnbf cbf-check` asks of a run, besides the controller's own CBFConfig."""
+
+    field: str = FIELD_SOURCES[0]  # the run's snapshots, or its final model
+    gt: Path | None = None  # true distances from this mesh (default: the dataset's gt_mesh)
+    up: str | None = None  # the plane's normal (default: the floor's, else the run's up axis)
+    fail_below: float = 0.05  # fail when the closed-loop clearance drops below this (m)
+    seed: int = 0
+    out: Path | None = None  # the report folder (default RUN/cbf-check)
+    force: bool = False
+
+
+def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
+              progress: Callable[[int], Callable[[], None]] | None = None) -> dict:
+    """Run the check on a trained run and write its report folder; returns the summary.
+
+    `progress(total)` may return a callable that is called once per controller tick."""
+    import torch
+
+    from rnbf_cli.eval.gt import run_ground_truth
+    from rnbf_cli.fields.run import Run
+    from rnbf_cli.io import atomic_dir
+    np.random.seed(opts.seed)
+    torch.manual_seed(opts.seed)
+    cbf.validate()
+    run = Run(run_path)
+    ref, field_at, final = _check_inputs(run, opts)
+    mesh = run_ground_truth(run, opts.gt, required=False)
+    if mesh is not None:
+        truth, truth_name = mesh.full.unsigned_distance, str(mesh.path)
+    else:
+        truth, truth_name = (lambda p: final.query(p.astype(np.float32))[0]), "final field"
+    out = Path(opts.out) if opts.out else run.path / "cbf-check"
+    with atomic_dir(out, opts.force, marker=REPORT_JSON, kind="cbf-check report", inputs=(run.path,)) as tmp:
+        tick = progress(ref.ticks(cbf.rate)) if progress else None
+        rec = run_check(field_at, ref, cbf, truth, progress=tick)
+        summary = summarise(rec, cbf, truth_name, opts.fail_below)
+        plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}
+        summary |= {"run": str(run_path), "field": opts.field, "seed": opts.seed, "plane": plane, "report": str(out),
+                    "files": {"summary": str(out / REPORT_JSON), "ticks": str(out / "ticks.npz"),
+                              "trajectory_png": str(out / "trajectory.png"), "barrier_png": str(out / "barrier.png")}}
+        np.savez(tmp / "ticks.npz", **rec)
+        plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png")
+        from rnbf_cli.io import atomic_write_json
+        atomic_write_json(tmp / REPORT_JSON, summary)
+    return summary
+
+
+def _check_inputs(run, opts: CheckOptions):
+    """(the recorded reference in the robot's plane, t -> field, the final field) of a run."""
+    if run.is_tsdf:
+        raise InputError(f"{run.path}: a TSDF baseline run has no SDF gradient to filter with; use a neural run")
+    final = run.field()
+    field_at = run.field_at(opts.field, final)
+    ds = run.dataset()
+    if len(ds) < 2:
+        raise InputError(f"{run.path}: its dataset has {len(ds)} frame(s); a trajectory needs at least 2")
+    from rnbf_cli.geometry.up import parse_up
+    normal = parse_up(opts.up) if opts.up else None
+    if normal is None:
+        plane = run.floor_plane()
+        normal = plane.normal if plane is not None else run.up_axis()
+    ref = recorded_reference(ds.poses, ds.timestamps, run.config().train.probe_offset, normal)
+    return ref, field_at, final
 
 
 @dataclass

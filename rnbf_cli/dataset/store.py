@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -21,8 +21,10 @@ import numpy as np
 from rnbf_cli import __version__
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.camera import Intrinsics
+from rnbf_cli.geometry.poses import pose_problem
 from rnbf_cli.io import atomic_dir, atomic_write_json
 from rnbf_cli.readers.base import DropLog, Frame, Reader
+from rnbf_cli.readers.images import read_image
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -31,20 +33,20 @@ MANIFEST = "manifest.json"
 def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_format: str,
                   drops: DropLog, depth_scale: float = 5000.0, color_format: str = "png",
                   force: bool = False, extra: dict | None = None,
-                  on_frame: Callable[[int], None] | None = None) -> dict:
+                  on_frame: Callable[[int], None] | None = None, inputs=()) -> dict:
     """Write frames into `out` atomically; returns the manifest.
 
     Frames without a single valid depth pixel are dropped and counted. Depth beyond what uint16
     can hold at `depth_scale` is zeroed and counted.
     """
     max_depth = 65535 / depth_scale
-    with atomic_dir(out, force=force) as tmp:
+    with atomic_dir(out, force=force, marker=MANIFEST, kind="dataset", inputs=inputs) as tmp:
         (tmp / "depth").mkdir()
         (tmp / "rgb").mkdir()
         poses, stamps, intr, has_rgb, clipped = [], [], None, None, 0
         for f in frames:
             if intr is None:
-                intr = f.intrinsics
+                intr = f.intrinsics.validate(f"{source} (camera of frame {f.name})", InputError)
             if f.depth.shape != (intr.height, intr.width):
                 raise InputError(f"{f.name}: frame {f.index} is {f.depth.shape[1]}x{f.depth.shape[0]}, "
                                  f"earlier frames were {intr.width}x{intr.height} (mixed image sizes)")
@@ -59,13 +61,11 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
             if not (depth > 0).any():
                 drops.drop("no valid depth")
                 continue
+            if pose_problem(f.pose):  # NaN, a zero quaternion's matrix, a non-rigid matrix
+                drops.drop("invalid pose")
+                continue
             k = len(poses)
-            d16 = np.round(depth * depth_scale).astype(np.uint16)
-            cv2.imwrite(str(tmp / "depth" / f"{k:06d}.png"), d16)
-            if f.rgb is not None:
-                bgr = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)
-                cv2.imwrite(str(tmp / "rgb" / f"{k:06d}.{color_format}"), bgr,
-                            [cv2.IMWRITE_JPEG_QUALITY, 95] if color_format == "jpg" else [])
+            _store_frame(tmp, k, depth, f.rgb, depth_scale, color_format)
             has_rgb = f.rgb is not None if has_rgb is None else has_rgb and f.rgb is not None
             poses.append(f.pose)
             stamps.append(f.timestamp)
@@ -75,21 +75,74 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
             raise InputError(f"{source}: no frame with valid depth (dropped: {dict(drops.dropped)})")
         np.save(tmp / "poses.npy", np.asarray(poses, dtype=np.float64))
         np.save(tmp / "timestamps.npy", np.asarray(stamps, dtype=np.float64))
-        manifest = {
-            "format": "rnbf-dataset", "format_version": FORMAT_VERSION,
-            "created_by": f"rnbf {__version__}", "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "source": str(source), "source_format": source_format,
-            "units": "metres", "pose_convention": "camera-to-world, optical frame (x right, y down, z forward)",
-            "frame_count": len(poses), "duration_s": float(stamps[-1] - stamps[0]),
-            "intrinsics": intr.to_dict(), "depth_scale": float(depth_scale),
-            "color": f"rgb/%06d.{color_format}" if has_rgb else None, "depth": "depth/%06d.png",
-            "dropped": dict(drops.dropped),
-            "invalid_depth_pixels": drops.invalid_depth_pixels, "out_of_range_depth_pixels": clipped,
-        }
+        manifest = _manifest(source, source_format, stamps, intr, depth_scale, color_format if has_rgb else None,
+                             drops, clipped)
         if extra:
             manifest.update(extra)
         atomic_write_json(tmp / MANIFEST, manifest)
     return manifest
+
+
+def _store_frame(root: Path, k: int, depth: np.ndarray, rgb: np.ndarray | None, depth_scale: float,
+                 color_format: str) -> None:
+    from rnbf_cli.readers.images import encode_image
+    (root / "depth" / f"{k:06d}.png").write_bytes(encode_image(".png", np.round(depth * depth_scale).astype(np.uint16)))
+    if rgb is not None:
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        params = [cv2.IMWRITE_JPEG_QUALITY, 95] if color_format == "jpg" else []
+        (root / "rgb" / f"{k:06d}.{color_format}").write_bytes(encode_image(f".{color_format}", bgr, params))
+
+
+def _manifest(source, source_format: str, stamps: list[float], intr: Intrinsics, depth_scale: float,
+              color_format: str | None, drops: DropLog, clipped: int) -> dict:
+    return {
+        "format": "rnbf-dataset", "format_version": FORMAT_VERSION,
+        "created_by": f"rnbf {__version__}", "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source": str(source), "source_format": source_format,
+        "units": "metres", "pose_convention": "camera-to-world, optical frame (x right, y down, z forward)",
+        "frame_count": len(stamps), "duration_s": float(stamps[-1] - stamps[0]),
+        "intrinsics": intr.to_dict(), "depth_scale": float(depth_scale),
+        "color": f"rgb/%06d.{color_format}" if color_format else None, "depth": "depth/%06d.png",
+        "dropped": dict(drops.dropped),
+        "invalid_depth_pixels": drops.invalid_depth_pixels, "out_of_range_depth_pixels": clipped,
+    }
+
+
+def _check_manifest(m, mpath: Path) -> tuple[Intrinsics, float]:
+    """The manifest's camera and depth scale, or an InputError naming what is wrong with it."""
+    if not isinstance(m, dict) or m.get("format") != "rnbf-dataset":
+        raise InputError(f"{mpath}: not an rnbf dataset manifest")
+    version = m.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise InputError(f"{mpath}: format_version {version!r} is not a whole number")
+    if version > FORMAT_VERSION:
+        raise InputError(f"{mpath}: dataset format {version} is newer than this rnbf understands ({FORMAT_VERSION})")
+    try:
+        intr = Intrinsics.from_dict(m["intrinsics"]).validate(str(mpath), InputError)
+        scale = float(m["depth_scale"])
+        n = m["frame_count"]
+        for key in ("depth",) + (("color",) if m.get("color") else ()):
+            m[key] % 0  # a %-pattern naming frame files
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(f"{mpath}: manifest field missing or malformed ({type(err).__name__}: {err})") from None
+    if not (np.isfinite(scale) and scale > 0) or not isinstance(n, int) or n < 1:
+        raise InputError(f"{mpath}: depth_scale must be > 0 and frame_count >= 1 (got {scale}, {n!r})")
+    return intr, scale
+
+
+def _load_array(path: Path, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        a = np.load(path, allow_pickle=False)
+        return np.asarray(a, dtype=np.float64).reshape(shape)
+    except (OSError, ValueError, TypeError, EOFError) as err:
+        raise InputError(f"{path}: unreadable or malformed array ({type(err).__name__})") from None
+
+
+def _check_poses(poses: np.ndarray, where: Path) -> None:
+    for i, T in enumerate(poses):
+        problem = pose_problem(T)
+        if problem:
+            raise InputError(f"{where}: pose of frame {i} is not a rigid transform ({problem})")
 
 
 class Dataset(Reader):
@@ -104,27 +157,26 @@ class Dataset(Reader):
             raise InputError(f"{self.root}: not an rnbf dataset (no {MANIFEST}); run 'rnbf ingest' first")
         try:
             self.manifest = json.loads(mpath.read_text())
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise InputError(f"{mpath}: corrupt manifest ({err})") from None
-        if self.manifest.get("format_version", 0) > FORMAT_VERSION:
-            raise InputError(f"{mpath}: dataset format {self.manifest['format_version']} is newer than "
-                             f"this rnbf understands ({FORMAT_VERSION})")
-        self.intrinsics = Intrinsics.from_dict(self.manifest["intrinsics"])
-        self.depth_scale = float(self.manifest["depth_scale"])
+        self.intrinsics, self.depth_scale = _check_manifest(self.manifest, mpath)
         self.lossless_depth_scale = self.depth_scale
-        self.poses = np.load(self.root / "poses.npy")
-        self.timestamps = np.load(self.root / "timestamps.npy")
+        self.poses = _load_array(self.root / "poses.npy", (-1, 4, 4))
+        self.timestamps = _load_array(self.root / "timestamps.npy", (-1,))
         self.drops = DropLog()
-        if len(self.poses) != self.manifest["frame_count"]:
-            raise InputError(f"{self.root}: poses.npy has {len(self.poses)} poses, manifest says "
-                             f"{self.manifest['frame_count']} frames")
+        if not len(self.poses) == len(self.timestamps) == self.manifest["frame_count"]:
+            raise InputError(f"{self.root}: poses.npy has {len(self.poses)} poses and timestamps.npy "
+                             f"{len(self.timestamps)} stamps, manifest says {self.manifest['frame_count']} frames")
+        _check_poses(self.poses, self.root / "poses.npy")
+        if not np.all(np.isfinite(self.timestamps)) or np.any(np.diff(self.timestamps) < 0):
+            raise InputError(f"{self.root / 'timestamps.npy'}: timestamps are not finite and in order")
 
     def __len__(self) -> int:
         return len(self.poses)
 
     def depth(self, i: int) -> np.ndarray:
         path = self.root / (self.manifest["depth"] % i)
-        d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        d = read_image(path, cv2.IMREAD_UNCHANGED)
         if d is None:
             raise InputError(f"{path}: missing or unreadable depth frame {i}")
         return d.astype(np.float32) / np.float32(self.depth_scale)
@@ -133,7 +185,7 @@ class Dataset(Reader):
         if not self.manifest.get("color"):
             return None
         path = self.root / (self.manifest["color"] % i)
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = read_image(path, cv2.IMREAD_COLOR)
         if img is None:
             raise InputError(f"{path}: missing or unreadable colour frame {i}")
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

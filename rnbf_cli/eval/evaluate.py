@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli.errors import InputError
+from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.eval.gt import MeshGT, gt_gradient, label_volume, run_ground_truth, signed_along_rays
 from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
-
-
-def _frames_until(ds, t: float | None) -> np.ndarray:
-    n = len(ds) if t is None else int(np.searchsorted(ds.timestamps, t + 1e-9, side="right"))
-    return np.arange(n)
 
 
 def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0) -> dict:
@@ -62,6 +58,7 @@ def barrier_at_robot(field, gt: MeshGT, ds, offset) -> dict:
 
 def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 100_000) -> dict:
     import trimesh
+
     from rnbf_cli.export.grid import Grid, observed_bounds, sample_field
     from rnbf_cli.export.mesh import extract_mesh
     from rnbf_cli.geometry.camera import backproject
@@ -76,17 +73,15 @@ def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 10
     return mesh_metrics(ours, gt_mesh, 0.05, n, crop=lambda p: tree.query(p)[0] < 0.05)
 
 
-def error_map(field, gt: MeshGT, ds, frames, png: Path, voxel: float = 0.04) -> None:
+def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: float = 0.04) -> None:
     """|SDF error| on a horizontal slice at the cameras' mean height, over observed space only."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from rnbf_cli.eval.report import save_figure
     from rnbf_cli.export.grid import observed_bounds
     from rnbf_cli.export.slice import SliceSpec
-    from rnbf_cli.eval.report import save_figure
-    from rnbf_cli.perception.floor import guess_up
-    up = guess_up(ds.poses)
     k = int(np.argmax(np.abs(up)))
     cams = ds.poses[frames, :3, 3]
     lo, hi = observed_bounds(cams, 2.0)
@@ -111,17 +106,16 @@ def error_map(field, gt: MeshGT, ds, frames, png: Path, voxel: float = 0.04) -> 
 
 def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = False, every: int = 5,
                  per_frame: int = 400, with_mesh: bool = True, error_map_png: Path | None = None) -> dict:
-    from rnbf_cli.fields.neural import Run
+    from rnbf_cli.fields.run import Run
     run = Run(run_path)
     ds = run.dataset()
     gt = run_ground_truth(run, gt_path)
-    if over_time and not run.snapshots and run.meta.get("method") != "tsdf":
+    tsdf = run.is_tsdf
+    if over_time and not run.snapshots and not tsdf:
         raise InputError(f"{run_path}: --over-time needs snapshots; train with --snapshot-every S")
-    from rnbf_cli.config import Config
-    cfg = Config.load(Path(run_path) / "config.yaml")
+    cfg = run.config()
     field = run.field()
-    frames = _frames_until(ds, None)
-    tsdf = run.meta.get("method") == "tsdf"
+    frames = np.arange(len(ds))
     loss = cfg.loss.near_surface + (f" {cfg.loss.huber_delta:g}" if cfg.loss.near_surface == "huber" else "")
     out = {"run": str(run_path), "gt": str(gt.path), "method": "tsdf" if tsdf else "neural",
            "loss": "tsdf" if tsdf else loss, "floor": cfg.floor.method, "seed": cfg.train.seed,
@@ -134,16 +128,42 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     if with_mesh:
         out["mesh"] = mesh_quality(field, gt, ds, frames)
     if error_map_png is not None:
-        error_map(field, gt, ds, frames, error_map_png)
+        error_map(field, gt, ds, frames, run.up_axis(), error_map_png)
         out["error_map"] = str(error_map_png)
     if over_time and not tsdf:
-        t0 = float(ds.timestamps[0])
-        series = []
-        for s in run.snapshots:
-            f = run.field(snapshot=s["snapshot"])
-            fr = _frames_until(ds, s["time"])
-            v = visible_region(f, gt, ds, fr, max(1, every), per_frame // 2)
-            series.append({"time_s": s["time"] - t0, "frames_seen": int(len(fr)), "l1": v["observed"]["l1"],
-                           "l1_whole_mesh": v["whole_mesh"]["l1"], "grad_cosine_distance": v["grad_cosine_distance"]})
-        out["over_time"] = series
+        out["over_time"] = error_over_time(run, gt, every, per_frame)
     return out
+
+
+def error_over_time(run, gt: MeshGT, every: int, per_frame: int) -> list[dict]:
+    """The visible-region error of every snapshot, on the frames seen by its time."""
+    ds = run.dataset()
+    t0 = float(ds.timestamps[0])
+    series = []
+    for s in run.snapshots:
+        f = run.field(snapshot=s["snapshot"])
+        fr = np.arange(run.frames_until(s["time"]))
+        v = visible_region(f, gt, ds, fr, max(1, every), per_frame // 2)
+        series.append({"time_s": s["time"] - t0, "frames_seen": int(len(fr)), "l1": v["observed"]["l1"],
+                       "l1_whole_mesh": v["whole_mesh"]["l1"], "grad_cosine_distance": v["grad_cosine_distance"]})
+    return series
+
+
+def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bool = False, every: int = 5,
+                  per_frame: int = 400, with_mesh: bool = True, force: bool = False,
+                  on_run: Callable[[], None] | None = None) -> dict:
+    """Evaluate runs side by side and write the report folder (metrics.json, report.md, plots)."""
+    from rnbf_cli.eval.report import METRICS_JSON, write_report
+    from rnbf_cli.io import check_not_an_input, check_output_free
+    if every < 1 or per_frame < 1:
+        raise ConfigError(f"--every and --per-frame must be >= 1 (got {every} and {per_frame})")
+    check_not_an_input(out, runs)
+    check_output_free(out / METRICS_JSON, force)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for k, r in enumerate(runs):
+        results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame, with_mesh=with_mesh,
+                                    error_map_png=out / f"error_map_{k}_{Path(r).name}.png"))
+        if on_run:
+            on_run()
+    return {"runs": results, **write_report(results, out)}

@@ -31,9 +31,10 @@ def score_sequence(renderer, poses, intr, cfg) -> dict:
     """Render the mesh at each pose, segment the floor with `cfg`, and pool the scores over all
     frames: floor pixels masked and other pixels masked, against the mesh's floor faces."""
     from rnbf_cli.geometry.normals import depth_normals
+    from rnbf_cli.geometry.up import resolve_up
     from rnbf_cli.perception.floor import make_floor
     floor_tri = floor_triangles(renderer.vertices, renderer.triangles)
-    seg = make_floor(cfg, poses=np.asarray(poses))
+    seg = make_floor(cfg, 0, resolve_up(cfg.up, np.asarray(poses)))
     t = np.zeros(4)
     for T in poses:
         r = renderer.render(T, intr)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 from rnbf_cli.io import atomic_path, atomic_write_json, atomic_write_text
 
+METRICS_JSON = "metrics.json"
+
 
 def _cm(v):
     return "-" if v is None else f"{100 * v:.2f}"
@@ -55,7 +57,8 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     for k, r in enumerate(results):
         vals = [np.nan if b["l1"] is None else 100 * b["l1"] for b in r["visible"]["observed"]["bins"]]
         ax.bar(np.arange(nb) + k * w, vals, w, label=Path(r["run"]).name)
-    labels = [f"{b['from']:g}-{'inf' if b['to'] is None else format(b['to'], 'g')}" for b in results[0]["visible"]["observed"]["bins"]]
+    bins = results[0]["visible"]["observed"]["bins"]
+    labels = [f"{b['from']:g}-{'inf' if b['to'] is None else format(b['to'], 'g')}" for b in bins]
     ax.set_xticks(np.arange(nb) + w * (len(results) - 1) / 2, labels)
     ax.set_xlabel("true distance to observed surfaces (m)")
     ax.set_ylabel("mean |SDF error| (cm)")
@@ -78,7 +81,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
 def write_report(results: list[dict], out: Path) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "metrics.json", {"runs": results})
+    atomic_write_json(out / METRICS_JSON, {"runs": results})
     md = "# Evaluation\n\n" + markdown(results)
     made = plots(results, out) + [Path(r["error_map"]) for r in results if r.get("error_map")]
     md += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in made) + "\n"

@@ -14,13 +14,15 @@ import os
 import shlex
 import subprocess
 import sys
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli.errors import InputError, RnbfError
+from rnbf_cli.errors import ConfigError, InputError, RnbfError
+from rnbf_cli.eval.report import METRICS_JSON
 
 
 @dataclass
@@ -100,13 +102,13 @@ def aggregate(work: Path, jobs: list[Job]) -> list[dict]:
     rows = []
     groups: dict[tuple, list] = {}
     for j in jobs:
-        p = work / "evals" / j.name / "metrics.json"
+        p = work / "evals" / j.name / METRICS_JSON
         if not p.exists():
             raise InputError(f"{p}: missing; the sweep's eval step did not finish")
         m = json.loads(p.read_text())["runs"][0]
         groups.setdefault((j.noise, j.floor, j.loss, j.delta), []).append(m)
     for (noise, floor, loss, delta), ms in groups.items():
-        def stat(f):
+        def stat(f, ms=ms):
             v = np.array([f(m) for m in ms], float)
             v = v[np.isfinite(v)]
             return {"mean": float(v.mean()) if len(v) else None, "std": float(v.std()) if len(v) else None}
@@ -198,3 +200,60 @@ def _plot(rows, path: Path) -> None:
 
 def threads_per_job(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+FLOOR_CHOICES = {"on": ["geometric"], "off": ["none"], "both": ["geometric", "none"]}
+
+
+@dataclass
+class LossSweep:
+    """The ablation `rnbf compare-losses` runs: datasets x floors x (L1 + Huber deltas) x seeds."""
+
+    datasets: list[Path]
+    gt: Path
+    work: Path = Path("sweep-work")
+    report_dir: Path | None = None  # default WORK/report
+    deltas: list[float] = field(default_factory=lambda: [0.01, 0.05, 0.1])
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    floor: str = "both"  # on | off | both
+    tsdf: bool = False
+    jobs: int = 1
+    sets: list[str] = field(default_factory=list)  # config overrides for every neural run
+    over_time: bool = False
+
+    def validate(self) -> None:
+        from rnbf_cli.dataset.store import MANIFEST
+        if self.floor not in FLOOR_CHOICES:
+            raise ConfigError(f"--floor must be on, off or both (got '{self.floor}')")
+        if any(not d > 0 for d in self.deltas):
+            raise ConfigError(f"--deltas must be > 0 (got {self.deltas})")
+        if self.jobs < 1 or not self.seeds:
+            raise ConfigError("--jobs must be >= 1 and --seeds must name at least one seed")
+        for ds in self.datasets:
+            if not (Path(ds) / MANIFEST).exists():
+                raise ConfigError(f"{ds}: not an rnbf dataset")
+
+    @property
+    def report_path(self) -> Path:
+        return (self.report_dir or self.work / "report").resolve()
+
+
+def compare_losses(sw: LossSweep, report_cmd: str, *, script_only: bool = False, report_only: bool = False,
+                   on_stage: Callable[[str, int], Callable[[], None]] | None = None) -> dict:
+    """Plan the sweep, write WORK/sweep.sh (which ends with `report_cmd`), run it unless
+    `script_only`, and aggregate the report; `report_only` only aggregates what WORK holds.
+    `on_stage(name, n)` may return a callable told of each finished command."""
+    sw.validate()
+    js = plan(sw.datasets, sw.deltas, FLOOR_CHOICES[sw.floor], sw.seeds, sw.tsdf)
+    extra = [a for s in sw.sets for a in ("--set", s)]
+    train, ev = commands(js, sw.work.resolve(), Path(sw.gt).resolve(), extra, threads_per_job(sw.jobs), sw.over_time)
+    out = {"runs": len(js), "script": None, "report": None}
+    if not report_only:
+        out["script"] = str(write_script(sw.work, train, ev, report_cmd))
+        if script_only:
+            return out
+        for name, cmds in (("train", train), ("eval", ev)):
+            run_all(cmds, sw.jobs, on_stage(name, len(cmds)) if on_stage else None)
+    rep = sw.report_path
+    out["report"] = str(report(aggregate(sw.work, js), rep, collect_run_reports(sw.work, js, rep)))
+    return out

@@ -3,14 +3,19 @@ export and evaluation, so memory stays flat at any resolution."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from rnbf_cli.errors import ConfigError
 
 DEFAULT_MEMORY_BUDGET = 2 * 1024**3  # bytes for the sampled grid (float32 values)
+
+
+def grid_shape(lo, hi, voxel: float) -> tuple[int, ...]:
+    """Cells along each axis of a cell-centred grid from lo to hi (both included) at `voxel`."""
+    return tuple(int(np.floor((h - l) / voxel + 1e-9)) + 1 for l, h in zip(lo, hi))
 
 
 @dataclass(frozen=True)
@@ -31,7 +36,7 @@ class Grid:
             voxel = float((hi - lo).max() / max((n or 128) - 1, 1))
         if voxel <= 0:
             raise ConfigError(f"resolution must be > 0 (got {voxel})")
-        shape = tuple(int(np.floor((h - l) / voxel + 1e-9)) + 1 for l, h in zip(lo, hi))
+        shape = grid_shape(lo, hi, voxel)
         need = int(np.prod(shape, dtype=np.float64)) * 4 * 4  # values plus gradients
         if need > budget:
             raise ConfigError(f"a {voxel:g} m grid over these bounds is {'x'.join(map(str, shape))} "

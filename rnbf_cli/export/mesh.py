@@ -80,3 +80,19 @@ def write_mesh(mesh, path: Path, fmt: str) -> None:
         raise ConfigError(f"--format must be ply, obj or glb (got '{fmt}')")
     with atomic_path(Path(path), suffix=f".{fmt}") as tmp:
         mesh.export(tmp, file_type=fmt)
+
+
+def finish_mesh(mesh, run, field, opts, observed: np.ndarray | None):
+    """What export-mesh does after marching cubes: crop to the observed points, simplify, colour
+    (by normals, or from the frames seen by the field's time)."""
+    if opts.crop_observed is not None:
+        observed = observed if observed is not None else run.observed_points(until=field.time)
+        mesh = crop_to_observed(mesh, observed, opts.crop_observed)
+    if opts.simplify_to:
+        mesh = simplify(mesh, opts.simplify_to)
+    if opts.color == "normals":
+        mesh = color_by_normals(mesh, field)
+    elif opts.color == "images":
+        n = run.frames_until(field.time)
+        mesh = color_from_frames(mesh, run.dataset(), list(range(0, n, max(1, n // 30))))
+    return mesh

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import ConfigError, InputError
-from rnbf_cli.io import atomic_path, atomic_write_json
+from rnbf_cli.io import atomic_path, atomic_write_json, check_output_free
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -112,21 +112,16 @@ class SliceSpec:
 
 
 def _shape(lo, hi, voxel, max_cells) -> tuple[int, int]:
+    from rnbf_cli.export.grid import grid_shape
     if np.any(hi <= lo):
         raise ConfigError(f"empty bounds for the slice: {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()}")
-    if voxel <= 0:
+    if not voxel > 0:
         raise ConfigError(f"--resolution must be > 0 (got {voxel})")
-    shape = tuple(int(np.floor((h - l) / voxel + 1e-9)) + 1 for l, h in zip(lo, hi))
+    shape = grid_shape(lo, hi, voxel)
     if shape[0] * shape[1] > max_cells:
         raise ConfigError(f"a {voxel:g} m slice over these bounds has {shape[0]}x{shape[1]} cells, over "
                           f"the {max_cells} budget; use a coarser --resolution")
     return shape  # type: ignore[return-value]
-
-
-def floor_plane(floor: dict | None) -> tuple[np.ndarray, float]:
-    if floor is None:
-        raise InputError("this run has no fitted floor (floor.json); give --at in world coordinates instead")
-    return np.asarray(floor["normal"], float), float(floor["offset"])
 
 
 def compute_slice(field, spec: SliceSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -199,13 +194,63 @@ def assemble_animation(pngs: list[Path], out: Path, fps: float = 2.0) -> None:
             frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
                            duration=int(1000 / fps), loop=0)
     elif out.suffix == ".mp4":
+        import shutil
+        import tempfile
+
         import cv2
-        first = cv2.imread(str(pngs[0]))
+
+        from rnbf_cli.readers.images import read_image
+        first = read_image(pngs[0], cv2.IMREAD_COLOR)
         h, w = first.shape[:2]
-        with atomic_path(out) as tmp:
-            vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        with atomic_path(out) as tmp, tempfile.TemporaryDirectory() as scratch:
+            video = Path(scratch) / "series.mp4"  # an ASCII path: OpenCV's writer needs one
+            vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
             for p in pngs:
-                vw.write(cv2.resize(cv2.imread(str(p)), (w, h)))
+                vw.write(cv2.resize(read_image(p, cv2.IMREAD_COLOR), (w, h)))
             vw.release()
+            shutil.copyfile(video, tmp)
     else:
         raise ConfigError(f"--animation must end in .gif or .mp4 (got '{out.name}')")
+
+
+class SliceWriter:
+    """The slice plane of a run (axis-aligned, or parallel to its fitted floor) and the writing of
+    one slice of a field on it: .npy + JSON sidecar and the PNG, named by plane and time."""
+
+    def __init__(self, run, opts, out: Path):
+        self.run, self.opts, self.out = run, opts, Path(out)
+        from rnbf_cli.export.run_export import Region
+        lo, hi, _ = (opts.region or Region()).resolve(run)
+        if opts.above_floor is not None:  # a plane parallel to the fitted floor, even where it is tilted
+            plane = run.floor_plane()
+            if plane is None:
+                raise InputError(f"{run.path}: this run has no fitted floor; give --at in world coordinates instead")
+            self.spec = SliceSpec.on_plane(plane.normal, plane.offset, opts.above_floor, lo, hi, opts.resolution)
+            self.where = f"floor{opts.above_floor:+.2f}"
+        else:
+            self.spec = SliceSpec.make(opts.axis, opts.at, lo, hi, opts.resolution)
+            self.where = f"{self.spec.axis}{self.spec.at:+.2f}"
+        ds = run.dataset()
+        self.traj, self.stamps, self.t0 = ds.poses[:, :3, 3], ds.timestamps, float(ds.timestamps[0])
+
+    def stem(self, field, t: float | None) -> str:
+        if t is not None:  # a series: named by the requested time
+            return f"slice_{self.where}_t{t:06.2f}"
+        return f"slice_{self.where}" + ("" if field.time is None else f"_t{field.time - self.t0:06.2f}")
+
+    def write(self, field, t: float | None = None, vmax: float | None = None) -> dict:
+        sdf, grad = compute_slice(field, self.spec)
+        stem = self.stem(field, t)
+        npy, png = self.out / f"{stem}.npy", self.out / f"{stem}.png"
+        for p in (npy, png):
+            check_output_free(p, self.opts.force)
+        ft = field.time
+        seen = self.traj if ft is None else self.traj[self.stamps <= ft + 1e-9]
+        save_slice_arrays(sdf, self.spec, npy, {"model": field.label,
+                                                "time_s": None if ft is None else round(ft - self.t0, 6)})
+        title = (f"SDF {self.opts.above_floor:g} m above the fitted floor" if self.opts.above_floor is not None
+                 else f"SDF {self.spec.axis} = {self.spec.at:.2f} m")
+        title += "" if ft is None else f", t = {ft - self.t0:.1f} s"
+        plot_slice(sdf, grad, self.spec, png, margin=self.opts.safety_margin, quiver=self.opts.quiver,
+                   trajectory=seen, current=seen[-1] if len(seen) else None, vmax=vmax, title=title)
+        return {"npy": str(npy), "png": str(png), "model": field.label, "min": float(sdf.min()), "max": float(sdf.max())}

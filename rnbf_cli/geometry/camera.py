@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+MAX_SIDE = 20_000  # pixels: larger images are a typo, not a camera
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -24,6 +26,20 @@ class Intrinsics:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def validate(self, where: str, error=None) -> "Intrinsics":
+        """Refuse cameras no ray can come from (fx <= 0, NaN, absurd sizes); `error` is the
+        exception type to raise (ConfigError for a flag, InputError for a file)."""
+        import math
+
+        from rnbf_cli.errors import ConfigError
+        vals = (self.fx, self.fy, self.cx, self.cy)
+        ok = all(math.isfinite(v) for v in vals) and self.fx > 0 and self.fy > 0
+        ok = ok and 0 <= self.width <= MAX_SIDE and 0 <= self.height <= MAX_SIDE
+        if not ok:
+            raise (error or ConfigError)(f"{where}: invalid camera (fx, fy > 0, finite cx, cy, sides up to "
+                                         f"{MAX_SIDE} px): {self.to_dict()}")
+        return self
 
     @classmethod
     def from_dict(cls, d: dict) -> "Intrinsics":

@@ -14,41 +14,7 @@ import numpy as np
 from rnbf_cli.config import FloorConfig
 from rnbf_cli.errors import ConfigError
 from rnbf_cli.geometry.camera import pixel_directions
-
-_AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
-
-
-def parse_up(text: str) -> np.ndarray | None:
-    """'z', '-y', 'a b c' -> unit vector; 'auto' -> None (guess from poses)."""
-    text = str(text).strip()
-    if text == "auto":
-        return None
-    sign = -1.0 if text.startswith("-") else 1.0
-    if text.lstrip("+-") in _AXES:
-        return sign * np.array(_AXES[text.lstrip("+-")], float)
-    try:
-        v = np.array([float(x) for x in text.split()], float)
-    except ValueError:
-        v = np.zeros(0)
-    if v.shape != (3,) or np.linalg.norm(v) == 0:
-        raise ConfigError(f"floor.up '{text}' is not auto, an axis (x, -z, ...) or three numbers")
-    return v / np.linalg.norm(v)
-
-
-def guess_up(poses: np.ndarray, snap_deg: float = 35.0) -> np.ndarray:
-    """World up from camera poses: cameras are held roughly level, so up is about -y_camera.
-
-    Snapped to the nearest world axis when within `snap_deg`: most recordings' worlds are
-    gravity-aligned, and a pitched camera would otherwise tilt the guess.
-    """
-    up = -np.asarray(poses)[:, :3, 1].mean(0)
-    up /= np.linalg.norm(up)
-    k = int(np.argmax(np.abs(up)))
-    axis = np.zeros(3)
-    axis[k] = np.sign(up[k])
-    if np.degrees(np.arccos(np.clip(abs(up[k]), -1, 1))) <= snap_deg:
-        return axis
-    return up
+from rnbf_cli.geometry.up import guess_up
 
 
 @dataclass
@@ -201,15 +167,13 @@ class ColorFloor(NoFloor):
             self.teacher.load_state(d["teacher"])
 
 
-def make_floor(cfg: FloorConfig, seed: int = 0, poses: np.ndarray | None = None):
-    """The configured segmenter; with `up: auto`, the up axis is guessed from `poses` when given
-    (the geometric teacher of a colour segmenter gets it too)."""
-    up = parse_up(cfg.up)
-    if up is None and poses is not None:
-        up = guess_up(poses)
+def make_floor(cfg: FloorConfig, seed: int = 0, up: np.ndarray | None = None):
+    """The configured segmenter, for a world whose up axis is `up` (resolved once per run, see
+    geometry/up.py); the geometric teacher of a colour segmenter gets it too. Without one, the
+    geometric fit guesses up from the frame it fits on."""
     if cfg.method == "none":
         return NoFloor()
-    geo = GeometricFloor(cfg, up, seed)
+    geo = GeometricFloor(cfg, None if up is None else np.asarray(up, float), seed)
     if cfg.method == "geometric":
         return geo
     return ColorFloor(cfg, geo if cfg.learn_color_frames > 0 else None)

@@ -33,6 +33,7 @@ class ReadOptions:
     end: float | None = None
     max_frames: int | None = None
     max_dt: float = 0.02  # seconds: colour/pose matching tolerance
+    max_pose_gap: float = 0.25  # seconds: never interpolate a pose across a longer gap in the track
     intrinsics: Intrinsics | None = None  # overrides the source's
     depth_scale: float | None = None  # units per metre for integer depth sources, when not known
     fps: float = 30.0  # for folders whose frames carry no timestamps
@@ -44,6 +45,24 @@ class ReadOptions:
     world_frame: str | None = None
     camera_frame: str | None = None
     extrinsic: np.ndarray | None = None  # pose-source child frame -> camera optical frame
+
+    def validate(self) -> "ReadOptions":
+        """Refuse options no reader can honour, naming the flag."""
+        import math
+
+        from rnbf_cli.errors import ConfigError
+        checks = (("--every", self.every, self.every >= 1), ("--fps", self.fps, math.isfinite(self.fps) and self.fps > 0),
+                  ("--max-dt", self.max_dt, math.isfinite(self.max_dt) and self.max_dt >= 0),
+                  ("--max-pose-gap", self.max_pose_gap, self.max_pose_gap > 0),
+                  ("--max-frames", self.max_frames, self.max_frames is None or self.max_frames >= 1),
+                  ("--depth-scale", self.depth_scale, self.depth_scale is None
+                   or (math.isfinite(self.depth_scale) and self.depth_scale > 0)))
+        for flag, value, ok in checks:
+            if not ok:
+                raise ConfigError(f"{flag} {value}: out of range (frames and rates must be positive)")
+        if self.start is not None and self.end is not None and self.end < self.start:
+            raise ConfigError(f"--end {self.end} is before --start {self.start}")
+        return self
 
 
 @dataclass
@@ -69,6 +88,19 @@ def clean_depth(depth: np.ndarray, log: DropLog, max_value: float | None = None)
         d[bad] = 0.0
         log.invalid_depth_pixels += n
     return d
+
+
+def check_image_sizes(depth: np.ndarray, rgb: np.ndarray | None, intr: Intrinsics, depth_where: str,
+                      color_where: str, expected: str) -> None:
+    """Refuse a frame whose depth (or colour) size differs from the camera's; `expected` says
+    where the camera's size came from ('camera info says', 'the sequence is')."""
+    want = (intr.height, intr.width)
+    if depth.shape != want:
+        raise InputError(f"{depth_where}: depth is {depth.shape[1]}x{depth.shape[0]}, but {expected} "
+                         f"{want[1]}x{want[0]} (mixed image sizes)")
+    if rgb is not None and rgb.shape[:2] != want:
+        raise InputError(f"{color_where}: colour is {rgb.shape[1]}x{rgb.shape[0]}, but depth is "
+                         f"{want[1]}x{want[0]} (mixed image sizes)")
 
 
 def select_indices(stamps: np.ndarray, opts: ReadOptions) -> np.ndarray:
@@ -99,9 +131,22 @@ def check_monotonic(stamps, what: str) -> None:
 
 
 class Reader:
-    """Protocol: `len(reader)` frames, `reader[i]` is frame i, `reader.drops` says what was lost."""
+    """Protocol: `len(reader)` frames, `reader[i]` is frame i, `reader.drops` says what was lost.
+
+    What every reader tells the dataset writer besides its frames:
+    - `intrinsics`: the camera of every frame;
+    - `lossless_depth_scale`: units per metre that store the source's depth without loss
+      (integer sources), or None for float depth (the writer's default applies);
+    - `pose_source`: where the poses came from (a TF chain, a topic), when there was a choice;
+    - `distortion`: the camera's distortion coefficients, when the source records them.
+    """
 
     format_name = "?"
+    drops: DropLog
+    intrinsics: Intrinsics
+    lossless_depth_scale: float | None = None
+    pose_source: str | None = None
+    distortion: list[float] | None = None
 
     def __len__(self) -> int:
         raise NotImplementedError

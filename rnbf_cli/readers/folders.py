@@ -9,7 +9,7 @@ import numpy as np
 
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.camera import Intrinsics
-from rnbf_cli.readers.base import DropLog, Frame, ReadOptions, Reader, clean_depth, select_indices
+from rnbf_cli.readers.base import DropLog, Frame, Reader, ReadOptions, check_image_sizes, clean_depth, select_indices
 from rnbf_cli.readers.images import read_color_file, read_depth_file
 
 
@@ -65,8 +65,8 @@ class FolderReader(Reader):
         if intrinsics is None:
             raise InputError(f"{root}: no camera intrinsics found; pass --intrinsics 'fx fy cx cy'")
         bad = [e for e in entries if not np.all(np.isfinite(e.pose))]
-        for e in bad:
-            self.drops.drop("non-finite pose")
+        if bad:
+            self.drops.drop("non-finite pose", len(bad))
         entries = [e for e in entries if np.all(np.isfinite(e.pose))]
         stamps = np.array([e.stamp for e in entries])
         self.entries = [entries[i] for i in select_indices(stamps, opts)]
@@ -89,13 +89,7 @@ class FolderReader(Reader):
             depth[depth == np.float32(self.depth_invalid / self.depth_scale)] = 0.0
         depth = clean_depth(depth, self.drops)
         rgb = read_color_file(e.color) if e.color is not None else None
-        want = (self.intrinsics.height, self.intrinsics.width)
-        if depth.shape != want:
-            raise InputError(f"{e.depth}: depth is {depth.shape[1]}x{depth.shape[0]}, "
-                             f"but the sequence is {want[1]}x{want[0]} (mixed image sizes)")
-        if rgb is not None and rgb.shape[:2] != want:
-            raise InputError(f"{e.color}: colour is {rgb.shape[1]}x{rgb.shape[0]}, "
-                             f"but depth is {want[1]}x{want[0]} (mixed image sizes)")
+        check_image_sizes(depth, rgb, self.intrinsics, str(e.depth), str(e.color), "the sequence is")
         return Frame(i, e.stamp, depth, e.pose.copy(), self.intrinsics, rgb, name=e.depth.name)
 
     def describe(self) -> dict:

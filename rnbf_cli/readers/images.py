@@ -15,8 +15,26 @@ DEPTH_ENCODINGS = ("16UC1", "32FC1", "mono16")
 _PNG_MAGIC = b"\x89PNG"
 
 
+def read_image(path: Path, flags: int) -> np.ndarray | None:
+    """An image file decoded by OpenCV, or None when it is missing or not an image. The bytes are
+    read by Python, so any path works (cv2.imread crashes on some non-UTF-8 paths)."""
+    try:
+        data = np.fromfile(Path(path), dtype=np.uint8)
+        return cv2.imdecode(data, flags) if data.size else None
+    except (OSError, cv2.error):
+        return None
+
+
+def encode_image(ext: str, img: np.ndarray, params=()) -> bytes:
+    """An image as PNG or JPEG bytes (written by Python: see read_image)."""
+    ok, buf = cv2.imencode(ext, img, list(params))
+    if not ok:
+        raise InputError(f"cannot encode a {img.shape} {img.dtype} image as {ext}")
+    return buf.tobytes()
+
+
 def read_color_file(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = read_image(path, cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(f"{path}: cannot read colour image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -30,7 +48,7 @@ def read_depth_file(path: Path, scale: float) -> np.ndarray:
             return np.load(path).astype(np.float32)
         except Exception as err:
             raise InputError(f"{path}: cannot read depth array ({err})") from None
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: cannot read depth image")
     if img.ndim != 2:

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from rnbf_cli.errors import ConfigError, InputError
-from rnbf_cli.readers.base import ReadOptions, Reader
+from rnbf_cli.readers.base import Reader, ReadOptions
 
 
 def _ros(path, opts):
     from rnbf_cli.readers.rosbag import BagReader
-    return BagReader(_bag_path(Path(path)), opts)
+    return BagReader(bag_path(Path(path)), opts)
 
 
 def _tum(path, opts):
@@ -49,7 +49,7 @@ READERS = {
 }
 
 
-def _bag_path(path: Path) -> Path:
+def bag_path(path: Path) -> Path:
     """A ROS2 bag is its folder; a .mcap/.db3 file inside one stands for the folder."""
     if path.suffix in (".mcap", ".db3") and (path.parent / "metadata.yaml").exists():
         return path.parent
@@ -68,7 +68,8 @@ def guess_format(path: Path) -> str:
         raise InputError(f"{path}: unknown source file type (expected .bag, .mcap or .db3, or a folder)")
     if (path / "metadata.yaml").exists():
         return "ros2"
-    if (path / "manifest.json").exists():
+    from rnbf_cli.dataset.store import MANIFEST
+    if (path / MANIFEST).exists():
         return "rnbf"
     if (path / "depth.txt").exists():
         return "tum"
@@ -89,3 +90,13 @@ def open_source(path: Path, fmt: str | None = None, opts: ReadOptions | None = N
     if not Path(path).exists():
         raise InputError(f"{path}: no such file or directory")
     return READERS[fmt](Path(path), opts or ReadOptions())
+
+
+def describe_source(path: Path, fmt: str | None = None, opts: ReadOptions | None = None) -> dict:
+    """What `rnbf info` shows: topics, types, counts and the TF tree of a bag (without choosing
+    topics), or the frames and camera of a folder or dataset."""
+    fmt = fmt or guess_format(path)
+    if fmt in ("ros1", "ros2"):
+        from rnbf_cli.readers.bag_io import inspect_bag
+        return inspect_bag(bag_path(Path(path)))
+    return open_source(path, fmt, opts).describe()

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import InputError
-from rnbf_cli.geometry.poses import PoseTrack, pose_from_tq
+from rnbf_cli.geometry.poses import PoseMiss, PoseTrack, pose_from_tq
 from rnbf_cli.readers.base import DropLog, ReadOptions, check_monotonic
 from rnbf_cli.readers.folders import FolderEntry, FolderReader, load_intrinsics_file
 
@@ -30,6 +30,18 @@ def read_list(path: Path, ncols: int) -> list[list[str]]:
     return rows
 
 
+def read_groundtruth(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A TUM trajectory ('t tx ty tz qx qy qz qw' per line): stamps (N,) and poses (N, 4, 4)."""
+    rows = read_list(path, 8)
+    try:
+        stamps = np.array([float(r[0]) for r in rows])
+        poses = np.array([pose_from_tq([float(v) for v in r[1:4]], [float(v) for v in r[4:8]]) for r in rows])
+    except ValueError as err:
+        raise InputError(f"{path}: not a TUM trajectory ({err})") from None
+    check_monotonic(stamps, str(path))
+    return stamps, poses.reshape(-1, 4, 4)
+
+
 def find_intrinsics(root: Path):
     f = next((root / n for n in INTRINSICS_FILES if (root / n).exists()), None)
     return load_intrinsics_file(f) if f else None
@@ -43,15 +55,11 @@ class TumReader(FolderReader):
         drops = DropLog()
         depth_rows = read_list(root / "depth.txt", 2)
         rgb_rows = read_list(root / "rgb.txt", 2) if (root / "rgb.txt").exists() else []
-        gt_rows = read_list(root / "groundtruth.txt", 8)
         d_t = np.array([float(r[0]) for r in depth_rows])
         check_monotonic(d_t, str(root / "depth.txt"))
-        gt_t = np.array([float(r[0]) for r in gt_rows])
-        check_monotonic(gt_t, str(root / "groundtruth.txt"))
         c_t = np.array([float(r[0]) for r in rgb_rows])
         check_monotonic(c_t, str(root / "rgb.txt"))
-        track = PoseTrack(gt_t, np.array([pose_from_tq(r[1:4], r[4:8]) for r in gt_rows], dtype=float)
-                          .reshape(-1, 4, 4))
+        track = PoseTrack(*read_groundtruth(root / "groundtruth.txt"))
         entries = []
         for t, row in zip(d_t, depth_rows):
             color = None
@@ -61,9 +69,9 @@ class TumReader(FolderReader):
                     drops.drop("no colour within max-dt")
                     continue
                 color = root / rgb_rows[j][1]
-            pose = track.at(t, opts.max_dt)
-            if pose is None:
-                drops.drop("no pose within max-dt")
+            pose = track.at(t, opts.max_dt, opts.max_pose_gap)
+            if isinstance(pose, PoseMiss):
+                drops.drop(pose.value)
                 continue
             entries.append(FolderEntry(float(t), root / row[1], color, pose))
         super().__init__(root, entries, find_intrinsics(root), opts.depth_scale or 5000.0, opts, drops)

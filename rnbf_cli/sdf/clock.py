@@ -8,8 +8,8 @@ Each clock yields `Tick(update, time, frame)`: before update number `update` (at
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 
@@ -46,11 +46,13 @@ class SimulatedClock:
 class EveryFrameClock:
     """Every frame, in order, with iSDF's iteration schedule: many steps on the first frame and
     on keyframes, few on the rest. The trainer records each keyframe decision in `was_keyframe`
-    as soon as it adds the frame; the generator reads it before scheduling that frame's steps."""
+    (the run state's dict, passed in) as soon as it adds the frame; the generator reads it before
+    scheduling that frame's steps."""
 
-    def __init__(self, stamps: np.ndarray, cfg: KeyframeConfig):
+    def __init__(self, stamps: np.ndarray, cfg: KeyframeConfig, decisions: dict[int, bool] | None = None):
         self.stamps, self.cfg = np.asarray(stamps, float), cfg
-        self.was_keyframe: dict[int, bool] = {}
+        # the run's own record of keyframe decisions (shared, not copied): frame -> keyframe?
+        self.was_keyframe: dict[int, bool] = {} if decisions is None else decisions
         self.n_updates = None  # depends on keyframe decisions
 
     def ticks(self, start: int = 0, last_frame: int = -1, start_time: float = 0.0) -> Iterator[Tick]:

@@ -57,10 +57,11 @@ class FusedNet:
         self.w_out, self.b_out = model.out.weight, model.out.bias
         self.params = [t for pair in zip(self.Ws, self.bs) for t in pair] + [self.w_out, self.b_out]
         self.origin, self.dirs, self.freqs = model.origin, emb.dirs, emb.freqs
-        self.scale, self.so = float(emb.scale), float(model.scale_output)
-        self.beta, self.relu = float(model.beta), bool(model.relu)
-        self.L, self.K = len(self.Ws), self.Ws[0].shape[0]
-        self.c = int(model.cfg.concat_layer) if model.cfg.concat_layer > 0 else -1
+        arch = model.arch  # the one description of the network (sdf/architecture.py)
+        self.scale, self.so = float(emb.scale), arch.scale_output
+        self.beta, self.relu = arch.beta, arch.relu
+        self.L, self.K = arch.layers, arch.width
+        self.c = arch.concat
         self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
         self.E = 2 * self.FD + 3
         # d(arg)/d(xs) as one (FD, 3) matrix: arg[:, f * 21 + d] = freqs[f] * (xs . dirs[:, d])
@@ -86,7 +87,6 @@ class FusedNet:
 
     def forward(self, x: torch.Tensor, keep: bool):
         """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
-        n, K = x.shape[0], self.K
         emb = self.embed(x)
         ins, d1s = [], []
         h = emb

@@ -16,8 +16,8 @@ import torch
 import torch.nn.functional as F
 
 from rnbf_cli.config import ModelConfig
+from rnbf_cli.sdf.architecture import Architecture
 from rnbf_cli.sdf.embedding import PositionalEmbedding
-
 
 _warmed_up = False
 
@@ -48,14 +48,12 @@ class SDFModel(torch.nn.Module):
         warm_up_math_kernels()
         self.cfg = cfg
         self.embed = PositionalEmbedding(cfg.embed_freqs, cfg.scale_input)
-        e, h = self.embed.out_dim, cfg.hidden_dim
-        dims_in = [e] + [h] * (cfg.hidden_layers - 1)
-        dims_in[cfg.concat_layer] += e if cfg.concat_layer > 0 else 0
-        self.layers = torch.nn.ModuleList(torch.nn.Linear(d, h) for d in dims_in)
-        self.out = torch.nn.Linear(h, 1)
-        self.beta = cfg.softplus_beta
-        self.relu = cfg.activation == "relu"
-        self.scale_output = cfg.scale_output
+        self.arch = arch = Architecture.from_config(cfg, self.embed.out_dim)  # what all three passes follow
+        self.layers = torch.nn.ModuleList(torch.nn.Linear(d, arch.width) for d in arch.input_dims())
+        self.out = torch.nn.Linear(arch.width, 1)
+        self.beta = arch.beta
+        self.relu = arch.relu
+        self.scale_output = arch.scale_output
         # World-frame origin subtracted before embedding: set from the first frame's points,
         # never from ground truth.
         self.register_buffer("origin", torch.zeros(3))
@@ -71,7 +69,7 @@ class SDFModel(torch.nn.Module):
         emb = self.embed(x - self.origin)
         h = emb
         for i, lin in enumerate(self.layers):
-            if i == self.cfg.concat_layer and i > 0:
+            if self.arch.takes_embedding(i):
                 h = torch.cat([h, emb], dim=-1)
             h = self._act(lin(h))
         return self.out(h)[:, 0] * self.scale_output

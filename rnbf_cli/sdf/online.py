@@ -19,6 +19,7 @@ from rnbf_cli.config import Config
 from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.normals import depth_normals
+from rnbf_cli.geometry.up import parse_up
 from rnbf_cli.perception.floor import make_floor
 from rnbf_cli.readers.base import Frame
 from rnbf_cli.sdf.bounds import compute_bounds
@@ -62,9 +63,9 @@ class OnlineSDF:
         self.cpu_gen = torch.Generator()
         self.cpu_gen.manual_seed(seed + 7919)
         self.rays = PixelRays(intrinsics, self.device)
-        if up is not None and config.floor.up == "auto":
-            config.floor.up = " ".join(f"{v:.6f}" for v in up)
-        self.floor = make_floor(config.floor, seed)
+        # the world's up axis: the run resolves it once (geometry/up.py); else the config's
+        self.up = parse_up(config.floor.up) if up is None else np.asarray(up, float)
+        self.floor = make_floor(config.floor, seed, self.up)
         self.keyframes = KeyframeSet(config.keyframes)
         self.latest: list[TrainFrame] = []
         self.floor_masks: dict[int, np.ndarray] = {}  # packed masks of frames still held (resume)
@@ -105,19 +106,25 @@ class OnlineSDF:
         return bool(self.latest)
 
     # -- training ----------------------------------------------------------------------------
-    def step(self) -> dict[str, torch.Tensor]:
-        """One optimiser step on the window; returns each loss term (device tensors, no sync)."""
+    def step(self, timings: dict[str, list[float]] | None = None) -> dict[str, torch.Tensor]:
+        """One optimiser step on the window; returns each loss term (device tensors, no sync).
+        With `timings`, each stage's seconds are appended to it (for profiling; syncs a GPU)."""
         if not self.latest:
             raise InputError("no frame with valid depth has been added yet; nothing to train on")
         cfg = self.cfg
+        lap = Stopwatch(timings, self.device)
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
+        lap("sampling")
         bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds)  # batch-distance bounds
+        lap("bounds")
         loss, per, terms = batch_loss(self.model, batch.points.reshape(-1, 3), bounds.reshape(-1),
                                       g_target.reshape(-1, 3), g_valid.reshape(-1), cfg)  # the RNBF loss
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
+        lap("model_loss_backward")
         self.optim.step()
+        lap("optimiser")
         self._update_keyframe_losses(per.detach().reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
         terms["total"] = loss.detach()
@@ -193,6 +200,24 @@ class OnlineSDF:
         else:
             obj.restore(state, frame_source)
         return obj
+
+
+class Stopwatch:
+    """Appends the seconds since the previous call to `timings[stage]`; does nothing without timings."""
+
+    def __init__(self, timings: dict[str, list[float]] | None, device: torch.device):
+        import time
+        self.timings, self.clock, self.device = timings, time.perf_counter, device
+        self.last = self.clock() if timings is not None else 0.0
+
+    def __call__(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        if self.device.type == "cuda":
+            torch.cuda.synchronize()
+        now = self.clock()
+        self.timings.setdefault(stage, []).append(now - self.last)
+        self.last = now
 
 
 def batch_loss(model: SDFModel, points, bounds, g_target, g_valid, cfg: Config):

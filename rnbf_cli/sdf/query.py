@@ -27,15 +27,14 @@ class SmallBatchQuery:
             self.Ws = [f32(l.weight) for l in m.layers]
             self.WsT = [np.ascontiguousarray(W.T) for W in self.Ws]
             self.bs = [f32(l.bias) for l in m.layers]
-            self.w_out = f32(m.out.weight)[0] * np.float32(m.scale_output)
-            self.b_out = np.float32(f32(m.out.bias)[0] * m.scale_output)
+            self.w_out = f32(m.out.weight)[0] * np.float32(m.arch.scale_output)
+            self.b_out = np.float32(f32(m.out.bias)[0] * m.arch.scale_output)
             self.origin = f32(m.origin)
             self.dirs = f32(m.embed.dirs)  # (3, 21)
             self.freqs = f32(m.embed.freqs)
         self.scale = np.float32(m.embed.scale)
-        self.beta = np.float32(m.beta)
-        self.relu = m.relu
-        self.concat = m.cfg.concat_layer
+        self.arch = m.arch  # the one description of the network (sdf/architecture.py)
+        self.beta = np.float32(m.arch.beta)
         self._buffers.clear()
 
     def _buf(self, n: int) -> dict:
@@ -61,9 +60,14 @@ class SmallBatchQuery:
             out = [self(p[i:i + self.max_batch]) for i in range(0, n, self.max_batch)]
             return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
         b = self._buf(n)
-        K = self.Ws[0].shape[0]
         xs = (p - self.origin) * self.scale
-        F21 = b["sn"].shape[1]
+        sdf = self._forward(xs, b)
+        grad = self._input_gradient(b)
+        return sdf.astype(np.float32, copy=False), grad.astype(np.float32, copy=False)
+
+    def _forward(self, xs: np.ndarray, b: dict) -> np.ndarray:
+        """The value; keeps each layer's activation derivative in b["d1"] for the gradient."""
+        n, K, F21 = xs.shape[0], self.Ws[0].shape[0], b["sn"].shape[1]
         np.multiply((xs @ self.dirs)[:, None, :], self.freqs[None, :, None], out=b["arg"])
         arg = b["arg"].reshape(n, F21)
         np.sin(arg, out=b["sn"])
@@ -71,41 +75,45 @@ class SmallBatchQuery:
         emb = b["emb"]
         emb[:, :F21], emb[:, F21:2 * F21], emb[:, 2 * F21:] = b["sn"], b["cs"], xs
         h = emb
-        for l, (WT, bias) in enumerate(zip(self.WsT, self.bs)):
-            if l == self.concat and l > 0:
+        for layer, (WT, bias) in enumerate(zip(self.WsT, self.bs)):
+            if self.arch.takes_embedding(layer):
                 cat = b["cat"]
                 cat[:, :K], cat[:, K:] = h, emb
                 h = cat
-            z = b["z"][l]
-            np.matmul(h, WT, out=z)
+            z = np.matmul(h, WT, out=b["z"][layer])
             z += bias
-            d1 = b["d1"][l]
-            if self.relu:
-                np.greater(z, 0, out=d1)
-                h = np.maximum(z, 0, out=b["h"])
-                continue
-            e = b["e"]
-            np.abs(z, out=e)
-            e *= -self.beta
-            np.maximum(e, -40.0, out=e)
-            np.exp(e, out=e)
-            np.add(e, 1.0, out=d1)
-            np.reciprocal(d1, out=d1)  # 1 / (1 + e)
-            hh = b["h"]
-            np.log1p(e, out=hh)
-            hh /= self.beta
-            hh += np.maximum(z, 0)
-            neg = z < 0
-            d1[neg] *= e[neg]  # sigmoid(beta z) for z < 0 is e / (1 + e)
-            h = hh
-        sdf = h @ self.w_out + self.b_out
-        # input gradient, walked back once
+            h = self._activate(z, b["d1"][layer], b)
+        return h @ self.w_out + self.b_out
+
+    def _activate(self, z: np.ndarray, d1: np.ndarray, b: dict) -> np.ndarray:
+        """The architecture's activation of z into b["h"], its derivative into d1."""
+        if self.arch.relu:
+            np.greater(z, 0, out=d1)
+            return np.maximum(z, 0, out=b["h"])
+        e = b["e"]
+        np.abs(z, out=e)
+        e *= -self.beta
+        np.maximum(e, -40.0, out=e)
+        np.exp(e, out=e)
+        np.add(e, 1.0, out=d1)
+        np.reciprocal(d1, out=d1)  # 1 / (1 + e)
+        hh = b["h"]
+        np.log1p(e, out=hh)
+        hh /= self.beta
+        hh += np.maximum(z, 0)
+        neg = z < 0
+        d1[neg] *= e[neg]  # sigmoid(beta z) for z < 0 is e / (1 + e)
+        return hh
+
+    def _input_gradient(self, b: dict) -> np.ndarray:
+        """d(sdf)/d(point): the layers walked back once, then through the embedding."""
+        n, K, F21 = b["emb"].shape[0], self.Ws[0].shape[0], b["sn"].shape[1]
         g = np.broadcast_to(self.w_out, (n, K))
         g_emb = None
-        for l in range(len(self.Ws) - 1, -1, -1):
-            u = np.multiply(g, b["d1"][l], out=b["u"])
-            gin = u @ self.Ws[l]
-            if l == self.concat and l > 0:
+        for layer in range(len(self.Ws) - 1, -1, -1):
+            u = np.multiply(g, b["d1"][layer], out=b["u"])
+            gin = u @ self.Ws[layer]
+            if self.arch.takes_embedding(layer):
                 g, ge = gin[:, :K], gin[:, K:]
                 g_emb = ge if g_emb is None else g_emb + ge
             else:
@@ -115,5 +123,4 @@ class SmallBatchQuery:
         np.multiply(g_emb[:, :F21], b["cs"], out=q)
         q -= g_emb[:, F21:2 * F21] * b["sn"]
         qf = (q.reshape(n, len(self.freqs), -1) * self.freqs[None, :, None]).sum(1)
-        grad = self.scale * (qf @ self.dirs.T + g_emb[:, 2 * F21:])
-        return sdf.astype(np.float32, copy=False), grad.astype(np.float32, copy=False)
+        return self.scale * (qf @ self.dirs.T + g_emb[:, 2 * F21:])

@@ -1,7 +1,9 @@
 """`make bench`: speed figures, each fast path against the plain reference in the same run.
 
-Writes docs/bench/bench.json and the table between the BENCH markers in BENCHMARKS.md.
-Run on an idle machine: medians of several repetitions, ratios from the same process.
+Repository tooling, not part of the installed package: it times rnbf's public API on the
+repository's fixtures and ../shared/data, and writes docs/bench/bench.json and the table between
+the BENCH markers in BENCHMARKS.md. Run on an idle machine: medians of several repetitions,
+ratios from the same process.
 """
 
 from __future__ import annotations
@@ -115,31 +117,13 @@ def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dic
 
 
 def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
-    """Where a fast update's time goes: window + sampling, bounds, model + loss + backward, optimiser."""
-    from rnbf_cli.sdf.bounds import compute_bounds
-    from rnbf_cli.sdf.keyframes import window
-    from rnbf_cli.sdf.online import batch_loss
-    from rnbf_cli.sdf.sampling import sample_rays
+    """Where a fast update's time goes: window + sampling, bounds, model + loss + backward, optimiser
+    (OnlineSDF.step's own stage timings)."""
     sdf = _trainer(ds, cfg_over, True, device)
-    cfg = sdf.cfg
-    acc = {"sampling": [], "bounds": [], "model_loss_backward": [], "optimiser": []}
+    timings: dict[str, list[float]] = {}
     for _ in range(6):
-        t0 = time.perf_counter()
-        frames, _ = window(sdf.latest, sdf.keyframes, cfg.sampling, sdf.cpu_gen)
-        batch = sample_rays(frames, sdf.rays, cfg.sampling, sdf.gen)
-        t1 = time.perf_counter()
-        b, gt, gv = compute_bounds(batch, cfg.sampling.bounds)
-        t2 = time.perf_counter()
-        loss, _, _ = batch_loss(sdf.model, batch.points.reshape(-1, 3), b.reshape(-1), gt.reshape(-1, 3),
-                                gv.reshape(-1), cfg)
-        sdf.optim.zero_grad()
-        loss.backward()
-        t3 = time.perf_counter()
-        sdf.optim.step()
-        t4 = time.perf_counter()
-        for k, v in zip(acc, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-            acc[k].append(v)
-    med = {k: statistics.median(v[1:]) for k, v in acc.items()}
+        sdf.step(timings=timings)
+    med = {k: statistics.median(v[1:]) for k, v in timings.items()}
     tot = sum(med.values())
     return {k: {"median_s": v, "share": v / tot} for k, v in med.items()}
 
@@ -147,8 +131,8 @@ def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
 def bench_query(cfg_over: dict, name: str) -> list[dict]:
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.model import SDFModel
-    from rnbf_cli.sdf.query import SmallBatchQuery
     from rnbf_cli.sdf.online import query_model
+    from rnbf_cli.sdf.query import SmallBatchQuery
     torch.manual_seed(0)
     model = SDFModel(Config.from_dict(cfg_over).model)
     q = SmallBatchQuery(model)
@@ -156,9 +140,9 @@ def bench_query(cfg_over: dict, name: str) -> list[dict]:
     for n in (1, 1000):
         p = np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
         x = torch.from_numpy(p)
-        ref = timed(lambda: model.sdf_and_grad_reference(x, create_graph=False), 60, warm=5)
-        small = timed(lambda: q(p), 300, warm=10)
-        fused = timed(lambda: query_model(model, p), 60, warm=5)
+        ref = timed(lambda x=x: model.sdf_and_grad_reference(x, create_graph=False), 60, warm=5)
+        small = timed(lambda p=p: q(p), 300, warm=10)
+        fused = timed(lambda p=p: query_model(model, p), 60, warm=5)
         best = min(statistics.median(small), statistics.median(fused))
         out.append({"name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
                     "reference_ms": statistics.median(ref) * 1e3, "numpy_small_batch_ms": statistics.median(small) * 1e3,
@@ -243,7 +227,7 @@ def main(argv=None) -> None:
     ap.add_argument("--no-e2e", action="store_true", help="skip the 7-Scenes end-to-end run (minutes)")
     ap.add_argument("--no-markdown", action="store_true")
     args = ap.parse_args(argv)
-    cmd = "make bench" if not argv else "python -m rnbf_cli.bench " + " ".join(argv)
+    cmd = "make bench" if not argv else "python benchmarks/bench.py " + " ".join(argv)
     res = {"machine": machine(), "command": cmd, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "device": args.device}
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,0 +1,242 @@
+"""The run folder's format, in one place: every file a run holds is named here, and every module
+that writes a run (`RunWriter`) or reads one (`RunFolder`) goes through this module.
+
+RUN/
+  run.json            kind (neural | tsdf), dataset, status (running | interrupted | failed |
+                      complete), the resolved up axis, counts, versions
+  config.yaml         the effective config (reloadable with --config)
+  log.jsonl           one line per update: time, frame, keyframe flag, each loss term, step time
+  probe.jsonl         one line per update: SDF and gradient at the camera and the robot position
+  model.pt            the final model
+  checkpoints/latest.pt   every --checkpoint-every updates, and on interrupt (for --resume)
+  snapshots/index.json    + snapshots/NNNN.pt: the model as it was at replay time t
+  floor.json          the fitted floor plane (when the geometric segmenter found one)
+  tsdf_mesh.ply, tsdf_voxels.npz   a TSDF baseline run's fused result
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from rnbf_cli.errors import InputError
+from rnbf_cli.io import atomic_path, atomic_write_json, prepare_output_dir
+
+RUN_JSON = "run.json"
+CONFIG = "config.yaml"
+LOG = "log.jsonl"
+PROBE = "probe.jsonl"
+MODEL = "model.pt"
+CHECKPOINT = "checkpoints/latest.pt"
+SNAPSHOTS = "snapshots"  # the folder of snapshots, and run.json's count of them
+SNAPSHOT_DIR = SNAPSHOTS
+SNAPSHOT_INDEX = "snapshots/index.json"
+FLOOR = "floor.json"
+TSDF_MESH = "tsdf_mesh.ply"
+TSDF_VOXELS = "tsdf_voxels.npz"
+# Which of a run's models a consumer follows over time (cbf-check --field): the snapshot in force
+# at each moment, or the final model throughout.
+FIELD_SOURCES = (SNAPSHOT_DIR, "final")
+
+
+def _read_json(path: Path, what: str):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(f"{path}: unreadable {what} ({type(err).__name__}: {str(err)[:80]})") from None
+
+
+def load_torch_file(path: Path, what: str = "model file") -> dict:
+    """A model, snapshot or checkpoint file, or an InputError naming it when missing or corrupt."""
+    import torch
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: {what} missing (is the run complete? try --resume)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many types for truncated or foreign files
+        raise InputError(f"{path}: corrupt {what} ({type(err).__name__})") from None
+    if not isinstance(state, dict) or "model" not in state:
+        raise InputError(f"{path}: not an rnbf {what}")
+    return state
+
+
+def save_torch_file(path: Path, state: dict) -> None:
+    import torch
+    with atomic_path(Path(path)) as tmp:
+        torch.save(state, tmp)
+
+
+class RunFolder:
+    """A run folder, read: its metadata, config, snapshots, floor and the paths of its models."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        if not (self.path / RUN_JSON).is_file():
+            raise InputError(f"{self.path}: not a run folder (no {RUN_JSON}); train one with 'rnbf train'")
+        self.meta = _read_json(self.path / RUN_JSON, "run metadata")
+        if not isinstance(self.meta, dict) or "dataset" not in self.meta:
+            raise InputError(f"{self.path / RUN_JSON}: not rnbf run metadata")
+        idx = self.path / SNAPSHOT_INDEX
+        self.snapshots: list[dict] = _read_json(idx, "snapshot index") if idx.exists() else []
+        floor = self.path / FLOOR
+        self.floor: dict | None = _read_json(floor, "floor plane") if floor.exists() else None
+
+    @property
+    def is_tsdf(self) -> bool:
+        return self.meta.get("method") == "tsdf"
+
+    @property
+    def dataset_path(self) -> Path:
+        return Path(self.meta["dataset"])
+
+    @property
+    def up(self):
+        """The up axis (numpy (3,)) the run resolved when it started; None for runs without one."""
+        import numpy as np
+        up = self.meta.get("up")
+        return None if up is None else np.asarray(up, float)
+
+    def config(self):
+        from rnbf_cli.config import Config
+        return Config.load(self.path / CONFIG)
+
+    def floor_plane(self):
+        """The fitted floor as a FloorPlane, or None."""
+        if self.floor is None:
+            return None
+        from rnbf_cli.perception.floor import FloorPlane
+        try:
+            return FloorPlane.from_dict(self.floor)
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{self.path / FLOOR}: not a floor plane (normal, offset)") from None
+
+    @property
+    def model_file(self) -> Path:
+        return self.path / MODEL
+
+    @property
+    def checkpoint_file(self) -> Path:
+        return self.path / CHECKPOINT
+
+    def snapshot_file(self, entry: dict) -> Path:
+        return self.path / SNAPSHOT_DIR / entry["file"]
+
+    @property
+    def tsdf_mesh_file(self) -> Path:
+        return self.path / TSDF_MESH
+
+    @property
+    def tsdf_voxels_file(self) -> Path:
+        return self.path / TSDF_VOXELS
+
+    def read_log(self) -> list[dict]:
+        """The per-update training log (empty when the run logged nothing)."""
+        path = self.path / LOG
+        return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+
+
+class RunLogs:
+    """The two append-only logs of a training run, open for its duration."""
+
+    def __init__(self, root: Path):
+        self._log = open(root / LOG, "a")
+        self._probe = open(root / PROBE, "a")
+
+    def update(self, line: dict) -> None:
+        self._log.write(json.dumps(line) + "\n")
+
+    def probe(self, line: dict) -> None:
+        self._probe.write(json.dumps(line) + "\n")
+
+    def flush(self) -> None:
+        self._log.flush()
+        self._probe.flush()
+
+    def close(self) -> None:
+        self._log.close()
+        self._probe.close()
+
+
+class RunWriter:
+    """A run folder, written: created fresh (or reopened to resume), then filled file by file."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    @classmethod
+    def create(cls, path: Path, force: bool, inputs: tuple[Path, ...] = ()) -> "RunWriter":
+        """A new, empty run folder; an existing one is replaced only with `force`."""
+        path = Path(path)
+        prepare_output_dir(path, force, marker=RUN_JSON, kind="run folder", inputs=inputs,
+                           hint="pass --force to overwrite it or --resume to continue")
+        (path / SNAPSHOT_DIR).mkdir(parents=True, exist_ok=True)
+        (path / CHECKPOINT).parent.mkdir(parents=True, exist_ok=True)
+        return cls(path)
+
+    @classmethod
+    def reopen(cls, path: Path) -> "RunWriter":
+        """An interrupted run to continue; refuses complete runs and folders with no checkpoint."""
+        run = RunFolder(path)
+        if not run.checkpoint_file.exists():
+            raise InputError(f"{path}: nothing to resume (no {CHECKPOINT})")
+        if run.meta.get("status") == "complete":
+            raise InputError(f"{path}: run is already complete; nothing to resume")
+        return cls(path)
+
+    def read(self) -> RunFolder:
+        return RunFolder(self.path)
+
+    def write_meta(self, meta: dict) -> None:
+        atomic_write_json(self.path / RUN_JSON, meta)
+
+    def write_config(self, cfg) -> None:
+        cfg.dump(self.path / CONFIG)
+
+    @contextmanager
+    def logs(self) -> Iterator[RunLogs]:
+        logs = RunLogs(self.path)
+        try:
+            yield logs
+        finally:
+            logs.close()
+
+    def truncate_logs(self, keep_below: int) -> None:
+        """On resume, drop log lines written after the checkpoint (they are replayed identically)."""
+        for name in (LOG, PROBE):
+            path = self.path / name
+            if not path.exists():
+                continue
+            lines = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["update"] < keep_below]
+            with atomic_path(path) as tmp:
+                tmp.write_text("".join(ln + "\n" for ln in lines))
+
+    def save_model(self, state: dict) -> None:
+        save_torch_file(self.path / MODEL, state)
+
+    def save_checkpoint(self, state: dict) -> None:
+        save_torch_file(self.path / CHECKPOINT, state)
+
+    def load_checkpoint(self) -> dict:
+        return load_torch_file(self.path / CHECKPOINT, "checkpoint")
+
+    def save_snapshot(self, index: list[dict], state: dict, entry: dict) -> list[dict]:
+        """Write snapshot number len(index) and the index that lists it; returns the new index."""
+        entry = {"snapshot": len(index), **entry, "file": f"{len(index):04d}.pt"}
+        save_torch_file(self.path / SNAPSHOT_DIR / entry["file"], state)
+        index = index + [entry]
+        atomic_write_json(self.path / SNAPSHOT_INDEX, index)
+        return index
+
+    def write_floor(self, floor) -> None:
+        """The segmenter's fitted plane, when it has one."""
+        if getattr(floor, "plane", None) is not None:
+            atomic_write_json(self.path / FLOOR, floor.plane.to_dict() | {"method": floor.name})
+
+    @contextmanager
+    def tsdf_files(self) -> Iterator[tuple[Path, Path]]:
+        """Temp paths for the fused mesh and voxels, renamed into place when the block succeeds."""
+        with atomic_path(self.path / TSDF_MESH) as mesh, atomic_path(self.path / TSDF_VOXELS) as voxels:
+            yield mesh, voxels

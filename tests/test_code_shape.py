@@ -1,0 +1,43 @@
+"""The code keeps the shape the architecture map promises: short functions, one owner for the run
+folder's file names, and no library logic hidden in the CLI."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+from conftest import ROOT
+
+PACKAGE = ROOT / "rnbf_cli"
+MAX_LINES = 60
+
+
+def functions(path: Path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield node
+
+
+def test_no_function_is_longer_than_60_lines():
+    long = [f"{p.relative_to(ROOT)}:{f.lineno} {f.name} ({f.end_lineno - f.lineno + 1} lines)"
+            for p in sorted(PACKAGE.rglob("*.py")) for f in functions(p) if f.end_lineno - f.lineno + 1 > MAX_LINES]
+    assert not long, long
+
+
+def test_only_the_run_folder_module_names_its_files():
+    names = re.compile(r'"(run\.json|model\.pt|snapshots|config\.yaml|floor\.json|log\.jsonl|probe\.jsonl)"')
+    found = [f"{p.relative_to(ROOT)}:{n}" for p in sorted(PACKAGE.rglob("*.py")) if p.name != "runfolder.py"
+             for n, line in enumerate(p.read_text().splitlines(), 1) if names.search(line)]
+    assert not found, found
+
+
+def test_cli_commands_hold_no_library_logic():
+    """A command parses flags, makes one library call and prints: no loops, no file writes."""
+    for path in sorted((PACKAGE / "cli").glob("*.py")):
+        for f in functions(path):
+            loops = [n for n in ast.walk(f) if isinstance(n, (ast.For, ast.While))]
+            printing = f.name.startswith("print_") or f.name in ("emit_json", "stop_on_signals", "handle_errors")
+            assert not loops or printing, f"{path.name}:{f.lineno} {f.name} loops outside a print helper"
+            calls = {n.func.attr for n in ast.walk(f) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}
+            assert not calls & {"write_text", "write_bytes", "mkdir", "unlink", "rmtree"}, f"{path.name}:{f.name}"
