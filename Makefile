@@ -9,7 +9,7 @@ TORCH_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
 TORCH_SPEC ?= $(if $(TORCH_WHEEL),$(TORCH_WHEEL),torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu)
 DEMO_OUT ?= demo-out
 
-.PHONY: setup demo test lint format bench eval fixtures clean
+.PHONY: setup demo test lint format bench bench-memory eval fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,6 +55,10 @@ fixtures: setup
 
 bench: setup
 	$(PY) benchmarks/bench.py
+
+# Peak memory of a 3,000-update run over 7-Scenes looped 5 times, keyframe store bounded (~25 min).
+bench-memory: setup
+	$(PY) benchmarks/memory.py
 
 # Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
 # Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.

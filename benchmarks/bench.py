@@ -19,6 +19,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import rnbf_cli  # noqa: F401  (sets the OpenMP spin policy before torch loads: rnbf_cli/__init__.py)
+
+# isort: split
 import numpy as np
 import torch
 
@@ -126,6 +129,30 @@ def bench_step_shares(ds, cfg_over: dict, device: str) -> dict:
     med = {k: statistics.median(v[1:]) for k, v in timings.items()}
     tot = sum(med.values())
     return {k: {"median_s": v, "share": v / tot} for k, v in med.items()}
+
+
+_BUSY = "import time\nend = time.time() + 600\nwhile time.time() < end:\n    pass\n"
+
+
+def bench_busy_neighbour(ds, cfg_over: dict, reps: int) -> dict:
+    """A paper-size update beside one competing busy process (a pure-Python spin loop, bounded
+    in time) against the same update idle, in the same process: the must is mean <= 3x idle."""
+    sdf = _trainer(ds, cfg_over, True, "cpu")
+    for _ in range(2):
+        sdf.step()
+    idle = timed(sdf.step, reps, warm=0)
+    hog = subprocess.Popen([sys.executable, "-c", _BUSY])
+    try:
+        time.sleep(0.5)
+        busy = timed(sdf.step, reps, warm=1)
+    finally:
+        hog.kill()
+        hog.wait()
+    return {"name": "training update beside one busy process (paper size, 2 cores)",
+            "idle_mean_s": statistics.mean(idle), "busy_mean_s": statistics.mean(busy),
+            "idle_median_s": statistics.median(idle), "busy_median_s": statistics.median(busy),
+            "ratio_mean": statistics.mean(busy) / statistics.mean(idle),
+            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT")}
 
 
 def bench_query(cfg_over: dict, name: str) -> list[dict]:
@@ -237,6 +264,9 @@ def main(argv=None) -> None:
         res["train_paper"] = bench_training(ds, "training update, paper size (4x256, 297-d PE), 1000 rays x 27",
                                             PAPER, args.device, args.reps)
         res["train_paper_shares"] = bench_step_shares(ds, PAPER, args.device)
+        if args.device == "cpu":
+            print("training update beside a busy process ...", flush=True)
+            res["busy_neighbour"] = bench_busy_neighbour(ds, PAPER, args.reps)
         print("training update, CPU preset ...", flush=True)
         res["train_cpu_preset"] = bench_training(ds, "training update, CPU preset (3x64), 500 rays x 27",
                                                  CPU_PRESET, args.device, args.reps)
@@ -280,6 +310,11 @@ def markdown(res: dict) -> str:
         sh = res["train_paper_shares"]
         lines.append("| share of a fast paper-size update | | " + ", ".join(
             f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
+    b = res.get("busy_neighbour")
+    if b:
+        lines.append(f"| {b['name']} | {b['idle_mean_s']:.3f} s idle (mean) | {b['busy_mean_s']:.3f} s beside it (mean) "
+                     f"| {b['ratio_mean']:.2f}x slower | GOMP_SPINCOUNT={b['gomp_spincount']} (rnbf's default); "
+                     f"must be <= 3x |")
     for q in res.get("query", []):
         lines.append(f"| {q['name']} | {q['reference_ms']:.3f} ms (autograd) | {q['fast_ms']:.3f} ms "
                      f"(numpy small-batch {q['numpy_small_batch_ms']:.3f}, torch fused {q['torch_fused_ms']:.3f}) | "

@@ -82,6 +82,8 @@ class KeyframeConfig:
     iters_keyframe: int = spec(60, ge=1)
     iters_other: int = spec(10, ge=1)
     render_samples: int = spec(64, ge=1, le=4096)
+    # the keyframe store's budget: beyond it the best-learnt keyframe (lowest replay loss) is evicted
+    max_memory_mb: float = spec(1024.0, gt=0)
 
 
 @dataclass
@@ -107,6 +109,7 @@ class TrainConfig:
     rate: float = spec(10.0, gt=0)  # declared SDF update rate (Hz) for the simulated clock
     max_updates: int = spec(0, ge=0)  # 0 = until the sequence ends
     checkpoint_every: int = spec(100, ge=1)
+    checkpoint_every_s: float = spec(60.0, ge=0)  # also checkpoint after this much wall time (0 = never)
     snapshot_every_s: float = spec(0.0, ge=0)  # 0 = no snapshots
     probe_offset: list[float] = spec([0.0, 0.0, 0.0], length=3)  # camera -> robot
     log_every: int = spec(1, ge=1)

@@ -80,13 +80,12 @@ def info(
 
 
 def print_source(desc: dict) -> None:
-    from rich.table import Table
     stdout.print(f"[bold]{desc['path']}[/bold]  format: {desc['format']}  duration: {desc.get('duration_s', 0):.2f} s")
-    if "topics" in desc:
-        t = Table("topic", "type", "messages")
+    if "topics" in desc:  # plain lines, never a table that would cut long topic names short
+        width = max(len(r["type"]) for r in desc["topics"])
+        stdout.print(f"{'messages':>8}  {'type':<{width}}  topic", markup=False)
         for row in desc["topics"]:
-            t.add_row(row["topic"], row["type"], str(row["count"]))
-        stdout.print(t)
+            stdout.print(f"{row['count']:>8}  {row['type']:<{width}}  {row['topic']}", markup=False, soft_wrap=True)
         stdout.print("TF tree: " + ("; ".join(desc["tf_tree"]) or "none"), soft_wrap=True)
         return
     i = desc["intrinsics"]

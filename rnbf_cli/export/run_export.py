@@ -78,6 +78,7 @@ def export_mesh(run_path: Path, opts: MeshExport, on_chunk: Callable[[int, int],
     out = Path(opts.out or Path(run_path) / f"mesh_{which}.{opts.fmt}")
     check_not_an_input(out, (run.path, run.model_file))
     check_output_free(out, opts.force)
+    out.parent.mkdir(parents=True, exist_ok=True)  # an unwritable place fails now, not after the work
     lo, hi, pts = (opts.region or Region()).resolve(run, field.time)
     resolution = 0.02 if opts.resolution is None and opts.grid is None else opts.resolution
     g = Grid.from_bounds(lo, hi, resolution, opts.grid, budget=int(opts.max_memory_gb * 2**30))
@@ -124,6 +125,7 @@ def export_slices(run_path: Path, opts: SliceExport, on_start: Callable[[int], C
     opts.validate()
     run = Run(run_path)
     out = Path(opts.out or Path(run_path) / "slices")
+    out.mkdir(parents=True, exist_ok=True)  # an unwritable place fails now, not after the work
     writer = SliceWriter(run, opts, out)
     if opts.every is None:
         return {"slice": writer.spec.to_dict(), "outputs": [writer.write(run.field(snapshot=opts.snapshot, at=opts.time))]}

@@ -32,6 +32,11 @@ class Run(RunFolder):
 
     def _load(self, file: Path, label: str, time: float | None):
         from rnbf_cli.fields.neural import load_neural_field
+        if not file.exists():
+            status = self.meta.get("status", "unknown")
+            hint = (f"continue it with: rnbf train --resume {self.path}" if self.checkpoint_file.exists()
+                    else "it has no checkpoint to resume from; train it again")
+            raise InputError(f"{file}: missing; the run's status is '{status}' ({hint})")
         state = load_torch_file(file, "model file")
         try:
             return load_neural_field(state, label, time)

@@ -84,6 +84,8 @@ def read_tf_tree(reader):
     from rnbf_cli.readers.tf_tree import TfTree
     tree = TfTree()
     tf_conns = [c for c in reader.connections if c.msgtype == TF]
+    if not tf_conns:  # (an empty list would make rosbags yield every message)
+        return tree
     for conn, _, raw in reader.messages(connections=tf_conns):
         tree.add(reader.deserialize(raw, conn.msgtype), conn.topic.endswith("tf_static"))
     return tree

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from rnbf_cli.errors import InputError
+from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.poses import PoseMiss, PoseTrack, pose_from_tq
 from rnbf_cli.readers.bag_io import (
@@ -56,13 +57,21 @@ class BagItem:
     pose: np.ndarray  # camera-to-world
 
 
+class Header(NamedTuple):
+    """An image message's header, and where it lies in the bag."""
+
+    stamp: float
+    logtime: int
+    frame_id: str = ""
+
+
 @dataclass
 class BagHeaders:
     """What one pass over the bag's small messages and image headers gathers."""
 
     tree: TfTree = field(default_factory=TfTree)
-    depth: list[tuple[float, int, str]] = field(default_factory=list)  # stamp, log time, frame id
-    color: list[tuple[float, int]] = field(default_factory=list)  # stamp, log time
+    depth: list[Header] = field(default_factory=list)
+    color: list[Header] = field(default_factory=list)
     poses: list[tuple[float, np.ndarray, str, str]] = field(default_factory=list)  # stamp, pose, topic, child
     info: object | None = None  # the first CameraInfo
 
@@ -116,13 +125,19 @@ class BagReader(Reader):
             fmt = (msg.format if hasattr(msg, "format") else msg.encoding).lower()
             is_depth = "compresseddepth" in fmt if hasattr(msg, "format") else msg.encoding in DEPTH_ENCODINGS
             (depth_like if is_depth else color_like).append(t)
+            self.encodings[t] = msg.format if hasattr(msg, "format") else msg.encoding
             if is_depth and (self.opts.depth_topic in (None, t)):
                 self.lossless_depth_scale = 1000.0 if fmt.startswith(("16uc1", "mono16")) else None
         return depth_like, color_like
 
     def _choose_topics(self, reader) -> None:
         conns = {c.topic: c for c in reader.connections}
+        self.encodings: dict[str, str] = {}
         depth_like, color_like = self._image_topics(reader, conns)
+        if self.opts.depth_topic in color_like:
+            raise InputError(f"{self.path}: topic '{self.opts.depth_topic}' has unsupported depth encoding "
+                             f"'{self.encodings[self.opts.depth_topic]}' (supported: {', '.join(DEPTH_ENCODINGS)}, "
+                             f"or compressedDepth)")
         self.depth_topic = self._pick("depth", "--depth-topic", self.opts.depth_topic, depth_like, True)
         self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False)
         infos = [t for t, c in conns.items() if c.msgtype == CAMERA_INFO]
@@ -147,9 +162,9 @@ class BagReader(Reader):
             if conn.msgtype == TF:
                 h.tree.add(msg, conn.topic.endswith("tf_static"))
             elif conn.topic == self.depth_topic:
-                h.depth.append((stamp_of(msg), logtime, frame_id(msg.header.frame_id)))
+                h.depth.append(Header(stamp_of(msg), logtime, frame_id(msg.header.frame_id)))
             elif conn.topic == self.color_topic:
-                h.color.append((stamp_of(msg), logtime))
+                h.color.append(Header(stamp_of(msg), logtime))
             elif conn.topic == self.info_topic:
                 if h.info is None:
                     h.info = msg
@@ -157,9 +172,9 @@ class BagReader(Reader):
                 h.poses.append(pose_sample(conn, msg))
         if not h.depth:
             raise InputError(f"{self.path}: depth topic '{self.depth_topic}' has no messages")
-        check_monotonic([d[0] for d in h.depth], f"{self.path} topic {self.depth_topic}")
+        check_monotonic([d.stamp for d in h.depth], f"{self.path} topic {self.depth_topic}")
         if h.color:
-            check_monotonic([c[0] for c in h.color], f"{self.path} topic {self.color_topic}")
+            check_monotonic([c.stamp for c in h.color], f"{self.path} topic {self.color_topic}")
         return h
 
     def _match_frames(self, h: BagHeaders) -> None:
@@ -167,17 +182,17 @@ class BagReader(Reader):
         self.info = h.info
         self.intrinsics = self._intrinsics()
         self.tf = h.tree
-        pose_at = self._pose_source(h.tree, h.poses, h.depth[0][2])
-        c_t = np.array([c[0] for c in h.color])
+        pose_at = self._pose_source(h.tree, h.poses, h.depth[0].frame_id)
+        c_t = np.array([c.stamp for c in h.color])
         items = []
-        for stamp, logtime, _ in h.depth:
+        for stamp, logtime, _ in h.depth:  # each depth frame: its colour and pose, or a counted drop
             color_lt = None
             if self.color_topic:
                 j = int(np.argmin(np.abs(c_t - stamp)))
                 if abs(c_t[j] - stamp) > self.opts.max_dt:
                     self.drops.drop("no colour within max-dt")
                     continue
-                color_lt = h.color[j][1]
+                color_lt = h.color[j].logtime
             pose = pose_at(stamp)
             if isinstance(pose, PoseMiss):
                 self.drops.drop(pose.value)
@@ -213,6 +228,9 @@ class BagReader(Reader):
                     self.pose_source = f"tf:{edges[0][0]}->{camera}"
                     return at
             use_topic = self._only_pose_topic(tree, camera)
+        if self.opts.world_frame:
+            raise ConfigError(f"{where}: --world-frame {self.opts.world_frame} selects a /tf chain, but the poses "
+                              f"come from topic {use_topic} (in its own frame); drop --world-frame, or the pose topic")
         mine = [(t, m, child) for (t, m, topic, child) in samples if topic == use_topic]
         if not mine:
             raise InputError(f"{where}: pose topic '{use_topic}' has no messages")

@@ -24,6 +24,11 @@ class TrainFrame:
     def position(self) -> torch.Tensor:
         return self.pose[:3, 3]
 
+    @property
+    def nbytes(self) -> int:
+        """What the frame holds in memory (the keyframe budget counts this)."""
+        return sum(t.numel() * t.element_size() for t in (self.depth, self.normals, self.pose, self.valid_idx))
+
 
 class PixelRays:
     """Camera-frame ray directions (z = 1) for one intrinsics, shared by all frames."""

@@ -43,6 +43,7 @@ class KeyframeSet:
     frames: list[TrainFrame] = field(default_factory=list)
     losses: list[float] = field(default_factory=list)
     last_keyframe_time: float = -1e18
+    evicted: int = 0  # keyframes dropped to stay within cfg.max_memory_mb
 
     def is_informative(self, model, frame: TrainFrame, rays: PixelRays, min_depth: float,
                        gen: torch.Generator) -> tuple[bool, float]:
@@ -56,10 +57,27 @@ class KeyframeSet:
         forced = frame.timestamp - self.last_keyframe_time >= self.cfg.force_every_s
         return (good < self.cfg.min_good_fraction) or forced, good
 
-    def add(self, frame: TrainFrame) -> None:
+    def add(self, frame: TrainFrame) -> list[int]:
+        """Keep `frame`; returns the dataset indices of the keyframes evicted to stay in budget."""
         self.frames.append(frame)
         self.losses.append(1.0)  # fresh keyframes are replayed first: no loss measured yet
         self.last_keyframe_time = frame.timestamp
+        return self._fit_budget()
+
+    @property
+    def nbytes(self) -> int:
+        return sum(f.nbytes for f in self.frames)
+
+    def _fit_budget(self) -> list[int]:
+        """Evict the best-learnt keyframe (lowest replay loss; never the newest) until the store
+        fits cfg.max_memory_mb: memory stays bounded however long the recording."""
+        budget, out = self.cfg.max_memory_mb * 2**20, []
+        while len(self.frames) > 1 and self.nbytes > budget:
+            k = min(range(len(self.frames) - 1), key=lambda i: self.losses[i])
+            out.append(self.frames.pop(k).index)
+            self.losses.pop(k)
+        self.evicted += len(out)
+        return out
 
     def choose(self, n: int, exclude: set[int], gen: torch.Generator) -> list[int]:
         """Positions of up to n keyframes, drawn without replacement in proportion to loss.
@@ -77,7 +95,7 @@ class KeyframeSet:
 
     def state(self) -> dict:
         return {"indices": [f.index for f in self.frames], "losses": list(self.losses),
-                "last_keyframe_time": self.last_keyframe_time}
+                "last_keyframe_time": self.last_keyframe_time, "evicted": self.evicted}
 
 
 def window(latest: list[TrainFrame], keyframes: KeyframeSet, sampling: SamplingConfig,

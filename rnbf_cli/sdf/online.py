@@ -86,13 +86,13 @@ class OnlineSDF:
         if not self.origin_set:
             self._set_origin(tf)
         is_kf, good = self.keyframes.is_informative(self.model, tf, self.rays, s.min_depth, self.gen)
-        if is_kf:
-            self.keyframes.add(tf)
+        evicted = self.keyframes.add(tf) if is_kf else []
         self.latest = (self.latest + [tf])[-s.window_latest:]
         self.floor_masks[tf.index] = np.packbits(floor_mask)
         held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
         self.floor_masks = {k: v for k, v in self.floor_masks.items() if k in held}
-        return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels}
+        return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels,
+                "evicted": evicted}
 
     def _set_origin(self, tf: TrainFrame) -> None:
         """Centre the embedding on the first frame's observed points (data, never ground truth)."""
@@ -186,6 +186,7 @@ class OnlineSDF:
         self.keyframes.frames = [rebuild(i) for i in kf["indices"]]
         self.keyframes.losses = list(kf["losses"])
         self.keyframes.last_keyframe_time = kf["last_keyframe_time"]
+        self.keyframes.evicted = kf.get("evicted", 0)
         self.latest = [rebuild(i) for i in state["latest"]]
 
     @classmethod

@@ -11,6 +11,7 @@ asked. Stopping is a return path: the job writes a checkpoint and marks the run 
 from __future__ import annotations
 
 import dataclasses
+import math
 import platform
 import time
 from collections.abc import Callable
@@ -23,7 +24,7 @@ import torch
 from rnbf_cli import __version__
 from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset
-from rnbf_cli.errors import InputError, Interrupted
+from rnbf_cli.errors import InputError, Interrupted, RnbfError
 from rnbf_cli.geometry.up import resolve_up
 from rnbf_cli.runfolder import SNAPSHOTS, RunLogs, RunWriter
 from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock, Tick, WallClock
@@ -95,6 +96,7 @@ class TrainingJob:
             writer.write_config(cfg)
         self.clock = make_clock(cfg, ds.timestamps, self.state.keyframe_decisions)
         self.offset = np.asarray(cfg.train.probe_offset, np.float32)
+        self.diverged = False
         self.meta = {"rnbf": __version__, "method": "neural", "torch": torch.__version__,
                      "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
                      "dataset": str(ds.root.resolve()), "frames_in_dataset": len(ds), "device": str(self.sdf.device),
@@ -115,16 +117,23 @@ class TrainingJob:
     def run(self, stop: StopFlag, on_update: Callable[[RunProgress], None] | None) -> dict:
         self.writer.write_meta(self.meta | {"status": "running"})
         started, wall0 = time.perf_counter(), self.state.wall_s
-        with self.writer.logs() as logs:
-            stopped = self._replay(logs, stop, on_update, started, wall0)
-        self.state.wall_s = wall0 + time.perf_counter() - started
-        if stopped:
-            return self._interrupted()
-        return self._finish()
+        try:
+            with self.writer.logs() as logs:
+                stopped = self._replay(logs, stop, on_update, started, wall0)
+            self.state.wall_s = wall0 + time.perf_counter() - started
+            if stopped:
+                return self._interrupted()
+            return self._finish()
+        except Interrupted:
+            raise
+        except RnbfError as err:  # bad input met on the way: keep what was learnt, say why it stopped
+            self._failed(err)
+            raise
 
     def _replay(self, logs: RunLogs, stop: StopFlag, on_update, started: float, wall0: float) -> bool:
         """The loop; True when it was stopped before the sequence ended."""
-        st, every = self.state, self.cfg.train.checkpoint_every
+        st, every, every_s = self.state, self.cfg.train.checkpoint_every, self.cfg.train.checkpoint_every_s
+        last_checkpoint = time.perf_counter()
         try:
             for tick in self.clock.ticks(st.update, st.last_frame, st.time):
                 if self.cfg.train.max_updates and tick.update >= self.cfg.train.max_updates:
@@ -139,10 +148,12 @@ class TrainingJob:
                 self._snapshot_if_due(tick)
                 if on_update:
                     on_update(RunProgress(self.total, st.update, st.frames_used, len(self.sdf.keyframes.frames)))
-                if st.update % every == 0:
+                due = every_s > 0 and time.perf_counter() - last_checkpoint >= every_s
+                if st.update % every == 0 or st.update == 1 or due:  # the first update's, so a kill loses little
                     logs.flush()
                     st.wall_s = wall0 + time.perf_counter() - started
                     self._checkpoint()
+                    last_checkpoint = time.perf_counter()
                 if stop.check(st.update):
                     return True
         except KeyboardInterrupt:
@@ -174,7 +185,13 @@ class TrainingJob:
             line = {"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "new_frame": tick.frame,
                     "keyframe": bool(added and added["keyframe"]), "n_keyframes": len(self.sdf.keyframes.frames),
                     "step_ms": round(step_ms, 3)}
+            if added and added.get("evicted"):
+                line["evicted"] = added["evicted"]  # keyframes dropped to stay within the memory budget
             line.update({k: float(v) for k, v in terms.items()})
+            if not math.isfinite(line["total"]):
+                self.diverged = True
+                raise InputError(f"{self.ds.root}: training diverged at update {tick.update} (loss {line['total']}); "
+                                 f"check the dataset's poses, intrinsics and depth scale")
             logs.update(line)
             self.state.last_log = line
         cam = newest.position.cpu().numpy()
@@ -197,6 +214,12 @@ class TrainingJob:
     def _checkpoint(self) -> None:
         self.writer.save_checkpoint(self.sdf.state() | {"run": dataclasses.asdict(self.state)})
 
+    def _failed(self, err: Exception) -> None:
+        """Mark the run failed, with the reason; checkpoint unless the weights themselves went bad."""
+        if self.sdf.has_frames and not self.diverged:
+            self._checkpoint()
+        self.writer.write_meta(self.meta | {"status": "failed", "reason": str(err), "updates": self.state.update})
+
     def _interrupted(self) -> dict:
         self._checkpoint()
         self.writer.write_meta(self.meta | {"status": "interrupted", "updates": self.state.update})
@@ -213,7 +236,8 @@ class TrainingJob:
         self.writer.write_floor(self.sdf.floor)
         sequence_s = float(self.ds.timestamps[-1] - self.ds.timestamps[0])
         summary = {"updates": st.update, "frames_used": st.frames_used, "frames_skipped": st.frames_skipped,
-                   "keyframes": len(self.sdf.keyframes.frames), SNAPSHOTS: len(st.snapshots),
+                   "keyframes": len(self.sdf.keyframes.frames), "keyframes_evicted": self.sdf.keyframes.evicted,
+                   "keyframe_mb": round(self.sdf.keyframes.nbytes / 2**20, 3), SNAPSHOTS: len(st.snapshots),
                    "wall_s": round(st.wall_s, 3), "updates_per_s": round(st.update / max(st.wall_s, 1e-9), 3),
                    "sequence_s": sequence_s, "final_losses": {k: v for k, v in st.last_log.items() if k in LOSS_TERMS},
                    "real_time_factor": round(st.wall_s / max(sequence_s, 1e-9), 3)}
