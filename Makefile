@@ -56,7 +56,7 @@ fixtures: setup
 bench: setup
 	$(PY) benchmarks/bench.py
 
-# Peak memory of a 3,000-update run over 7-Scenes looped 5 times, keyframe store bounded (~25 min).
+# Peak memory of a 3,000-update run over 7-Scenes looped 10 times, keyframe store bounded (~25 min).
 bench-memory: setup
 	$(PY) benchmarks/memory.py
 

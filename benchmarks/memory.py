@@ -1,12 +1,13 @@
 """Peak memory of a long run: a recording looped until training makes UPDATES updates, with the
 keyframe store bounded by `keyframes.max_memory_mb`. Writes docs/bench/memory.json.
 
-    python benchmarks/memory.py [--loops 5] [--updates 3000] [--budget-mb 1024] [--out FILE]
+    python benchmarks/memory.py [--loops 10] [--updates 3000] [--budget-mb 1024 256] [--out FILE]
 
 7-Scenes redkitchen (640 x 480, 200 frames) is written `--loops` times in a row, each loop's
 stamps after the last, so the camera revisits the same places: iSDF's keyframe test keeps adding
 frames, and an unbounded store grows with the recording. Each run is its own process (peak RSS,
-ru_maxrss, is per process), with the CPU preset network: memory is the frames', not the MLP's.
+ru_maxrss, is per process), with the CPU preset network (memory is the frames', not the MLP's)
+and the default simulated 10 Hz clock: 10 loops of the 33 s recording give 3,000 updates.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SEVEN = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100},
-          "train": {"clock": "every-frame", "checkpoint_every": 1000}}
+          "train": {"clock": "simulated", "rate": 10.0, "checkpoint_every": 1000}}
 
 
 def looped_dataset(out: Path, loops: int) -> Path:
@@ -59,7 +60,7 @@ def one_run(ds: Path, out: Path, updates: int, budget_mb: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--loops", type=int, default=5)
+    ap.add_argument("--loops", type=int, default=10)
     ap.add_argument("--updates", type=int, default=3000)
     ap.add_argument("--budget-mb", type=float, nargs="+", default=[1024.0, 256.0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "memory.json"))

@@ -132,11 +132,6 @@ class RunFolder:
     def tsdf_voxels_file(self) -> Path:
         return self.path / TSDF_VOXELS
 
-    def read_log(self) -> list[dict]:
-        """The per-update training log (empty when the run logged nothing)."""
-        path = self.path / LOG
-        return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
-
 
 class RunLogs:
     """The two append-only logs of a training run, open for its duration."""
