@@ -400,3 +400,15 @@ def test_rnbf_sets_a_short_openmp_spin_unless_the_user_chose_one():
     assert out.stdout.strip() == "5"
 
 
+
+
+def test_sigterm_stops_export_mesh_with_130(trained_fixture_run, tmp_path):
+    out = tmp_path / "fine.ply"
+    proc = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "export-mesh", str(trained_fixture_run),
+                             "--resolution", "0.01", "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(4.0)  # into the grid query (about 40 million points at 1 cm)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()
+    assert b"Traceback" not in err and not out.exists() and not list(tmp_path.glob(".fine*"))
