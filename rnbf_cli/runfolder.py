@@ -31,14 +31,13 @@ PROBE = "probe.jsonl"
 MODEL = "model.pt"
 CHECKPOINT = "checkpoints/latest.pt"
 SNAPSHOTS = "snapshots"  # the folder of snapshots, and run.json's count of them
-SNAPSHOT_DIR = SNAPSHOTS
 SNAPSHOT_INDEX = "snapshots/index.json"
 FLOOR = "floor.json"
 TSDF_MESH = "tsdf_mesh.ply"
 TSDF_VOXELS = "tsdf_voxels.npz"
 # Which of a run's models a consumer follows over time (cbf-check --field): the snapshot in force
 # at each moment, or the final model throughout.
-FIELD_SOURCES = (SNAPSHOT_DIR, "final")
+FIELD_SOURCES = (SNAPSHOTS, "final")
 
 
 def _read_json(path: Path, what: str):
@@ -92,12 +91,15 @@ class RunFolder:
     def dataset_path(self) -> Path:
         return Path(self.meta["dataset"])
 
-    @property
-    def up(self):
-        """The up axis (numpy (3,)) the run resolved when it started; None for runs without one."""
+    def up_axis(self, poses):
+        """The up axis the run resolved when it started (run.json's `up`). Runs written before it
+        was stored resolve it as they did then: from their config.yaml, which holds the resolved
+        axis, and the camera poses."""
         import numpy as np
+
+        from rnbf_cli.geometry.up import resolve_up
         up = self.meta.get("up")
-        return None if up is None else np.asarray(up, float)
+        return np.asarray(up, float) if up is not None else resolve_up(self.config().floor.up, poses)
 
     def config(self):
         from rnbf_cli.config import Config
@@ -122,7 +124,7 @@ class RunFolder:
         return self.path / CHECKPOINT
 
     def snapshot_file(self, entry: dict) -> Path:
-        return self.path / SNAPSHOT_DIR / entry["file"]
+        return self.path / SNAPSHOTS / entry["file"]
 
     @property
     def tsdf_mesh_file(self) -> Path:
@@ -167,7 +169,7 @@ class RunWriter:
         path = Path(path)
         prepare_output_dir(path, force, marker=RUN_JSON, kind="run folder", inputs=inputs,
                            hint="pass --force to overwrite it or --resume to continue")
-        (path / SNAPSHOT_DIR).mkdir(parents=True, exist_ok=True)
+        (path / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
         (path / CHECKPOINT).parent.mkdir(parents=True, exist_ok=True)
         return cls(path)
 
@@ -220,7 +222,7 @@ class RunWriter:
     def save_snapshot(self, index: list[dict], state: dict, entry: dict) -> list[dict]:
         """Write snapshot number len(index) and the index that lists it; returns the new index."""
         entry = {"snapshot": len(index), **entry, "file": f"{len(index):04d}.pt"}
-        save_torch_file(self.path / SNAPSHOT_DIR / entry["file"], state)
+        save_torch_file(self.path / SNAPSHOTS / entry["file"], state)
         index = index + [entry]
         atomic_write_json(self.path / SNAPSHOT_INDEX, index)
         return index

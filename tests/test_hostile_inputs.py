@@ -412,3 +412,25 @@ def test_sigterm_stops_export_mesh_with_130(trained_fixture_run, tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()
     assert b"Traceback" not in err and not out.exists() and not list(tmp_path.glob(".fine*"))
+
+
+def test_a_run_written_before_the_up_axis_was_stored_still_resumes(tmp_path, fixture_dataset):
+    """Older runs kept the resolved axis in config.yaml only; resuming one must not need run.json's `up`."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.errors import Interrupted
+    from rnbf_cli.sdf.run import StopFlag, train_run
+    cfg = Config.from_dict({"model": {"hidden_layers": 2, "hidden_dim": 16, "concat_layer": 1},
+                            "sampling": {"rays_per_frame": 20}, "keyframes": {"test_rays": 20},
+                            "train": {"max_updates": 8}})
+    run = tmp_path / "old"
+    with pytest.raises(Interrupted):
+        train_run(fixture_dataset, run, cfg, stop=StopFlag(after_update=4))
+    meta = json.loads((run / "run.json").read_text())
+    up = meta.pop("up")
+    (run / "run.json").write_text(json.dumps(meta))
+    old = Config.load(run / "config.yaml")
+    old.floor.up = " ".join(f"{v:.6f}" for v in up)  # what the older trainer wrote back
+    old.dump(run / "config.yaml")
+    s = train_run(fixture_dataset, run, Config.load(run / "config.yaml"), resume=True)
+    assert s["updates"] == 8
+    assert json.loads((run / "run.json").read_text())["up"] == up

@@ -52,7 +52,7 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
 
     from rnbf_cli.eval.gt import run_ground_truth
     from rnbf_cli.fields.run import Run
-    from rnbf_cli.io import atomic_dir
+    from rnbf_cli.io import atomic_dir, atomic_write_json
     np.random.seed(opts.seed)
     torch.manual_seed(opts.seed)
     cbf.validate()
@@ -74,7 +74,6 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
                               "trajectory_png": str(out / "trajectory.png"), "barrier_png": str(out / "barrier.png")}}
         np.savez(tmp / "ticks.npz", **rec)
         plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png")
-        from rnbf_cli.io import atomic_write_json
         atomic_write_json(tmp / REPORT_JSON, summary)
     return summary
 
@@ -92,7 +91,7 @@ def _check_inputs(run, opts: CheckOptions):
     normal = parse_up(opts.up) if opts.up else None
     if normal is None:
         plane = run.floor_plane()
-        normal = plane.normal if plane is not None else run.up_axis()
+        normal = plane.normal if plane is not None else run.up_axis(ds.poses)
     ref = recorded_reference(ds.poses, ds.timestamps, run.config().train.probe_offset, normal)
     return ref, field_at, final
 

@@ -128,7 +128,7 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     if with_mesh:
         out["mesh"] = mesh_quality(field, gt, ds, frames)
     if error_map_png is not None:
-        error_map(field, gt, ds, frames, run.up_axis(), error_map_png)
+        error_map(field, gt, ds, frames, run.up_axis(ds.poses), error_map_png)
         out["error_map"] = str(error_map_png)
     if over_time and not tsdf:
         out["over_time"] = error_over_time(run, gt, every, per_frame)

@@ -9,6 +9,8 @@ import numpy as np
 from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.export.grid import Grid
 
+MESH_FORMATS = ("ply", "obj", "glb")
+
 
 def extract_mesh(sdf: np.ndarray, grid: Grid, level: float = 0.0):
     """A trimesh.Trimesh of {x : sdf(x) = level}, in world coordinates, normals pointing to +sdf."""
@@ -76,7 +78,7 @@ def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
 
 def write_mesh(mesh, path: Path, fmt: str) -> None:
     from rnbf_cli.io import atomic_path
-    if fmt not in ("ply", "obj", "glb"):
+    if fmt not in MESH_FORMATS:
         raise ConfigError(f"--format must be ply, obj or glb (got '{fmt}')")
     with atomic_path(Path(path), suffix=f".{fmt}") as tmp:
         mesh.export(tmp, file_type=fmt)

@@ -3,6 +3,7 @@ time with an animation). What `rnbf export-mesh` and `rnbf export-slice` do, for
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,7 +13,6 @@ import numpy as np
 from rnbf_cli.errors import ConfigError
 from rnbf_cli.io import check_not_an_input, check_output_free
 
-MESH_FORMATS = ("ply", "obj", "glb")
 MESH_COLORS = ("none", "normals", "images")
 
 
@@ -40,7 +40,7 @@ class MeshExport:
     out: Path | None = None  # default RUN/mesh_<which>.<format>
     resolution: float | None = None  # voxel (m); default 0.02 unless `grid` is given
     grid: int | None = None  # voxels along the longest side
-    region: Region = None  # type: ignore[assignment]
+    region: Region = dataclasses.field(default_factory=Region)
     level: float = 0.0
     crop_observed: float | None = None
     at: float | None = None
@@ -54,6 +54,7 @@ class MeshExport:
     def validate(self) -> None:
         if self.color not in MESH_COLORS:
             raise ConfigError(f"--color must be none, normals or images (got '{self.color}')")
+        from rnbf_cli.export.mesh import MESH_FORMATS
         if self.fmt not in MESH_FORMATS:
             raise ConfigError(f"--format must be ply, obj or glb (got '{self.fmt}')")
         if self.out is not None and Path(self.out).suffix.lstrip(".").lower() not in ("", self.fmt):
@@ -79,7 +80,7 @@ def export_mesh(run_path: Path, opts: MeshExport, on_chunk: Callable[[int, int],
     check_not_an_input(out, (run.path, run.model_file))
     check_output_free(out, opts.force)
     out.parent.mkdir(parents=True, exist_ok=True)  # an unwritable place fails now, not after the work
-    lo, hi, pts = (opts.region or Region()).resolve(run, field.time)
+    lo, hi, pts = opts.region.resolve(run, field.time)
     resolution = 0.02 if opts.resolution is None and opts.grid is None else opts.resolution
     g = Grid.from_bounds(lo, hi, resolution, opts.grid, budget=int(opts.max_memory_gb * 2**30))
     mesh = extract_mesh(sample_field(field, g, on_chunk=on_chunk), g, opts.level)
@@ -95,7 +96,7 @@ class SliceExport:
     axis: str = "z"
     at: float | None = None  # plane coordinate along the axis (world)
     above_floor: float | None = None  # or height above the fitted floor
-    region: Region = None  # type: ignore[assignment]
+    region: Region = dataclasses.field(default_factory=Region)
     resolution: float = 0.02
     time: float | None = None  # the snapshot at this replay time
     snapshot: int | None = None
@@ -126,7 +127,8 @@ def export_slices(run_path: Path, opts: SliceExport, on_start: Callable[[int], C
     run = Run(run_path)
     out = Path(opts.out or Path(run_path) / "slices")
     out.mkdir(parents=True, exist_ok=True)  # an unwritable place fails now, not after the work
-    writer = SliceWriter(run, opts, out)
+    lo, hi, _ = opts.region.resolve(run)
+    writer = SliceWriter(run, opts, out, lo, hi)
     if opts.every is None:
         return {"slice": writer.spec.to_dict(), "outputs": [writer.write(run.field(snapshot=opts.snapshot, at=opts.time))]}
     if not run.snapshots:

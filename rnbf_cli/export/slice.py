@@ -217,10 +217,8 @@ class SliceWriter:
     """The slice plane of a run (axis-aligned, or parallel to its fitted floor) and the writing of
     one slice of a field on it: .npy + JSON sidecar and the PNG, named by plane and time."""
 
-    def __init__(self, run, opts, out: Path):
+    def __init__(self, run, opts, out: Path, lo, hi):
         self.run, self.opts, self.out = run, opts, Path(out)
-        from rnbf_cli.export.run_export import Region
-        lo, hi, _ = (opts.region or Region()).resolve(run)
         if opts.above_floor is not None:  # a plane parallel to the fitted floor, even where it is tilted
             plane = run.floor_plane()
             if plane is None:

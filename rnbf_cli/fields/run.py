@@ -23,13 +23,6 @@ class Run(RunFolder):
             self._dataset = Dataset(self.dataset_path)
         return self._dataset
 
-    def up_axis(self) -> np.ndarray:
-        """The up axis the run resolved when it started (runs that stored none: the guess from poses)."""
-        if self.up is not None:
-            return self.up
-        from rnbf_cli.geometry.up import guess_up
-        return guess_up(self.dataset().poses)
-
     def _load(self, file: Path, label: str, time: float | None):
         from rnbf_cli.fields.neural import load_neural_field
         if not file.exists():

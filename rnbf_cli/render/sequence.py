@@ -30,14 +30,18 @@ class RenderOptions:
 
 
 def camera_for(mesh: Path, opts: RenderOptions) -> Intrinsics:
+    """The camera to render with, checked before any ray is cast (a typo can ask for 10^10 pixels)."""
+    params = Path(mesh).parent / "cam_params.json"
     if opts.intrinsics is not None:
-        intr = opts.intrinsics
-    elif (Path(mesh).parent / "cam_params.json").exists():
+        intr, where, error = opts.intrinsics, "--intrinsics", ConfigError
+    elif params.exists():
         from rnbf_cli.readers.replica import load_cam_params
-        intr, _ = load_cam_params(Path(mesh).parent / "cam_params.json")
+        intr, where, error = load_cam_params(params)[0], str(params), InputError
     else:
         raise InputError(f"{mesh}: no cam_params.json beside it; pass --intrinsics 'fx fy cx cy w h'")
-    return intr.scaled(opts.scale) if opts.scale != 1.0 else intr
+    if opts.scale != 1.0:
+        intr, where, error = intr.scaled(opts.scale), f"{where} at --scale {opts.scale:g}", ConfigError
+    return intr.validate(where, error)
 
 
 def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,

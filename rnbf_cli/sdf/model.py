@@ -51,9 +51,6 @@ class SDFModel(torch.nn.Module):
         self.arch = arch = Architecture.from_config(cfg, self.embed.out_dim)  # what all three passes follow
         self.layers = torch.nn.ModuleList(torch.nn.Linear(d, arch.width) for d in arch.input_dims())
         self.out = torch.nn.Linear(arch.width, 1)
-        self.beta = arch.beta
-        self.relu = arch.relu
-        self.scale_output = arch.scale_output
         # World-frame origin subtracted before embedding: set from the first frame's points,
         # never from ground truth.
         self.register_buffer("origin", torch.zeros(3))
@@ -62,7 +59,7 @@ class SDFModel(torch.nn.Module):
             torch.nn.init.zeros_(lin.bias)
 
     def _act(self, z):
-        return F.relu(z) if self.relu else F.softplus(z, beta=self.beta)
+        return F.relu(z) if self.arch.relu else F.softplus(z, beta=self.arch.beta)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """SDF values (N,) at world points x (N, 3)."""
@@ -72,7 +69,7 @@ class SDFModel(torch.nn.Module):
             if self.arch.takes_embedding(i):
                 h = torch.cat([h, emb], dim=-1)
             h = self._act(lin(h))
-        return self.out(h)[:, 0] * self.scale_output
+        return self.out(h)[:, 0] * self.arch.scale_output
 
     def sdf_and_grad_reference(self, x: torch.Tensor, create_graph: bool = True):
         """Plain autograd: value and d(sdf)/dx, with a graph for the loss when asked."""

@@ -37,6 +37,10 @@ SUMMARY_ROWS = ("updates", "frames_used", "frames_skipped", "keyframes", SNAPSHO
                 "updates_per_s", "real_time_factor")  # what `rnbf train` prints, in order
 
 
+class Diverged(InputError):
+    """The loss stopped being finite: the weights are no longer worth a checkpoint."""
+
+
 @dataclass
 class StopFlag:
     """Set by a signal handler (or a test); the loop stops cleanly after the current update."""
@@ -87,7 +91,7 @@ class TrainingJob:
 
     def __init__(self, ds: Dataset, writer: RunWriter, cfg: Config, resume: bool):
         self.ds, self.writer, self.cfg = ds, writer, cfg
-        self.up = writer.read().up if resume else resolve_up(cfg.floor.up, ds.poses)
+        self.up = writer.read().up_axis(ds.poses) if resume else resolve_up(cfg.floor.up, ds.poses)
         self.sdf = OnlineSDF(cfg, ds.intrinsics, up=self.up)
         self.state = RunState(time=float(ds.timestamps[0]), next_snapshot=float(ds.timestamps[0]))
         if resume:
@@ -96,7 +100,6 @@ class TrainingJob:
             writer.write_config(cfg)
         self.clock = make_clock(cfg, ds.timestamps, self.state.keyframe_decisions)
         self.offset = np.asarray(cfg.train.probe_offset, np.float32)
-        self.diverged = False
         self.meta = {"rnbf": __version__, "method": "neural", "torch": torch.__version__,
                      "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
                      "dataset": str(ds.root.resolve()), "frames_in_dataset": len(ds), "device": str(self.sdf.device),
@@ -189,8 +192,7 @@ class TrainingJob:
                 line["evicted"] = added["evicted"]  # keyframes dropped to stay within the memory budget
             line.update({k: float(v) for k, v in terms.items()})
             if not math.isfinite(line["total"]):
-                self.diverged = True
-                raise InputError(f"{self.ds.root}: training diverged at update {tick.update} (loss {line['total']}); "
+                raise Diverged(f"{self.ds.root}: training diverged at update {tick.update} (loss {line['total']}); "
                                  f"check the dataset's poses, intrinsics and depth scale")
             logs.update(line)
             self.state.last_log = line
@@ -216,7 +218,7 @@ class TrainingJob:
 
     def _failed(self, err: Exception) -> None:
         """Mark the run failed, with the reason; checkpoint unless the weights themselves went bad."""
-        if self.sdf.has_frames and not self.diverged:
+        if self.sdf.has_frames and not isinstance(err, Diverged):
             self._checkpoint()
         self.writer.write_meta(self.meta | {"status": "failed", "reason": str(err), "updates": self.state.update})
 
