@@ -8,8 +8,15 @@ PY     := $(VENV)/bin/python
 TORCH_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
 TORCH_SPEC ?= $(if $(TORCH_WHEEL),$(TORCH_WHEEL),torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu)
 DEMO_OUT ?= demo-out
+# Optional extras for make setup, e.g. make setup EXTRAS="ray view". make test installs those its tests need.
+EXTRAS ?=
+TEST_EXTRAS := ray view
+empty :=
+space := $(empty) $(empty)
+comma := ,
+extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory eval fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +27,12 @@ $(VENV)/.installed: pyproject.toml
 	@touch $@
 
 setup: $(VENV)/.installed
+	@if [ -n "$(strip $(EXTRAS))" ]; then $(PY) -m pip install -q -e '.[$(call extras,$(EXTRAS))]'; fi
+
+# The optional extras' tests run under make test (and fail there, never skip, if an extra is missing).
+$(VENV)/.test-extras: $(VENV)/.installed
+	$(PY) -m pip install -q -e '.[$(call extras,$(TEST_EXTRAS))]'
+	@touch $@
 
 # open3d needs libusb-1.0 at import time. Install it when root; otherwise say how.
 .PHONY: sysdeps
@@ -39,8 +52,8 @@ demo: setup
 
 # The linter first (ruff, configured in pyproject.toml), then the suite.
 # pytest exits 5 when it collects no tests: that is a failure here, never a silent pass.
-test: setup lint
-	@$(PY) -m pytest -q tests; rc=$$?; \
+test: setup lint $(VENV)/.test-extras
+	@RNBF_REQUIRE_EXTRAS=1 $(PY) -m pytest -q tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests"; fi; exit $$rc
 
 lint: setup
@@ -59,6 +72,16 @@ bench: setup
 # Peak memory of a 3,000-update run over 7-Scenes looped 10 times, keyframe store bounded (~25 min).
 bench-memory: setup
 	$(PY) benchmarks/memory.py
+
+# The sweep runner: the same 4-cell sweeps at --jobs 1 and --jobs 2 (~13 min): the tests' tiny
+# cells three times each, the fixture's test config once. Writes docs/bench/sweep.json.
+bench-sweep: setup
+	$(PY) benchmarks/sweep.py --sweeps tiny --repeat 3
+	$(PY) benchmarks/sweep.py --sweeps fixture --repeat 1
+
+# What a live Rerun recording costs rnbf train on the demo config (needs EXTRAS=view; ~6 min).
+bench-rerun: setup
+	$(PY) benchmarks/rerun_overhead.py --repeat 3
 
 # Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
 # Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.

@@ -13,6 +13,7 @@ EXIT_USAGE = 2  # bad flags or config (typer also uses 2 for usage errors)
 EXIT_INPUT = 3  # bad input data: missing/corrupt file, missing topic, bad encoding ...
 EXIT_EXISTS = 4  # output exists and --force was not given
 EXIT_CHECK_FAILED = 5  # a check ran to the end and failed (cbf-check: the robot came too close)
+EXIT_CELLS_FAILED = 6  # a sweep ran every cell it could, and some failed (their logs are named)
 EXIT_INTERRUPTED = 130  # Ctrl-C / SIGTERM; a checkpoint was written where it applies
 
 
@@ -44,3 +45,9 @@ class Interrupted(RnbfError):
     """Stopped by Ctrl-C or SIGTERM; what could be saved (a checkpoint) was saved."""
 
     exit_code = EXIT_INTERRUPTED
+
+
+class CellsFailed(RnbfError):
+    """A sweep finished its other cells, but some failed: each is named with its log."""
+
+    exit_code = EXIT_CELLS_FAILED

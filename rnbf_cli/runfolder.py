@@ -35,6 +35,9 @@ SNAPSHOT_INDEX = "snapshots/index.json"
 FLOOR = "floor.json"
 TSDF_MESH = "tsdf_mesh.ply"
 TSDF_VOXELS = "tsdf_voxels.npz"
+RECORDING = "run.rrd"  # `rnbf view`'s default output
+VIEW_CACHE = "view-cache"  # coarse snapshot meshes `rnbf view` keeps for its next call
+CHECK_DIR = "cbf-check"  # where `rnbf cbf-check` writes by default, and `rnbf view` looks
 # Which of a run's models a consumer follows over time (cbf-check --field): the snapshot in force
 # at each moment, or the final model throughout.
 FIELD_SOURCES = (SNAPSHOTS, "final")

@@ -22,6 +22,12 @@ $RNBF export-slice "$OUT/run" --above-floor 0.3 --quiver --out "$OUT/slices" --f
 $RNBF export-slice "$OUT/run" --above-floor 0.3 --every 1 --animation build.gif --out "$OUT/series" --force
 echo "== rnbf cbf-check (the fixture's camera moves at up to 3 m/s: wider input bounds than the paper's robot)"
 $RNBF cbf-check "$OUT/run" --gt fixtures/scene_mesh.ply --v-range "-0.5 4" --w-range "-10 10" --out "$OUT/cbf-check" --force
+if $PY -c "import rerun" >/dev/null 2>&1; then
+  echo "== rnbf view (a Rerun recording of the run and its cbf-check)"
+  $RNBF view "$OUT/run" --check "$OUT/cbf-check" --force
+else
+  echo "== rnbf view skipped: rerun-sdk is an optional extra (make setup EXTRAS=view)"
+fi
 echo "== a picture of the mesh"
 $PY scripts/render_mesh_png.py "$OUT/mesh.ply" "$OUT/mesh.png"
 echo "demo outputs in $OUT/: dataset/, run/, mesh.ply, mesh.png, slices/, series/build.gif, cbf-check/"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "fixtures"
 SHARED = ROOT.parent / "shared"
 DATA = SHARED / "data"
+
+
+def need(module: str):
+    """An optional extra's module for its tests: skipped without the extra, except under
+    `make test`, which installs the extras and sets RNBF_REQUIRE_EXTRAS so a missing one fails."""
+    if os.environ.get("RNBF_REQUIRE_EXTRAS"):
+        return __import__(module)
+    return pytest.importorskip(module)
 
 
 def shared_data(name: str) -> Path:

@@ -96,17 +96,19 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert "| d435 | none | l1 | 2 |" in text and "| d435 | none | huber 0.05 | 2 |" in text
     assert "Which wins where" in text and "lowest visible-region error" in text
     assert (work / "report" / "huber_vs_l1.png").exists()
-    lines = (work / "train_cmds.txt").read_text().splitlines()
+    lines = (work / "cell_cmds.txt").read_text().splitlines()
     assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100
     assert "--report-only" in (work / "sweep.sh").read_text().splitlines()[-1]
-    assert (work / "report" / "runs" / lines[0].split("--out ")[1].split()[0].split("/")[-1] / "report.md").exists()
-    # one line of the script, run on its own by the shell, reproduces that run's weights exactly
+    rows = json.loads((work / "results.json").read_text())
+    assert rows["executor"] == {"executor": "local", "jobs": 2, "threads_per_cell": 1}
+    name = rows["cells"][0]["name"]
+    assert (work / "report" / "runs" / name / "report.md").exists()
+    # one line of the script, run on its own by the shell, reproduces that cell's weights exactly
     import subprocess
 
     import torch
-    line = lines[0].replace(str(work / "runs"), str(tmp_path / "again"))
+    line = next(l for l in lines if f"/cells/{name} " in l).replace(str(work / "cells"), str(tmp_path / "again"))
     subprocess.run(line, shell=True, check=True)
-    name = lines[0].split("--out ")[1].split()[0].split("/")[-1]
-    a = torch.load(work / "runs" / name / "model.pt", weights_only=False)["model"]
-    b = torch.load(tmp_path / "again" / name / "model.pt", weights_only=False)["model"]
+    a = torch.load(work / "cells" / name / name / "model.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "again" / name / name / "model.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)

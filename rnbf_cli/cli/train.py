@@ -33,6 +33,8 @@ def register(app: typer.Typer) -> None:
         snapshot_every: Optional[float] = typer.Option(None, help="Snapshot the model every S seconds of replay."),
         reference: bool = typer.Option(False, "--reference", help="Use the plain autograd path (slow; for checks)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing run folder."),
+        rerun: Optional[Path] = typer.Option(None, "--rerun", help="Log the training live to this Rerun recording "
+                                             "(.rrd; needs the view extra)."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ):
         """Train the online neural SDF frame by frame, replaying a dataset under a clock."""
@@ -49,7 +51,7 @@ def register(app: typer.Typer) -> None:
             task = bar.add_task("train", total=None, rate="")
             summary = train_any(dataset, out, cfg, resume=resume, device=device, force=force, stop=stop,
                                 on_update=lambda p: _show(bar, task, p),
-                                on_frame=lambda i: bar.update(task, completed=i + 1))
+                                on_frame=lambda i: bar.update(task, completed=i + 1), rerun=rerun)
         if json_out:
             emit_json(summary)
         else:

@@ -25,9 +25,10 @@ import numpy as np
 from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
 from rnbf_cli.control.unicycle import input_matrix, step, tracking_input
 from rnbf_cli.errors import InputError
-from rnbf_cli.runfolder import FIELD_SOURCES
+from rnbf_cli.runfolder import CHECK_DIR, FIELD_SOURCES
 
 REPORT_JSON = "cbf_check.json"  # the report folder's marker: --force replaces only such folders
+TICKS = "ticks.npz"  # every tick of the closed loop and of the recorded replay
 
 
 @dataclass
@@ -63,16 +64,16 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
         truth, truth_name = mesh.full.unsigned_distance, str(mesh.path)
     else:
         truth, truth_name = (lambda p: final.query(p.astype(np.float32))[0]), "final field"
-    out = Path(opts.out) if opts.out else run.path / "cbf-check"
+    out = Path(opts.out) if opts.out else run.path / CHECK_DIR
     with atomic_dir(out, opts.force, marker=REPORT_JSON, kind="cbf-check report", inputs=(run.path,)) as tmp:
         tick = progress(ref.ticks(cbf.rate)) if progress else None
         rec = run_check(field_at, ref, cbf, truth, progress=tick)
         summary = summarise(rec, cbf, truth_name, opts.fail_below)
         plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}
         summary |= {"run": str(run_path), "field": opts.field, "seed": opts.seed, "plane": plane, "report": str(out),
-                    "files": {"summary": str(out / REPORT_JSON), "ticks": str(out / "ticks.npz"),
+                    "files": {"summary": str(out / REPORT_JSON), "ticks": str(out / TICKS),
                               "trajectory_png": str(out / "trajectory.png"), "barrier_png": str(out / "barrier.png")}}
-        np.savez(tmp / "ticks.npz", **rec)
+        np.savez(tmp / TICKS, **rec)
         plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png")
         atomic_write_json(tmp / REPORT_JSON, summary)
     return summary

@@ -1,28 +1,25 @@
 """The paper's ablation as one sweep: L1 against Huber at several deltas, with and without floor
 segmentation, over seeds and noise levels (one dataset per noise level).
 
-Every run is an ordinary `rnbf train` and `rnbf eval` call. The sweep writes them to
-WORK/train_cmds.txt and WORK/eval_cmds.txt, plus WORK/sweep.sh, which runs the same commands
-in parallel with xargs. `compare-losses` runs exactly those commands itself (--jobs N), then
-aggregates them into one report.
+Every run is one cell of the sweep runner (`rnbf_cli/sweep/`): an ordinary `rnbf train` and
+`rnbf eval`, in WORK/cells/NAME/. The runner runs them on a local pool or on Ray and skips the
+cells already complete; WORK/sweep.sh holds the same commands for xargs. The report
+aggregates the cells' evaluations.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shlex
-import subprocess
-import sys
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli.errors import ConfigError, InputError, RnbfError
+from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.eval.report import METRICS_JSON
+from rnbf_cli.sweep.cell import Cell
+from rnbf_cli.sweep.runner import Progress, raise_if_failed, run_sweep, write_results
+from rnbf_cli.sweep.script import write_script
 
 
 @dataclass
@@ -51,58 +48,31 @@ def plan(datasets, deltas, floors, seeds, tsdf: bool) -> list[Job]:
     return jobs
 
 
-def commands(jobs: list[Job], work: Path, gt: Path, extra: list[str], threads: int,
-             over_time: bool = False) -> tuple[list[str], list[str]]:
-    env = f"OMP_NUM_THREADS={threads} MKL_NUM_THREADS={threads}"
-    rnbf = f"{shlex.quote(sys.executable)} -m rnbf_cli.cli.main"
-    train, ev = [], []
+def cells(jobs: list[Job], work: Path, gt: Path, extra: list[str], over_time: bool = False) -> list[Cell]:
+    """Each job as one cell: `rnbf train` into WORK/cells/NAME/NAME (the run named as the cell, so
+    its reports and error maps are too), then `rnbf eval` into WORK/cells/NAME/eval."""
+    out = []
     for j in jobs:
-        run = work / "runs" / j.name
-        args = [str(j.dataset), "--out", str(run), "--force", "--seed", str(j.seed), "--floor", j.floor]
+        folder = work / "cells" / j.name
+        run = folder / j.name
+        train = [str(Path(j.dataset).resolve()), "--out", str(run), "--force", "--seed", str(j.seed),
+                 "--floor", j.floor]
         if j.loss == "tsdf":
-            args += ["--method", "tsdf"]
+            train += ["--method", "tsdf"]
         else:
-            args += ["--loss", j.loss] + (["--huber-delta", str(j.delta)] if j.delta is not None else []) + extra
-        train.append(f"{env} {rnbf} train " + " ".join(shlex.quote(a) for a in args) + " > /dev/null")
-        ev.append(f"{env} {rnbf} eval {shlex.quote(str(run))} --gt {shlex.quote(str(gt))} --out "
-                  f"{shlex.quote(str(work / 'evals' / j.name))} --force{' --over-time' if over_time else ''} --json > /dev/null")
-    return train, ev
+            train += ["--loss", j.loss] + (["--huber-delta", str(j.delta)] if j.delta is not None else []) + extra
+        ev = [str(run), "--gt", str(gt), "--out", str(folder / "eval"), "--force"]
+        ev += ["--over-time"] if over_time else []
+        out.append(Cell(name=j.name, folder=folder, steps=(("train", *train), ("eval", *ev)),
+                        result=f"eval/{METRICS_JSON}", params=asdict(j) | {"dataset": str(j.dataset)}))
+    return out
 
 
-def write_script(work: Path, train: list[str], ev: list[str], report_cmd: str) -> Path:
-    work.mkdir(parents=True, exist_ok=True)
-    (work / "train_cmds.txt").write_text("\n".join(train) + "\n")
-    (work / "eval_cmds.txt").write_text("\n".join(ev) + "\n")
-    script = work / "sweep.sh"
-    script.write_text("#!/usr/bin/env bash\n# The sweep as separate rnbf train and rnbf eval calls, JOBS at a time.\n"
-                      "set -euo pipefail\ncd \"$(dirname \"$0\")\"\nJOBS=${JOBS:-2}\n"
-                      "xargs -P \"$JOBS\" -I{} sh -c '{}' < train_cmds.txt\n"
-                      "xargs -P \"$JOBS\" -I{} sh -c '{}' < eval_cmds.txt\n" + report_cmd + "\n")
-    script.chmod(0o755)
-    return script
-
-
-def run_all(cmds: list[str], jobs: int, on_done=None) -> None:
-    def one(c):
-        r = subprocess.run(c, shell=True, stderr=subprocess.PIPE, text=True)
-        if r.returncode != 0:
-            last = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
-            err = RnbfError(f"sweep command failed (exit {r.returncode}): "
-                            f"{c.split(' -m rnbf_cli.cli.main ')[-1][:160]}: {last}")
-            err.exit_code = r.returncode  # the failed run's own code: 2 config, 3 input, ...
-            raise err
-        if on_done:
-            on_done()
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        for f in [ex.submit(one, c) for c in cmds]:
-            f.result()
-
-
-def aggregate(work: Path, jobs: list[Job]) -> list[dict]:
+def aggregate(jobs: list[Job], planned: list[Cell]) -> list[dict]:
     rows = []
     groups: dict[tuple, list] = {}
-    for j in jobs:
-        p = work / "evals" / j.name / METRICS_JSON
+    for j, c in zip(jobs, planned):
+        p = c.folder / c.result
         if not p.exists():
             raise InputError(f"{p}: missing; the sweep's eval step did not finish")
         m = json.loads(p.read_text())["runs"][0]
@@ -124,18 +94,18 @@ def aggregate(work: Path, jobs: list[Job]) -> list[dict]:
     return rows
 
 
-def collect_run_reports(work: Path, jobs: list[Job], out: Path) -> list[str]:
+def collect_run_reports(planned: list[Cell], out: Path) -> list[str]:
     """Copy each run's own report and plots (error over time, error map) under OUT/runs/."""
     import shutil
     links = []
-    for j in jobs:
-        src = work / "evals" / j.name
-        dst = out / "runs" / j.name
+    for c in planned:
+        src = c.folder / "eval"
+        dst = out / "runs" / c.name
         dst.mkdir(parents=True, exist_ok=True)
         for f in list(src.glob("*.png")) + [src / "report.md"]:
             if f.exists():
                 shutil.copy2(f, dst / f.name)
-        links.append(f"- [{j.name}](runs/{j.name}/report.md)")
+        links.append(f"- [{c.name}](runs/{c.name}/report.md)")
     return links
 
 
@@ -198,10 +168,6 @@ def _plot(rows, path: Path) -> None:
     save_figure(fig, path)
 
 
-def threads_per_job(jobs: int) -> int:
-    return max(1, (os.cpu_count() or 1) // max(1, jobs))
-
-
 FLOOR_CHOICES = {"on": ["geometric"], "off": ["none"], "both": ["geometric", "none"]}
 
 
@@ -217,7 +183,6 @@ class LossSweep:
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     floor: str = "both"  # on | off | both
     tsdf: bool = False
-    jobs: int = 1
     sets: list[str] = field(default_factory=list)  # config overrides for every neural run
     over_time: bool = False
 
@@ -227,8 +192,8 @@ class LossSweep:
             raise ConfigError(f"--floor must be on, off or both (got '{self.floor}')")
         if any(not d > 0 for d in self.deltas):
             raise ConfigError(f"--deltas must be > 0 (got {self.deltas})")
-        if self.jobs < 1 or not self.seeds:
-            raise ConfigError("--jobs must be >= 1 and --seeds must name at least one seed")
+        if not self.seeds:
+            raise ConfigError("--seeds must name at least one seed")
         for ds in self.datasets:
             if not (Path(ds) / MANIFEST).exists():
                 raise ConfigError(f"{ds}: not an rnbf dataset")
@@ -237,23 +202,29 @@ class LossSweep:
     def report_path(self) -> Path:
         return (self.report_dir or self.work / "report").resolve()
 
+    def plan(self) -> tuple[list[Job], list[Cell]]:
+        js = plan(self.datasets, self.deltas, FLOOR_CHOICES[self.floor], self.seeds, self.tsdf)
+        extra = [a for s in self.sets for a in ("--set", s)]
+        return js, cells(js, self.work.resolve(), Path(self.gt).resolve(), extra, self.over_time)
 
-def compare_losses(sw: LossSweep, report_cmd: str, *, script_only: bool = False, report_only: bool = False,
-                   on_stage: Callable[[str, int], Callable[[], None]] | None = None) -> dict:
-    """Plan the sweep, write WORK/sweep.sh (which ends with `report_cmd`), run it unless
-    `script_only`, and aggregate the report; `report_only` only aggregates what WORK holds.
-    `on_stage(name, n)` may return a callable told of each finished command."""
+
+def compare_losses(sw: LossSweep, executor, report_cmd: str, *, script_only: bool = False,
+                   report_only: bool = False, on_progress: Progress | None = None) -> dict:
+    """Plan the sweep, write WORK/sweep.sh (which ends with `report_cmd`), run its cells on
+    `executor` unless `script_only` (complete cells are skipped), and aggregate the report;
+    `report_only` only aggregates what WORK holds."""
     sw.validate()
-    js = plan(sw.datasets, sw.deltas, FLOOR_CHOICES[sw.floor], sw.seeds, sw.tsdf)
-    extra = [a for s in sw.sets for a in ("--set", s)]
-    train, ev = commands(js, sw.work.resolve(), Path(sw.gt).resolve(), extra, threads_per_job(sw.jobs), sw.over_time)
-    out = {"runs": len(js), "script": None, "report": None}
+    js, planned = sw.plan()
+    out = {"runs": len(js), "script": None, "report": None, "sweep": None}
     if not report_only:
-        out["script"] = str(write_script(sw.work, train, ev, report_cmd))
+        threads = getattr(executor, "threads", None) or getattr(executor, "cpus_per_task", 1)
+        out["script"] = str(write_script(sw.work, planned, threads, report_cmd))
         if script_only:
             return out
-        for name, cmds in (("train", train), ("eval", ev)):
-            run_all(cmds, sw.jobs, on_stage(name, len(cmds)) if on_stage else None)
+        outcome = run_sweep(planned, executor, on_progress)
+        write_results(sw.work, outcome, executor)
+        out["sweep"] = outcome.summary()
+        raise_if_failed(outcome)
     rep = sw.report_path
-    out["report"] = str(report(aggregate(sw.work, js), rep, collect_run_reports(sw.work, js, rep)))
+    out["report"] = str(report(aggregate(js, planned), rep, collect_run_reports(planned, rep)))
     return out

@@ -52,6 +52,17 @@ class StopFlag:
         return self.requested or (self.after_update is not None and done >= self.after_update)
 
 
+class TrainingObserver:
+    """Told of each frame added and each update, as they happen (`rnbf train --rerun`). The
+    defaults do nothing; an observer must be cheap or rate-limit itself: it runs in the loop."""
+
+    def frame(self, t: float, frame, added: dict, floor_mask_bits) -> None:
+        pass
+
+    def update(self, update: int, t: float, line: dict | None, probe: dict, sdf) -> None:
+        pass
+
+
 @dataclass
 class RunState:
     """Where the replay stands; checkpointed as a whole, so a resumed run continues exactly."""
@@ -89,8 +100,10 @@ def make_clock(cfg: Config, stamps: np.ndarray, decisions: dict[int, bool]):
 class TrainingJob:
     """One run: the dataset, the trainer, its clock, its state and the folder it writes."""
 
-    def __init__(self, ds: Dataset, writer: RunWriter, cfg: Config, resume: bool):
+    def __init__(self, ds: Dataset, writer: RunWriter, cfg: Config, resume: bool,
+                 observer: TrainingObserver | None = None):
         self.ds, self.writer, self.cfg = ds, writer, cfg
+        self.observer = observer or TrainingObserver()
         self.up = writer.read().up_axis(ds.poses) if resume else resolve_up(cfg.floor.up, ds.poses)
         self.sdf = OnlineSDF(cfg, ds.intrinsics, up=self.up)
         self.state = RunState(time=float(ds.timestamps[0]), next_snapshot=float(ds.timestamps[0]))
@@ -168,7 +181,9 @@ class TrainingJob:
             return None
         st = self.state
         st.frames_skipped += max(tick.frame - st.last_frame - 1, 0)
-        added = self.sdf.add_frame(self.ds[tick.frame])
+        frame = self.ds[tick.frame]
+        added = self.sdf.add_frame(frame)
+        self.observer.frame(tick.time, frame, added, self.sdf.floor_masks.get(frame.index))
         st.last_frame = tick.frame
         st.frames_used += int(added["used"])
         st.keyframe_decisions[tick.frame] = bool(added["keyframe"])
@@ -184,6 +199,7 @@ class TrainingJob:
 
     def _log(self, logs: RunLogs, tick: Tick, added: dict | None, terms: dict, step_ms: float) -> None:
         newest = self.sdf.latest[-1]
+        line = None
         if tick.update % self.cfg.train.log_every == 0:
             line = {"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "new_frame": tick.frame,
                     "keyframe": bool(added and added["keyframe"]), "n_keyframes": len(self.sdf.keyframes.frames),
@@ -199,9 +215,11 @@ class TrainingJob:
         cam = newest.position.cpu().numpy()
         pts = np.stack([cam, cam + self.offset])
         d, g = self.sdf.query(pts)
-        logs.probe({"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "camera": cam.tolist(),
-                    "camera_sdf": float(d[0]), "camera_grad": g[0].tolist(), "robot": pts[1].tolist(),
-                    "robot_sdf": float(d[1]), "robot_grad": g[1].tolist()})
+        probe = {"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "camera": cam.tolist(),
+                 "camera_sdf": float(d[0]), "camera_grad": g[0].tolist(), "robot": pts[1].tolist(),
+                 "robot_sdf": float(d[1]), "robot_grad": g[1].tolist()}
+        logs.probe(probe)
+        self.observer.update(tick.update, tick.time, line, probe, self.sdf)
 
     def _snapshot_if_due(self, tick: Tick) -> None:
         st, every = self.state, self.cfg.train.snapshot_every_s
@@ -248,11 +266,12 @@ class TrainingJob:
 
 
 def train_run(dataset_path: Path, out: Path, cfg: Config, *, resume: bool = False, force: bool = False,
-              stop: StopFlag | None = None, on_update: Callable[[RunProgress], None] | None = None) -> dict:
+              stop: StopFlag | None = None, on_update: Callable[[RunProgress], None] | None = None,
+              observer: TrainingObserver | None = None) -> dict:
     """Train frame by frame in replay; returns the summary. Raises Interrupted when stopped."""
     ds = Dataset(dataset_path)
     writer = RunWriter.reopen(out) if resume else RunWriter.create(out, force, inputs=(Path(dataset_path),))
-    return TrainingJob(ds, writer, cfg, resume).run(stop or StopFlag(), on_update)
+    return TrainingJob(ds, writer, cfg, resume, observer).run(stop or StopFlag(), on_update)
 
 
 def resume_target(run: Path, device: str | None = None) -> tuple[Path, Config]:

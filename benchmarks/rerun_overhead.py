@@ -1,0 +1,61 @@
+"""What `rnbf train --rerun` costs: the fixture's demo training (scripts/demo.sh's config) with
+and without a live Rerun recording, alternating, N times each. Writes docs/bench/rerun.json.
+
+    python benchmarks/rerun_overhead.py [--repeat 3] [--out FILE]
+
+Reported: the command's wall time and the training loop's own (run.json wall_s), medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ["--clock", "every-frame", "--snapshot-every", "1", "--set", "model.hidden_layers=3",
+        "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1", "--set", "sampling.rays_per_frame=100",
+        "--set", "optim.lr=0.0013"]
+
+
+def rnbf(*args) -> float:
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench" / "rerun.json")
+    a = ap.parse_args()
+    runs: dict[str, dict[str, list[float]]] = {k: {"command_s": [], "train_s": []} for k in ("plain", "rerun")}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        rnbf("ingest", ROOT / "fixtures" / "scene_mcap", tmp / "ds")
+        for k in range(a.repeat):
+            for mode in ("plain", "rerun"):
+                run = tmp / f"{mode}{k}"
+                extra = ["--rerun", tmp / f"{mode}{k}.rrd"] if mode == "rerun" else []
+                runs[mode]["command_s"].append(rnbf("train", tmp / "ds", "--out", run, *DEMO, *extra))
+                runs[mode]["train_s"].append(json.loads((run / "run.json").read_text())["wall_s"])
+        size = (tmp / "rerun0.rrd").stat().st_size
+    med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in runs.items()}
+    out = {"repeats": a.repeat, "runs": runs, "median": med, "recording_mb": round(size / 1e6, 2),
+           "overhead_command": round(med["rerun"]["command_s"] / med["plain"]["command_s"] - 1, 4),
+           "overhead_train": round(med["rerun"]["train_s"] / med["plain"]["train_s"] - 1, 4),
+           "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
+           "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

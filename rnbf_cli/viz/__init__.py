@@ -1,0 +1,1 @@
+"""Viewers: a run (or a training in progress) as a time-indexed Rerun recording."""

@@ -1,0 +1,140 @@
+"""The entity layout of an rnbf Rerun recording, and the calls that log each kind of thing.
+
+One `Recorder` is used by `rnbf view` (a finished or interrupted run, read back from its folder)
+and by `rnbf train --rerun` (live), so both recordings have the same paths:
+
+    world/camera               pose per frame (Transform3D); world/camera/image: the pinhole
+    world/camera/image/rgb     colour, .../depth (metres), .../floor (the floor mask, segmentation)
+    world/keyframes            the keyframes' camera positions so far; events: keyframe markers
+    field/slice                the SDF slice at each snapshot (image, zero level in black)
+    world/mesh/snapshot        the snapshot's coarse mesh; world/mesh/final, world/mesh/gt
+    losses/<term>, timing/step_ms, probe/<value>   scalars per training update
+    check/<value>, world/robot  a cbf-check: inputs, h, clearance, path and heading
+
+Timelines: `replay` (seconds from the first frame) everywhere, and `update` (the training
+update index) on what an update produced.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import ConfigError
+
+REPLAY, UPDATE = "replay", "update"
+CAMERA, IMAGE = "world/camera", "world/camera/image"
+RGB, DEPTH, FLOOR = f"{IMAGE}/rgb", f"{IMAGE}/depth", f"{IMAGE}/floor"
+KEYFRAMES, EVENTS, SLICE = "world/keyframes", "events", "field/slice"
+SNAPSHOT_MESH, FINAL_MESH, GT_MESH = "world/mesh/snapshot", "world/mesh/final", "world/mesh/gt"
+ROBOT, ROBOT_PATH = "world/robot", "world/robot/path"
+
+
+def import_rerun():
+    try:
+        import rerun as rr
+    except ImportError:
+        raise ConfigError("a Rerun recording needs rerun-sdk: pip install 'rnbf[view]' "
+                          "(or make setup EXTRAS=view)") from None
+    return rr
+
+
+class Recorder:
+    """A Rerun recording written to `path` (via a temp name, renamed in `close`)."""
+
+    def __init__(self, path: Path, name: str):
+        self.rr = rr = import_rerun()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.rec = rr.RecordingStream("rnbf", recording_id=name)
+        self.rec.save(str(self.tmp))
+        self.keyframe_positions: list[np.ndarray] = []
+        self.rec.log(FLOOR, rr.AnnotationContext([(0, "other", (0, 0, 0, 0)), (1, "floor", (40, 200, 80, 140))]),
+                     static=True)
+
+    def at(self, t: float, update: int | None = None) -> None:
+        self.rec.reset_time()
+        self.rec.set_time(REPLAY, duration=float(t))
+        if update is not None:
+            self.rec.set_time(UPDATE, sequence=int(update))
+
+    def camera(self, intrinsics, pose: np.ndarray) -> None:
+        rr, K = self.rr, intrinsics
+        self.rec.log(CAMERA, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+        self.rec.log(IMAGE, rr.Pinhole(image_from_camera=[[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1]],
+                                       resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF))
+
+    def images(self, rgb: np.ndarray | None, depth: np.ndarray, floor: np.ndarray | None) -> None:
+        rr = self.rr
+        if rgb is not None:
+            self.rec.log(RGB, rr.Image(rgb))
+        self.rec.log(DEPTH, rr.DepthImage(depth.astype(np.float32), meter=1.0))
+        if floor is not None:
+            self.rec.log(FLOOR, rr.SegmentationImage(floor.astype(np.uint8)))
+
+    def keyframe(self, frame: int, position: np.ndarray) -> None:
+        self.keyframe_positions.append(np.asarray(position, np.float32))
+        self.rec.log(KEYFRAMES, self.rr.Points3D(np.stack(self.keyframe_positions), radii=0.03,
+                                                 colors=(255, 160, 0)))
+        self.rec.log(EVENTS, self.rr.TextLog(f"frame {frame} became a keyframe", level="INFO"))
+
+    def scalars(self, values: dict) -> None:
+        for path, v in values.items():
+            if v is not None and np.isfinite(v):
+                self.rec.log(path, self.rr.Scalars(float(v)))
+
+    def scalar_columns(self, path: str, t, values, updates=None) -> None:
+        """A whole series at once (an offline recording): far cheaper than a log call per row.
+        Non-finite values are left out, as `scalars` does."""
+        rr = self.rr
+        values = np.asarray(values, float)
+        ok = np.isfinite(values)
+        idx = [rr.TimeColumn(REPLAY, duration=np.asarray(t, float)[ok])]
+        if updates is not None:
+            idx.append(rr.TimeColumn(UPDATE, sequence=np.asarray(updates, np.int64)[ok]))
+        self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values[ok]))
+
+    def slice_image(self, rgb: np.ndarray) -> None:
+        self.rec.log(SLICE, self.rr.Image(rgb))
+
+    def mesh(self, path: str, vertices, faces, color=(180, 180, 200), static: bool = False) -> None:
+        self.rec.log(path, self.rr.Mesh3D(vertex_positions=np.asarray(vertices, np.float32),
+                                          triangle_indices=np.asarray(faces, np.uint32), albedo_factor=color),
+                     static=static)
+
+    def robot(self, t, xyz, heading, active, infeasible) -> None:
+        """The checked robot: its whole path (static), and per tick its position and heading,
+        red while the filter intervenes; infeasible ticks are marked in the event log."""
+        rr = self.rr
+        self.rec.log(ROBOT_PATH, rr.LineStrips3D([np.asarray(xyz, np.float32)], colors=(90, 90, 90)), static=True)
+        for k in range(len(t)):
+            self.at(float(t[k]))
+            color = (230, 60, 40) if active[k] else (40, 140, 230)
+            self.rec.log(ROBOT, rr.Arrows3D(origins=[xyz[k]], vectors=[0.4 * heading[k]], colors=color))
+            if infeasible[k]:
+                self.rec.log(EVENTS, rr.TextLog(f"cbf-check tick {k}: no admissible input (infeasible)",
+                                                level="WARN"))
+
+    def close(self) -> Path:
+        self.rec.flush()
+        self.rec.disconnect()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abandon(self) -> None:
+        self.rec.disconnect()
+        self.tmp.unlink(missing_ok=True)
+
+
+def slice_rgb(sdf: np.ndarray, vmax: float = 1.0) -> np.ndarray:
+    """The slice as a diverging heat map (blue free, red inside), the zero level in black."""
+    from matplotlib import colormaps
+    img = colormaps["RdBu"](0.5 + 0.5 * np.clip(sdf / vmax, -1, 1))[..., :3]
+    zero = np.zeros_like(sdf, bool)
+    zero[:-1] |= np.signbit(sdf[:-1]) != np.signbit(sdf[1:])
+    zero[:, :-1] |= np.signbit(sdf[:, :-1]) != np.signbit(sdf[:, 1:])
+    img[zero] = 0.0
+    return (255 * img).astype(np.uint8)[::-1]  # row 0 at the top: the second axis points up

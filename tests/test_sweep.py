@@ -1,0 +1,185 @@
+"""The sweep runner: the same cells on a local pool and on Ray give the same table; a killed
+sweep resumes with only the missing cells; a failed cell is reported and the others finish."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rnbf_cli.errors import EXIT_CELLS_FAILED, EXIT_USAGE
+
+from conftest import FIXTURES, error_line, need
+
+TINY = {"model.hidden_layers": 2, "model.hidden_dim": 32, "model.concat_layer": 1, "sampling.rays_per_frame": 40,
+        "keyframes.test_rays": 40, "train.rate": 5, "floor.method": "none"}
+RNBF = [sys.executable, "-m", "rnbf_cli.cli.main"]
+
+
+def write_spec(path: Path, datasets, *, gt: bool = True, seeds=(0, 1)) -> Path:
+    spec = {"datasets": [str(d) for d in datasets], "seeds": list(seeds), "set": TINY,
+            "grid": {"loss.near_surface": ["l1", "huber"]}}
+    if gt:
+        spec |= {"gt": str(FIXTURES / "scene_mesh.ply"), "eval": ["--no-mesh", "--every", "10"]}
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def table(work: Path) -> dict:
+    """Cell name -> the numbers a cell produced (everything but timings and paths)."""
+    out = {}
+    for c in json.loads((work / "results.json").read_text())["cells"]:
+        assert c["status"] == "done", c
+        r = c["result"]["runs"][0]
+        out[c["name"]] = (r["updates"], r["visible"]["observed"]["l1"], r["visible"]["observed"]["signed"],
+                          r["visible"]["grad_cosine_distance"], r["barrier"]["value_l1"])
+    return out
+
+
+def wait_for_port(port: int, proc: subprocess.Popen, timeout: float) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, "ray start exited early"
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.5)
+    raise AssertionError(f"the test's Ray head did not listen on port {port} within {timeout} s")
+
+
+def raylets() -> set[str]:
+    return set(subprocess.run(["pgrep", "-f", "raylet"], capture_output=True, text=True).stdout.split())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tmp_path):
+    need("ray")
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset])
+    out = json.loads(cli("sweep", spec, "--work", tmp_path / "local", "--jobs", 2, "--json").stdout)
+    assert out["run"] == {**out["run"], "cells": 4, "ran": 4, "failed": 0, "skipped": 0}
+    local = table(tmp_path / "local")
+    assert len(local) == 4 and len({v[1] for v in local.values()}) == 4  # four different runs
+
+    ray_bin = Path(sys.executable).with_name("ray")
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}  # loopback only
+    # a one-node cluster of this test's own, on loopback, in the foreground (--block) so that
+    # stopping it stops only its processes, never another Ray on this machine
+    head = subprocess.Popen([ray_bin, "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
+                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for_port(port, head, timeout=120)
+        r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "ray", "--executor", "ray",
+                            "--ray-address", f"127.0.0.1:{port}", "--cpus-per-task", "1", "--json"],
+                           capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr[-2000:]
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+        deadline = time.time() + 60
+        while raylets() and time.time() < deadline:  # its processes go down with it
+            time.sleep(0.5)
+    assert json.loads(r.stdout)["run"]["ran"] == 4
+    assert table(tmp_path / "ray") == local  # CPU runs are deterministic per seed and thread count
+    described = json.loads((tmp_path / "ray" / "results.json").read_text())["executor"]
+    assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "gpus_per_task": 0.0}
+
+
+@pytest.mark.slow
+def test_ray_started_here_runs_on_loopback_and_shuts_down(fixture_dataset, tmp_path):
+    need("ray")
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False, seeds=(0,))
+    before = raylets()
+    r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", "--json"],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["run"]["ran"] == 2
+    rows = json.loads((tmp_path / "w" / "results.json").read_text())["cells"]
+    assert [c["result"]["status"] for c in rows] == ["complete", "complete"]  # each cell's run.json
+    assert raylets() <= before, "a Ray started by rnbf must be shut down at the end"
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_reruns_only_the_missing_cells(cli, fixture_dataset, tmp_path):
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False)
+    work = tmp_path / "w"
+    proc = subprocess.Popen([*RNBF, "sweep", spec, "--work", work, "--jobs", "1"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and not list(work.glob("cells/*/cell.json")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole job, as a batch scheduler kills it
+    proc.wait()
+    done = {p.parent.name: p.read_bytes() for p in work.glob("cells/*/cell.json")}
+    assert 1 <= len(done) < 4, "the sweep was to be killed mid-way"
+    models = {n: (work / "cells" / n / n / "model.pt").stat().st_mtime_ns for n in done}
+    out = json.loads(cli("sweep", spec, "--work", work, "--jobs", 2, "--json").stdout)
+    assert out["run"]["skipped"] == len(done) and out["run"]["ran"] == 4 - len(done)
+    for n, raw in done.items():  # the complete cells were not touched
+        assert (work / "cells" / n / "cell.json").read_bytes() == raw
+        assert (work / "cells" / n / n / "model.pt").stat().st_mtime_ns == models[n]
+    rows = json.loads((work / "results.json").read_text())["cells"]
+    assert [c["status"] for c in rows] == ["done"] * 4
+    again = json.loads(cli("sweep", spec, "--work", work, "--json").stdout)
+    assert again["run"]["skipped"] == 4 and again["run"]["ran"] == 0
+
+
+def test_a_failed_cell_is_reported_and_the_others_finish(cli, fixture_dataset, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(fixture_dataset, bad)
+    (bad / "poses.npy").write_bytes(b"\x93NUMPY garbage" * 10)
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset, bad], gt=False, seeds=(0,))
+    line = error_line(cli("sweep", spec, "--work", tmp_path / "w", "--jobs", 2, expect=EXIT_CELLS_FAILED))
+    assert "2 of 4 sweep cells failed" in line and "bad__" in line and "log.txt" in line
+    rows = {c["name"]: c for c in json.loads((tmp_path / "w" / "results.json").read_text())["cells"]}
+    assert sorted(c["status"] for c in rows.values()) == ["done", "done", "failed", "failed"]
+    failed = [c for c in rows.values() if c["status"] == "failed"]
+    assert all(c["exit_code"] == 3 and str(bad) in c["error"] and Path(c["log"]).exists() for c in failed)
+    report = (tmp_path / "w" / "report.md").read_text()
+    assert report.count("| done |") == 2 and "failed (exit 3)" in report
+
+
+@pytest.mark.parametrize("text, words", [
+    ("datasets: [nowhere]\n", "not an rnbf dataset"),
+    ("datasets: [DS]\ngrid: {loss.near_surface: [l1, hubr]}\n", "loss.near_surface"),
+    ("datasets: [DS]\ngrid: {model.no_such_key: [1]}\n", "unknown config key"),
+    ("datasets: [DS]\nseeds: [zero]\n", "seeds must be integers"),
+    ("datasets: [DS]\ncolours: red\n", "unknown key 'colours'"),
+    ("[a, b]\n", "a sweep spec is a mapping"),
+    ("datasets: [DS\n", "cannot read the sweep spec"),
+])
+def test_a_bad_spec_is_one_line_and_exit_2(cli, fixture_dataset, tmp_path, text, words):
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(text.replace("DS", str(fixture_dataset)))
+    line = error_line(cli("sweep", spec, "--work", tmp_path / "w", expect=EXIT_USAGE))
+    assert str(spec) in line and words in line
+
+
+def test_unknown_executor_and_missing_ray_are_usage_errors(cli, fixture_dataset, tmp_path, monkeypatch):
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False)
+    assert "--executor must be one of local, ray" in error_line(
+        cli("sweep", spec, "--executor", "slurm", expect=EXIT_USAGE))
+    assert "--jobs must be >= 1" in error_line(cli("sweep", spec, "--jobs", 0, expect=EXIT_USAGE))
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
+    line = error_line(cli("sweep", spec, "--work", tmp_path / "w", "--executor", "ray", expect=EXIT_USAGE))
+    assert "pip install 'rnbf[ray]'" in line
+    assert not (tmp_path / "w" / "cells").exists()
