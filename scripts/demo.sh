@@ -30,4 +30,4 @@ else
 fi
 echo "== a picture of the mesh"
 $PY scripts/render_mesh_png.py "$OUT/mesh.ply" "$OUT/mesh.png"
-echo "demo outputs in $OUT/: dataset/, run/, mesh.ply, mesh.png, slices/, series/build.gif, cbf-check/"
+echo "demo outputs in $OUT/: dataset/, run/ (with run.rrd when rerun-sdk is installed), mesh.ply, mesh.png, slices/, series/build.gif, cbf-check/"

@@ -69,8 +69,9 @@ def main() -> None:
     ax[0, 0].imshow(rgb)
     if floor_rows:
         mask = image(nearest(floor_rows, rgb_row["t"]), "SegmentationImage")
-        ax[0, 0].imshow(np.ma.masked_where(mask == 0, mask), cmap="summer", alpha=0.45)
-    ax[0, 0].set_title(f"world/camera/image/rgb + floor, t = {rgb_row['t']:.1f} s")
+        from matplotlib.colors import ListedColormap
+        ax[0, 0].imshow(np.ma.masked_where(mask == 0, mask), cmap=ListedColormap(["magenta"]), alpha=0.45)
+    ax[0, 0].set_title(f"world/camera/image/rgb + floor mask (magenta), t = {rgb_row['t']:.1f} s", fontsize=9)
     if slice_rows:
         s = nearest(slice_rows, at)
         ax[0, 1].imshow(image(s, "Image"))

@@ -83,3 +83,17 @@ def test_geometric_floor_on_replica_office0():
     poses = load_matrix_poses(src / "traj.txt")[:300]
     s = score_sequence(MeshRenderer(src / "mesh.ply"), poses[::10], intr.scaled(0.5), FloorConfig(method="geometric"))
     assert s["floor_masked"] >= 0.95 and s["other_masked"] <= 0.02, s
+
+
+def test_floor_ransac_is_seeded_and_finds_the_plane():
+    """A noisy floor with clutter above it: the same seed gives the same inliers (whatever the
+    threads or the load: it is plain numpy), and the plane is the floor, not the clutter."""
+    from rnbf_cli.perception.floor import ransac_plane
+    rng = np.random.default_rng(5)
+    floor = np.c_[rng.uniform(-3, 3, (20000, 2)), rng.normal(-1.1, 0.005, 20000)]
+    clutter = rng.uniform([-3, -3, -1.05], [3, 3, 1.0], (12000, 3))
+    pts = np.vstack([floor, clutter])
+    a, b = ransac_plane(pts, 0.02, 500, seed=1), ransac_plane(pts, 0.02, 500, seed=1)
+    assert np.array_equal(a, b)
+    assert (a < 20000).mean() > 0.97 and np.isin(np.arange(20000), a).mean() > 0.99
+    assert len(ransac_plane(np.zeros((10, 3)), 0.02, 50, seed=0)) == 0  # only degenerate samples

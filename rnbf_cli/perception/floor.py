@@ -47,8 +47,30 @@ class NoFloor:
         pass
 
 
+def ransac_plane(pts: np.ndarray, dist: float, iters: int, seed: int, chunk: int = 64) -> np.ndarray:
+    """Indices of the inliers of the best-supported plane among `iters` 3-point hypotheses.
+
+    Seeded and single-threaded, so the same points give the same plane on every machine and
+    under any load. (open3d's segment_plane draws its samples from threads that share one random
+    engine: under load, seed 1 of the Replica office0 sweep fitted a floor 0.3 deg and 3 mm
+    apart from its unloaded run, and the whole run differed.)"""
+    rng = np.random.default_rng(seed)
+    tri = pts[rng.integers(0, len(pts), size=(iters, 3))]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12  # collinear samples propose no plane
+    n = n[ok] / norm[ok, None]
+    d = -np.einsum("ij,ij->i", n, tri[ok, 0])
+    counts = np.concatenate([(np.abs(pts @ n[i:i + chunk].T + d[i:i + chunk]) < dist).sum(0)
+                             for i in range(0, len(n), chunk)]) if len(n) else np.zeros(0, int)
+    if not len(counts):
+        return np.zeros(0, int)
+    best = int(np.argmax(counts))  # the first of equals: deterministic
+    return np.nonzero(np.abs(pts @ n[best] + d[best]) < dist)[0]
+
+
 class GeometricFloor(NoFloor):
-    """RANSAC floor plane (open3d segment_plane) in world coordinates, fitted once.
+    """RANSAC floor plane in world coordinates, fitted once (`ransac_plane`).
 
     The fit uses up-facing points (by depth-image normal) well below the camera, takes the lowest
     dense height band (so a table top is never mistaken for the floor), and runs RANSAC there.
@@ -64,7 +86,6 @@ class GeometricFloor(NoFloor):
         self.plane: FloorPlane | None = None
 
     def fit(self, depth, pose, intr, normals) -> FloorPlane | None:
-        import open3d as o3d
         cfg = self.cfg
         up = self.up if self.up is not None else guess_up(pose[None])
         valid = (depth > 0) & ((normals @ up) > cfg.normal_cos)
@@ -81,11 +102,9 @@ class GeometricFloor(NoFloor):
         band = np.abs(h - (lowest + 0.5) * 0.02) < 0.06
         if band.sum() < 100:
             return None
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[band]))
-        o3d.utility.random.seed(self.seed)
-        _, inliers = pc.segment_plane(cfg.ransac_dist, 3, cfg.ransac_iters)
+        inliers = ransac_plane(pts[band], cfg.ransac_dist, cfg.ransac_iters, self.seed)
         # least-squares refit on the RANSAC inliers: the 3-point hypothesis alone tilts the plane
-        inl = pts[band][np.asarray(inliers)]
+        inl = pts[band][inliers]
         centre = inl.mean(0)
         n = np.linalg.svd(inl - centre, full_matrices=False)[2][2]
         d = -float(n @ centre)
