@@ -79,9 +79,9 @@ bench-sweep: setup
 	$(PY) benchmarks/sweep.py --sweeps tiny --repeat 3
 	$(PY) benchmarks/sweep.py --sweeps fixture --repeat 1
 
-# What a live Rerun recording costs rnbf train on the demo config (needs EXTRAS=view; ~6 min).
+# What a live Rerun recording costs rnbf train on the demo config (needs EXTRAS=view; ~15 min).
 bench-rerun: setup
-	$(PY) benchmarks/rerun_overhead.py --repeat 3
+	$(PY) benchmarks/rerun_overhead.py --repeat 5
 
 # Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
 # Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.

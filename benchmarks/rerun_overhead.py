@@ -3,7 +3,10 @@ and without a live Rerun recording, alternating, N times each. Writes docs/bench
 
     python benchmarks/rerun_overhead.py [--repeat 3] [--out FILE]
 
-Reported: the command's wall time and the training loop's own (run.json wall_s), medians.
+Reported: the command's wall time and the training loop's own (run.json wall_s), medians and
+minima (this machine's neighbours make single runs vary by tens of percent), and the time the
+training loop spent inside the recorder's calls (its own clock), a figure the neighbours barely
+move.
 """
 
 from __future__ import annotations
@@ -23,11 +26,11 @@ DEMO = ["--clock", "every-frame", "--snapshot-every", "1", "--set", "model.hidde
         "--set", "optim.lr=0.0013"]
 
 
-def rnbf(*args) -> float:
+def rnbf(*args) -> tuple[float, str]:
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    out = subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True).stdout
+    return time.perf_counter() - start, out
 
 
 def main() -> None:
@@ -36,6 +39,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench" / "rerun.json")
     a = ap.parse_args()
     runs: dict[str, dict[str, list[float]]] = {k: {"command_s": [], "train_s": []} for k in ("plain", "rerun")}
+    in_recorder: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         rnbf("ingest", ROOT / "fixtures" / "scene_mcap", tmp / "ds")
@@ -43,13 +47,20 @@ def main() -> None:
             for mode in ("plain", "rerun"):
                 run = tmp / f"{mode}{k}"
                 extra = ["--rerun", tmp / f"{mode}{k}.rrd"] if mode == "rerun" else []
-                runs[mode]["command_s"].append(rnbf("train", tmp / "ds", "--out", run, *DEMO, *extra))
+                wall, out = rnbf("train", tmp / "ds", "--out", run, *DEMO, *extra, "--json")
+                runs[mode]["command_s"].append(wall)
                 runs[mode]["train_s"].append(json.loads((run / "run.json").read_text())["wall_s"])
+                if mode == "rerun":
+                    in_recorder.append(json.loads(out[out.index("{"):])["rerun"]["seconds_in_recorder"])
         size = (tmp / "rerun0.rrd").stat().st_size
     med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in runs.items()}
-    out = {"repeats": a.repeat, "runs": runs, "median": med, "recording_mb": round(size / 1e6, 2),
+    best = {m: {k: min(v) for k, v in d.items()} for m, d in runs.items()}
+    share = [r / t for r, t in zip(in_recorder, runs["rerun"]["train_s"])]
+    out = {"repeats": a.repeat, "runs": runs, "median": med, "min": best, "recording_mb": round(size / 1e6, 2),
            "overhead_command": round(med["rerun"]["command_s"] / med["plain"]["command_s"] - 1, 4),
            "overhead_train": round(med["rerun"]["train_s"] / med["plain"]["train_s"] - 1, 4),
+           "overhead_train_min": round(best["rerun"]["train_s"] / best["plain"]["train_s"] - 1, 4),
+           "seconds_in_recorder": in_recorder, "in_recorder_share_median": round(statistics.median(share), 4),
            "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
            "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     a.out.parent.mkdir(parents=True, exist_ok=True)

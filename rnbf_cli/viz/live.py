@@ -1,12 +1,15 @@
 """`rnbf train --rerun FILE`: the same recording as `rnbf view`, logged while training runs.
 
-Scalars go out every update (a few microseconds each: Rerun batches and writes them on its own
-thread). Images, depth and the floor mask are logged at most every `image_every_s` of replay and
-the SDF slice every `slice_every_s`, so a training update is never held up by the viewer.
+Scalars are gathered every update and sent as columns every `flush_every` updates (and at the
+end): one call per series instead of one per value and per update, so the recording's own
+threads wake up rarely on a machine with two cores. Images, depth and the floor mask are logged at most every `image_every_s`
+of replay and the SDF slice every `slice_every_s`, so a training update is never held up by
+the viewer.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +20,8 @@ from rnbf_cli.viz.scene import slice_plane, slice_values
 
 
 class LiveRecorder(TrainingObserver):
-    def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0):
+    def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0,
+                 flush_every: int = 50):
         self.rec = R.Recorder(path, name=f"train-{Path(path).stem}")
         self.t0 = float(dataset.timestamps[0])
         self.up = np.asarray(up, float)
@@ -25,9 +29,21 @@ class LiveRecorder(TrainingObserver):
         self.image_every_s, self.slice_every_s = image_every_s, slice_every_s
         self.next_image, self.next_slice = -np.inf, 0.0
         self.updates = self.images = self.slices = 0
+        self.flush_every = flush_every
+        self.pending: dict[str, tuple[list, list, list]] = {}  # path -> (replay t, update, value)
+        self.seconds = 0.0  # spent in this recorder's calls: what the recording costs the training loop
 
     def frame(self, t: float, frame, added: dict, floor_mask_bits) -> None:
-        rel = t - self.t0
+        start = time.perf_counter()
+        self._frame(t - self.t0, frame, added, floor_mask_bits)
+        self.seconds += time.perf_counter() - start
+
+    def update(self, update: int, t: float, line: dict | None, probe: dict, sdf) -> None:
+        start = time.perf_counter()
+        self._update(update, t - self.t0, line, probe, sdf)
+        self.seconds += time.perf_counter() - start
+
+    def _frame(self, rel: float, frame, added: dict, floor_mask_bits) -> None:
         self.rec.at(rel)
         self.rec.camera(frame.intrinsics, frame.pose)
         if added.get("keyframe"):
@@ -39,16 +55,21 @@ class LiveRecorder(TrainingObserver):
             self.images += 1
             self.next_image = rel + self.image_every_s
 
-    def update(self, update: int, t: float, line: dict | None, probe: dict, sdf) -> None:
-        rel = t - self.t0
+    def _update(self, update: int, rel: float, line: dict | None, probe: dict, sdf) -> None:
         self.rec.at(rel, update)
         values = {"probe/robot_sdf": probe["robot_sdf"], "probe/camera_sdf": probe["camera_sdf"],
                   "probe/robot_grad_norm": float(np.linalg.norm(probe["robot_grad"]))}
         if line is not None:
             values |= {f"losses/{k}": line[k] for k in LOSS_TERMS if k in line}
             values |= {"timing/step_ms": line["step_ms"], "keyframes/count": line["n_keyframes"]}
-        self.rec.scalars(values)
+        for path, v in values.items():
+            col = self.pending.setdefault(path, ([], [], []))
+            col[0].append(rel)
+            col[1].append(update)
+            col[2].append(np.nan if v is None else float(v))
         self.updates += 1
+        if self.updates % self.flush_every == 0:
+            self._flush()
         if rel >= self.next_slice:
             plane = getattr(sdf.floor, "plane", None)
             spec = slice_plane(self.up, plane, None, np.asarray([probe["robot"]]), self.lo, self.hi)
@@ -56,9 +77,18 @@ class LiveRecorder(TrainingObserver):
             self.slices += 1
             self.next_slice = rel + self.slice_every_s
 
+    def _flush(self) -> None:
+        for path, (t, u, v) in self.pending.items():
+            self.rec.scalar_columns(path, t, v, u)
+        self.pending = {}
+
     def close(self) -> dict:
+        start = time.perf_counter()
+        self._flush()
         path = self.rec.close()
-        return {"recording": str(path), "updates": self.updates, "images": self.images, "slices": self.slices}
+        self.seconds += time.perf_counter() - start
+        return {"recording": str(path), "updates": self.updates, "images": self.images, "slices": self.slices,
+                "seconds_in_recorder": round(self.seconds, 3)}
 
     def abandon(self) -> None:
         self.rec.abandon()
