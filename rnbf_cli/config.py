@@ -52,6 +52,9 @@ class SamplingConfig:
     max_depth: float = spec(8.0, gt=0)  # depth range limit: farther readings are not supervised
     dist_behind_surf: float = spec(0.1, ge=0)
     bounds: str = spec("pc", choices=("ray", "normal", "pc"))
+    # >0: per frame, this many rays to segmented floor pixels supervise the free space above the
+    # floor (bounds: the nearest non-floor surface point). 0: the paper, floor rays dropped.
+    floor_free_rays: int = spec(0, ge=0, le=1_000_000)
 
 
 @dataclass
@@ -91,6 +94,9 @@ class FloorConfig:
     method: str = spec("geometric", choices=("color", "geometric", "none"))
     up: str = "auto"  # auto | x | y | z | -x | -y | -z | "a b c"
     tolerance: float = spec(0.05, gt=0)  # metres from the plane
+    # extra tolerance per squared metre of depth, for sensors whose noise grows as z^2 (about 3
+    # sigma of a D435 is 0.011); with it, a pixel that far within the band needs no up normal
+    range_tolerance: float = spec(0.0, ge=0)
     normal_cos: float = spec(0.85, ge=0, le=1)  # pixel normals within ~32 deg of up count as floor
     ransac_dist: float = spec(0.02, gt=0)
     ransac_iters: int = spec(500, ge=1)

@@ -34,6 +34,24 @@ def test_closed_form_qp_equals_clarabel_on_random_problems():
     assert min(counts.values()) > 40, counts  # every branch was exercised
 
 
+def test_weighted_qp_matches_clarabel():
+    """The RNBF code's cost (v - v_nom)^2 + 1e-4 (omega - omega_nom)^2, solved by scaling omega."""
+    rng = np.random.default_rng(3)
+    active = 0
+    for _ in range(200):
+        u_nom, c, d = rng.normal(size=2) * 1.5, rng.normal(size=2), float(rng.normal())
+        fast, ref = qp.solve(u_nom, c, d, LO, HI, w_weight=1e-4), qp.solve_reference(u_nom, c, d, LO, HI, 1e-4)
+        assert fast.feasible == ref.feasible
+        if fast.feasible:
+            scale = np.array([1.0, 1e-2])  # compare in the scaled inputs (v, sqrt(w) omega) the cost sees
+            np.testing.assert_allclose(fast.u * scale, ref.u * scale, atol=1e-6)
+            active += fast.active
+    assert active > 30
+    # cheap turning: the filter changes omega, hardly v, where it can
+    sol = qp.solve([0.5, 0.0], [1.0, 0.3], 0.6, LO, HI, w_weight=1e-4)
+    assert abs(sol.u[0] - 0.5) < 0.01 and sol.u[1] > 0.3
+
+
 def test_infeasible_qp_returns_the_input_that_raises_the_barrier_fastest():
     sol = qp.solve([0.5, 0.0], [1.0, -2.0], 10.0, LO, HI)
     assert not sol.feasible

@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from rnbf_cli import __version__
-from rnbf_cli.cli import control, evaluate, export, ingest, render, sweep, train, view
+from rnbf_cli.cli import control, evaluate, export, ingest, render, simulate, sweep, train, view
 
 app = typer.Typer(name="rnbf", rich_markup_mode="rich", no_args_is_help=True, add_completion=False,
                   help="Real-time RGB-D neural barrier functions from recorded datasets.\n\n"
@@ -25,7 +25,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     pass
 
 
-for module in (ingest, train, export, render, evaluate, sweep, control, view):
+for module in (ingest, train, export, render, evaluate, sweep, control, simulate, view):
     module.register(app)
 
 

@@ -31,6 +31,9 @@ class CBFConfig:
     w_max: float = 1.5
     rate: float = 20.0  # controller rate (Hz)
     gain: float = 1.0  # nominal tracking gain (1/s)
+    alpha: str = "linear"  # alpha(h): linear (gamma h) or quintic (gamma h^5, the RNBF code with gamma 15)
+    w_weight: float = 1.0  # cost weight of omega against v (the RNBF code: 1e-4)
+    stop_infeasible: bool = False  # when no input satisfies the constraint: stop (the RNBF code)
 
     def validate(self) -> "CBFConfig":
         """Refuse gains and bounds that make no controller (NaN included), naming the flag."""
@@ -40,6 +43,8 @@ class CBFConfig:
             raise ConfigError("--rate, --margin, --gamma, --lookahead, --gain and the input ranges must be finite")
         if not (self.rate > 0 and self.margin >= 0 and self.gamma > 0 and self.a > 0):
             raise ConfigError("--rate, --gamma and --lookahead must be positive and --margin not negative")
+        if self.alpha not in ("linear", "quintic") or not self.w_weight > 0:
+            raise ConfigError("the CBF's alpha must be linear or quintic and its omega weight positive")
         if not (self.v_min < self.v_max and self.w_min < self.w_max):
             raise ConfigError("--v-range and --w-range need min < max")
         return self
@@ -69,6 +74,10 @@ class PlanarFrame:
         e1 /= np.linalg.norm(e1)
         return cls(np.asarray(origin, float), e1, np.cross(up, e1))
 
+    @property
+    def up(self) -> np.ndarray:
+        return np.cross(self.e1, self.e2)
+
     def to_world(self, xi) -> np.ndarray:
         xi = np.asarray(xi, float).reshape(-1, 2)
         return self.origin + xi[:, :1] * self.e1 + xi[:, 1:] * self.e2
@@ -97,19 +106,26 @@ class FilterStep:
 
 
 class SafetyFilter:
-    def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig):
-        self.field, self.frame, self.cfg = field, frame, cfg
+    """`barrier(field, xi)` -> (h, in-plane gradient); default: the SDF at the plane point minus
+    cfg.margin (control/barrier.py has the robot-shaped ones)."""
+
+    def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig, barrier=None):
+        self.field, self.frame, self.cfg, self._barrier = field, frame, cfg, barrier
 
     def barrier(self, xi) -> tuple[float, np.ndarray]:
         """h and its in-plane gradient at the planar point xi."""
+        if self._barrier is not None:
+            return self._barrier(self.field, xi)
         s, g = self.field.query(self.frame.to_world(xi).astype(np.float32))
         return float(s[0]) - self.cfg.margin, self.frame.vector_to_plane(g)[0]
 
     def constraint(self, state, h: float, grad: np.ndarray) -> tuple[np.ndarray, float]:
-        return input_matrix(float(state[2]), self.cfg.a).T @ grad, -self.cfg.gamma * h
+        alpha = h if self.cfg.alpha == "linear" else h ** 5
+        return input_matrix(float(state[2]), self.cfg.a).T @ grad, -self.cfg.gamma * alpha
 
     def __call__(self, state, u_nom) -> FilterStep:
         h, grad = self.barrier(state[:2])
         c, d = self.constraint(state, h, grad)
-        sol = qp.solve(u_nom, c, d, self.cfg.lo, self.cfg.hi)
-        return FilterStep(sol.u, h, grad, (c, d), sol.active, sol.feasible)
+        sol = qp.solve(u_nom, c, d, self.cfg.lo, self.cfg.hi, w_weight=self.cfg.w_weight)
+        u = sol.u if sol.feasible or not self.cfg.stop_infeasible else np.zeros(2)
+        return FilterStep(u, h, grad, (c, d), sol.active, sol.feasible)

@@ -26,7 +26,13 @@ class QPSolution:
     feasible: bool  # some admissible input satisfies the constraint
 
 
-def solve(u_nom, c, d: float, lo, hi) -> QPSolution:
+def solve(u_nom, c, d: float, lo, hi, w_weight: float = 1.0) -> QPSolution:
+    """`w_weight` weighs omega's deviation against v's: the cost (v - v_nom)^2 + w (w - w_nom)^2,
+    solved as the unweighted problem in (v, sqrt(w) omega)."""
+    if w_weight != 1.0:
+        r = math.sqrt(w_weight)
+        sol = solve((u_nom[0], r * u_nom[1]), (c[0], c[1] / r), d, (lo[0], r * lo[1]), (hi[0], r * hi[1]))
+        return QPSolution(np.array([sol.u[0], sol.u[1] / r]), sol.active, sol.feasible)
     u0, v0 = float(u_nom[0]), float(u_nom[1])
     c0, c1 = float(c[0]), float(c[1])
     lo0, lo1, hi0, hi1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
@@ -54,18 +60,18 @@ def solve(u_nom, c, d: float, lo, hi) -> QPSolution:
     return QPSolution(np.array([b0 + t * e0, b1 + t * e1]), True, True)
 
 
-def solve_reference(u_nom, c, d: float, lo, hi) -> QPSolution:
-    """The same QP through Clarabel: A u <= b with rows -c, I, -I."""
+def solve_reference(u_nom, c, d: float, lo, hi, w_weight: float = 1.0) -> QPSolution:
+    """The same QP through Clarabel: A u <= b with rows -c, I, -I; cost diag(1, w_weight)."""
     import clarabel
     from scipy import sparse
     u_nom, c = np.asarray(u_nom, float), np.asarray(c, float)
-    P = sparse.identity(2, format="csc")
+    P = sparse.diags([1.0, w_weight], format="csc")
     A = sparse.csc_matrix(np.vstack([-c[None, :], np.eye(2), -np.eye(2)]))
     b = np.concatenate([[-d], np.asarray(hi, float), -np.asarray(lo, float)])
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
-    sol = clarabel.DefaultSolver(P, -u_nom, A, b, [clarabel.NonnegativeConeT(5)], settings).solve()
+    sol = clarabel.DefaultSolver(P, -(P @ u_nom), A, b, [clarabel.NonnegativeConeT(5)], settings).solve()
     ok = str(sol.status) in ("Solved", "AlmostSolved")
     u = np.asarray(sol.x, float)
     return QPSolution(u, bool(ok and np.linalg.norm(u - np.clip(u_nom, lo, hi)) > 1e-7), ok)

@@ -125,7 +125,11 @@ class GeometricFloor(NoFloor):
         facing = (normals @ self.plane.normal) > self.cfg.normal_cos
         # where normals are unknown (edges, holes), a point on the plane still counts
         unknown = ~np.any(normals != 0, axis=-1)
-        return (depth > 0) & (dist < self.cfg.tolerance) & (facing | (unknown & (dist < self.cfg.tolerance / 2)))
+        tol = self.cfg.tolerance
+        if self.cfg.range_tolerance > 0:  # noise grows with depth: so do the band and its trust
+            tol = tol + self.cfg.range_tolerance * depth ** 2
+            unknown = unknown | (dist < tol / 2)
+        return (depth > 0) & (dist < tol) & (facing | (unknown & (dist < tol / 2)))
 
     def state(self) -> dict:
         return {"method": self.name, "plane": self.plane.to_dict() if self.plane else None,

@@ -19,6 +19,8 @@ class TrainFrame:
     pose: torch.Tensor  # (4, 4) camera-to-world
     valid_idx: torch.Tensor  # (M,) flat indices of supervised pixels
     floor_pixels: int = 0
+    floor_idx: torch.Tensor | None = None  # flat indices of in-range floor pixels (floor_free_rays > 0)
+    floor_depth: torch.Tensor | None = None  # their depth
 
     @property
     def position(self) -> torch.Tensor:
@@ -27,7 +29,8 @@ class TrainFrame:
     @property
     def nbytes(self) -> int:
         """What the frame holds in memory (the keyframe budget counts this)."""
-        return sum(t.numel() * t.element_size() for t in (self.depth, self.normals, self.pose, self.valid_idx))
+        held = (self.depth, self.normals, self.pose, self.valid_idx, self.floor_idx, self.floor_depth)
+        return sum(t.numel() * t.element_size() for t in held if t is not None)
 
 
 class PixelRays:
@@ -39,9 +42,18 @@ class PixelRays:
 
 
 def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray, pose: np.ndarray,
-                     floor_mask: np.ndarray, min_depth: float, max_depth: float, device) -> TrainFrame:
-    d = np.where((depth >= min_depth) & (depth <= max_depth) & ~floor_mask, depth, 0).astype(np.float32)
+                     floor_mask: np.ndarray, min_depth: float, max_depth: float, device,
+                     keep_floor: bool = False) -> TrainFrame:
+    """`keep_floor`: also hold the floor pixels' rays, as free-space evidence (floor_free_rays)."""
+    in_range = (depth >= min_depth) & (depth <= max_depth)
+    d = np.where(in_range & ~floor_mask, depth, 0).astype(np.float32)
     dt = torch.from_numpy(d).to(device)
     valid = torch.nonzero(dt.reshape(-1) > 0)[:, 0]
+    floor_idx = floor_depth = None
+    if keep_floor:
+        flat = np.flatnonzero(in_range & floor_mask)
+        floor_idx = torch.from_numpy(flat).to(device)
+        floor_depth = torch.from_numpy(depth.reshape(-1)[flat].astype(np.float32)).to(device)
     return TrainFrame(index, float(timestamp), dt, torch.from_numpy(normals).to(device),
-                      torch.from_numpy(pose.astype(np.float32)).to(device), valid, int(floor_mask.sum()))
+                      torch.from_numpy(pose.astype(np.float32)).to(device), valid, int(floor_mask.sum()),
+                      floor_idx, floor_depth)

@@ -28,7 +28,7 @@ from rnbf_cli.sdf.fused import fused_loss
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss
 from rnbf_cli.sdf.model import SDFModel
-from rnbf_cli.sdf.sampling import sample_rays
+from rnbf_cli.sdf.sampling import floor_free_space, sample_rays
 
 
 def resolve_device(name: str) -> torch.device:
@@ -80,7 +80,7 @@ class OnlineSDF:
         if floor_mask is None:
             floor_mask = self.floor.mask(frame.rgb, frame.depth, frame.pose, self.intr, normals)
         tf = make_train_frame(frame.index, frame.timestamp, frame.depth, normals, frame.pose, floor_mask,
-                              s.min_depth, s.max_depth, self.device)
+                              s.min_depth, s.max_depth, self.device, keep_floor=s.floor_free_rays > 0)
         if tf.valid_idx.numel() == 0:
             return {"used": False, "keyframe": False, "floor_pixels": tf.floor_pixels}
         if not self.origin_set:
@@ -117,15 +117,21 @@ class OnlineSDF:
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
         lap("sampling")
         bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds)  # batch-distance bounds
+        pts, b, g_t, g_v = batch.points.reshape(-1, 3), bounds.reshape(-1), g_target.reshape(-1, 3), g_valid.reshape(-1)
+        if cfg.sampling.floor_free_rays > 0:  # free space above the floor, the floor no obstacle
+            extra = floor_free_space(frames, self.rays, cfg.sampling, self.gen, batch.points[:, 0])
+            if extra is not None:
+                free = extra[1].clamp(min=cfg.loss.trunc_distance + 1e-3)  # free-space loss only
+                pts, b = torch.cat([pts, extra[0]]), torch.cat([b, free])
+                g_t, g_v = torch.cat([g_t, extra[2]]), torch.cat([g_v, extra[1] > 1e-6])
         lap("bounds")
-        loss, per, terms = batch_loss(self.model, batch.points.reshape(-1, 3), bounds.reshape(-1),
-                                      g_target.reshape(-1, 3), g_valid.reshape(-1), cfg)  # the RNBF loss
+        loss, per, terms = batch_loss(self.model, pts, b, g_t, g_v, cfg)  # the RNBF loss
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         lap("model_loss_backward")
         self.optim.step()
         lap("optimiser")
-        self._update_keyframe_losses(per.detach().reshape(batch.z.shape), batch.frame_ids, frames)
+        self._update_keyframe_losses(per.detach()[:batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
         terms["total"] = loss.detach()
         return {k: v.detach() for k, v in terms.items()}
@@ -179,7 +185,7 @@ class OnlineSDF:
                 mask = np.unpackbits(self.floor_masks[i], count=f.depth.size).reshape(f.depth.shape).astype(bool)
                 normals = depth_normals(f.depth, self.intr, f.pose)
                 cache[i] = make_train_frame(f.index, f.timestamp, f.depth, normals, f.pose, mask,
-                                            s.min_depth, s.max_depth, self.device)
+                                            s.min_depth, s.max_depth, self.device, keep_floor=s.floor_free_rays > 0)
             return cache[i]
 
         kf = state["keyframes"]

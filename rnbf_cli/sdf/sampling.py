@@ -62,3 +62,38 @@ def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
     z = torch.cat([surf, strat], dim=1)
     points = origins[:, None, :] + z[..., None] * dirs[:, None, :]
     return RayBatch(points, z, depth, dirs, torch.cat(normals), torch.cat(fid))
+
+
+FLOOR_GUARD = 0.05  # metres short of the floor reading: a noisy reading may lie below the floor
+
+
+def floor_free_space(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig, gen: torch.Generator,
+                     surface: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """Free-space samples along rays to segmented floor pixels: (points (P, 3), bounds (P,),
+    target directions (P, 3)). The floor is no obstacle, so a point above it is as far from
+    obstacles as the nearest non-floor surface point of the batch (`surface`) or farther: that
+    distance bounds its SDF, as the `pc` bound does for the other samples. None without floor.
+    The caller keeps these samples under the free-space loss only: near an obstacle's foot the
+    batch's sparse surface points overestimate the distance, and the near-surface loss would pull
+    the SDF up to that overestimate."""
+    dev = rays.dirs.device
+    pts = []
+    for f in frames:
+        if f.floor_idx is None or f.floor_idx.numel() == 0:
+            continue
+        pick = torch.randint(0, f.floor_idx.numel(), (cfg.floor_free_rays,), generator=gen,
+                             device=gen.device).to(dev)
+        pix, depth = f.floor_idx[pick], f.floor_depth[pick]
+        far = (depth - FLOOR_GUARD).clamp(min=cfg.min_depth)
+        n = max(cfg.n_strat, 1)
+        bins = (torch.arange(n, device=dev)[None] + torch.rand(pick.numel(), n, generator=gen,
+                                                                device=gen.device).to(dev)) / n
+        z = cfg.min_depth + (far - cfg.min_depth)[:, None] * bins
+        dirs = rays.dirs[pix] @ f.pose[:3, :3].T
+        pts.append((f.pose[:3, 3] + z[..., None] * dirs[:, None, :]).reshape(-1, 3))
+    if not pts or surface.numel() == 0:
+        return None
+    from rnbf_cli.sdf.bounds import nearest_surface
+    p = torch.cat(pts)
+    direction = p - surface[nearest_surface(p, surface)]
+    return p, direction.norm(dim=-1), direction

@@ -1,0 +1,1 @@
+"""The closed loop from a mesh: scenarios, scenes, the simulated world, trials and their report."""

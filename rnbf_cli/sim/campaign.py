@@ -1,0 +1,136 @@
+"""`rnbf simulate`: scenarios x methods x trials, each trial a cell of the sweep runner.
+
+    SIM/
+      sim.json                 every trial's figures, the options, the executor
+      report.md                Table I's form per scenario and method, the paper's numbers beside
+      paths_<scenario>.png     every method's paths over the scene's floor plan
+      trials/<scenario>/<method>-s<seed>/      a cell: log.txt, cell.json, trial/ (sim/outputs.py)
+Rerunning into SIM runs only the trials not yet complete; a trial stopped mid-way left no
+trial folder and runs again. parametric and nominal do not depend on the seed (no camera, no
+learning): they run once per scenario.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from rnbf_cli.errors import ConfigError, OutputExistsError
+from rnbf_cli.sim.trial import LEARNED, METHODS, TrialOptions
+
+SIM_JSON = "sim.json"
+MARKER = ".rnbf-sim"  # a folder rnbf simulate made: it may resume into it, and --force may clear it
+TRIAL_DIR = "trial"
+
+
+@dataclass
+class Campaign:
+    scenarios: list[Path]
+    out: Path
+    methods: list[str] = field(default_factory=lambda: ["rnbf", "isdf", "parametric", "nominal"])
+    trials: int = 5
+    seed: int = 0
+    opts: TrialOptions = field(default_factory=TrialOptions)
+    force: bool = False
+
+    def validate(self) -> "Campaign":
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad:
+            raise ConfigError(f"--method '{bad[0]}': unknown (known: {', '.join(METHODS)})")
+        if not self.methods:
+            raise ConfigError("--method: name at least one method")
+        if not 1 <= self.trials <= 1000:
+            raise ConfigError(f"--trials {self.trials}: expected 1 to 1000")
+        if not self.scenarios:
+            raise ConfigError("name at least one scenario file")
+        self.opts.validate()
+        return self
+
+
+def trial_args(scenario: Path, method: str, seed: int, out: Path, o: TrialOptions) -> tuple[str, ...]:
+    args = ["simulate-trial", str(scenario), "--method", method, "--seed", str(seed), "--out", str(out),
+            "--barrier", o.barrier, "--noise", o.noise, "--sdf-rate", f"{o.sdf_rate:g}", "--clock", o.clock,
+            "--rate", f"{o.rate:g}", "--margin", f"{o.margin:g}", "--gamma", f"{o.gamma:g}",
+            "--w-weight", f"{o.w_weight:g}", "--device", o.device]
+    for s in o.sets:
+        args += ["--set", s]
+    return tuple(args)
+
+
+def plan(c: Campaign, names: dict[Path, str]):
+    """The cells, in table order: scenario, then method, then seed."""
+    from rnbf_cli.sweep.cell import Cell
+    cells = []
+    for sc in c.scenarios:
+        for m in c.methods:
+            seeds = range(c.seed, c.seed + c.trials) if m in LEARNED else [c.seed]
+            for s in seeds:
+                folder = (c.out / "trials" / names[sc] / f"{m}-s{s}").resolve()
+                steps = (trial_args(sc.resolve(), m, s, folder / TRIAL_DIR, c.opts),)
+                cells.append(Cell(f"{names[sc]}/{m}-s{s}", folder, steps, f"{TRIAL_DIR}/trial.json",
+                                  {"scenario": names[sc], "method": m, "seed": s}))
+    return cells
+
+
+def prepare_out(out: Path, force: bool) -> None:
+    """SIM is rnbf's own work folder: resumed when it is one, cleared with --force, and never a
+    folder of something else."""
+    import shutil
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        if not (out / MARKER).exists():
+            raise OutputExistsError(f"{out}: exists and is not an rnbf simulation folder (no {MARKER}); "
+                                    "choose another --out")
+        if force:
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).touch()
+
+
+def simulate(c: Campaign, executor, on_progress=None) -> dict:
+    from rnbf_cli.io import atomic_write_json
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sweep.runner import raise_if_failed, run_sweep
+    c.validate()
+    scenarios = {p: load_scenario(p) for p in c.scenarios}
+    names = {p: s.name for p, s in scenarios.items()}
+    if len(set(names.values())) < len(names):
+        raise ConfigError("two scenarios share a name; give each scenario file its own 'name'")
+    for p, sc in scenarios.items():  # refuse a bad start or goal before any trial runs
+        from rnbf_cli.sim.scenes import load_scene
+        from rnbf_cli.sim.world import World, check_scenario
+        check_scenario(World(load_scene(sc.scene, sc.up, sc.floor_height, where=str(p)), sc))
+    prepare_out(c.out, c.force)
+    cells = plan(c, names)
+    start = time.perf_counter()
+    outcome = run_sweep(cells, executor, on_progress)
+    trials = [r["result"] | {"cell": r["name"]} for r in outcome.records if r.get("status") == "done"]
+    out = {"scenarios": {names[p]: str(p) for p in c.scenarios}, "methods": c.methods, "trials_per_learned": c.trials,
+           "seed": c.seed, "options": asdict(c.opts), "executor": executor.describe(), "run": outcome.summary(),
+           "seconds": round(time.perf_counter() - start, 2), "trials": trials,
+           "failed": [{k: r.get(k) for k in ("name", "exit_code", "error", "log")} for r in outcome.failed]}
+    from rnbf_cli.sim.report import write_report
+    out["table"] = write_report(c.out, out, scenarios)
+    atomic_write_json(c.out / SIM_JSON, out)
+    raise_if_failed(outcome)
+    return out
+
+
+def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None) -> dict:
+    """One trial into its folder: what each cell's `rnbf simulate-trial` does."""
+    from rnbf_cli.sim.outputs import write_trial
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.trial import run_trial
+    from rnbf_cli.sim.world import World, check_scenario
+    opts.validate()
+    sc = load_scenario(scenario_path)
+    scene = load_scene(sc.scene, sc.up, sc.floor_height, where=str(scenario_path))
+    world = World(scene, sc)
+    check_scenario(world)
+    from rnbf_cli.io import check_replaceable
+    from rnbf_cli.sim.outputs import TRIAL_JSON
+    check_replaceable(out, force, TRIAL_JSON, "simulation trial", "pass --force to overwrite it")
+    summary, ticks, frames, learned = run_trial(sc, world, opts, progress)
+    return write_trial(out, summary, ticks, frames, learned, scene, force)

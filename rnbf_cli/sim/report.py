@@ -1,0 +1,143 @@
+"""The simulation's report: Table I's form (safe %, reached %, duration) per scenario and method,
+the paper's numbers beside it, and a top-down figure of every method's paths per scenario."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+# Table I of the paper, scenario 1 (10 trials each): safe %, reached %, duration (s)
+PAPER = {"rnbf": (100, 100, 36.7), "parametric": (100, 100, 29.0), "isdf": (0, 0, None)}
+COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "parametric": "tab:blue", "nominal": "0.4"}
+
+
+def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[dict]:
+    rows = []
+    for sc in scenarios:
+        for m in methods:
+            ts = [t for t in trials if t["scenario"] == sc and t["method"] == m]
+            if not ts:
+                continue
+            dur = [t["duration_s"] for t in ts if t["duration_s"] is not None]
+            err = [t["sdf_error_mean_m"] for t in ts if t.get("sdf_error_mean_m") is not None]
+            rows.append({"scenario": sc, "method": m, "trials": len(ts),
+                         "safe_pct": 100.0 * np.mean([t["safe"] for t in ts]),
+                         "reached_pct": 100.0 * np.mean([t["reached"] for t in ts]),
+                         "duration_mean_s": float(np.mean(dur)) if dur else None,
+                         "duration_std_s": float(np.std(dur)) if dur else None,
+                         "min_clearance_m": float(min(t["min_clearance_m"] for t in ts)),
+                         "interventions": float(np.mean([t["interventions"] for t in ts])),
+                         "infeasible_ticks": float(np.mean([t["infeasible_ticks"] for t in ts])),
+                         "outcomes": {o: sum(t["outcome"] == o for t in ts)
+                                      for o in ("reached", "collided", "timeout", "left the scene")},
+                         "sdf_error_mean_m": float(np.mean(err)) if err else None,
+                         "sdf_step_ms": float(np.median([t["sdf_step_ms_median"] for t in ts]))
+                         if "sdf_step_ms_median" in ts[0] else None})
+    return rows
+
+
+def _fmt(v, spec="{:.1f}", none="–"):
+    return none if v is None else spec.format(v)
+
+
+def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
+    from rnbf_cli.io import atomic_write_text
+    names = [s.name for s in scenarios.values()]
+    rows = table(sim["trials"], names, sim["methods"])
+    o = sim["options"]
+    clock = ("simulated: an update takes no time on the timeline" if o["clock"] == "sim"
+             else "wall: an update lands after its measured compute time")
+    last_seed = sim["seed"] + sim["trials_per_learned"] - 1
+    lines = ["# Closed-loop simulation", "",
+             f"Barrier `{o['barrier']}`, noise `{o['noise']}`, SDF updates at {o['sdf_rate']:g} Hz on the "
+             f"`{o['clock']}` clock ({clock}), CBF-QP at {o['rate']:g} Hz, margin {o['margin']:g} m beyond the "
+             f"robot's radius, {sim['trials_per_learned']} trials per learned method (seeds {sim['seed']}.."
+             f"{last_seed}); parametric and nominal do not depend on the seed and run once.", "",
+             "| scenario | method | trials | safe % | reached % | duration (s) | outcomes | min clearance (m) "
+             "| interventions | infeasible ticks | SDF error at robot (m) | paper (scenario 1): safe / reached / duration |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        dur = "–" if r["duration_mean_s"] is None else f"{r['duration_mean_s']:.1f} ± {r['duration_std_s']:.1f}"
+        p = PAPER.get(r["method"])
+        paper = "–" if p is None else f"{p[0]} / {p[1]} / {_fmt(p[2])}"
+        outcomes = ", ".join(f"{n} {o}" for o, n in r["outcomes"].items() if n)
+        lines.append(f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} "
+                     f"| {dur} | {outcomes} | {r['min_clearance_m']:.3f} | {100 * r['interventions']:.0f} % "
+                     f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |")
+    lines += ["", "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
+              "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "
+              "the end of the start wait to the goal, over the trials that reached it. Interventions: the share "
+              "of moving ticks where the filter changed the nominal input. SDF error: mean |learned - true| "
+              "distance from the robot's axis along its path, where the true distance is under 2 m. A trial "
+              "that leaves the scene's bounds ends there (not reached).", ""]
+    for sc in scenarios.values():
+        png = out / f"paths_{sc.name}.png"
+        plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])
+        lines.append(f"![paths in {sc.name}]({png.name})")
+    if sim.get("failed"):
+        lines += ["", "Failed trials (their logs):"] + [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return rows
+
+
+def _resample(xy: np.ndarray, n: int = 100) -> np.ndarray:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    if s[-1] <= 0:
+        return np.repeat(xy[:1], n, 0)
+    u = np.linspace(0, s[-1], n)
+    return np.stack([np.interp(u, s, xy[:, 0]), np.interp(u, s, xy[:, 1])], 1)
+
+
+def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
+    """Obstacle footprints (from the true distance over the robot's height), every trial's path,
+    and for learned methods their mean path with a tube one standard deviation wide."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rnbf_cli.io import atomic_path
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.world import World
+    world = World(load_scene(scenario.scene, scenario.up, scenario.floor_height), scenario)
+    paths = {}
+    for t in trials:
+        z = np.load(t["files"]["ticks"])
+        paths.setdefault(t["method"], []).append((np.stack([z["x"], z["y"]], 1), t["outcome"]))
+    pts = np.concatenate([p for v in paths.values() for p, _ in v] + [np.array([scenario.start[:2], scenario.goal])])
+    lo, hi = pts.min(0) - 1.5, pts.max(0) + 1.5
+    n = 220
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], int(n * (hi[1] - lo[1]) / (hi[0] - lo[0])) + 2))
+    base = world.frame.to_world(np.stack([gx.ravel(), gy.ravel()], 1))
+    occ = np.zeros(base.shape[0], bool)
+    step = (hi[0] - lo[0]) / n
+    for h in np.linspace(0.05, scenario.robot.height, 6):
+        occ |= world.parametric.sdf(base + h * world.frame.up) < step  # inside, or on a surface
+    fig, ax = plt.subplots(figsize=(8, 6))
+    ax.imshow(occ.reshape(gx.shape), origin="lower", extent=(lo[0], hi[0], gy.min(), gy.max()), cmap="Greys",
+              vmin=0, vmax=1.6, interpolation="nearest")
+    for m, ps in paths.items():
+        c = COLOURS.get(m, "k")
+        for i, (p, outcome) in enumerate(ps):
+            ax.plot(p[:, 0], p[:, 1], "-", color=c, lw=0.8, alpha=0.5, label=m if i == 0 else None)
+            if outcome == "collided":
+                ax.plot(*p[-1], "x", color=c, ms=9, mew=2)
+        if len(ps) > 1:
+            rs = np.stack([_resample(p) for p, _ in ps])
+            mean, sd = rs.mean(0), np.linalg.norm(rs.std(0), axis=1)
+            d = np.gradient(mean, axis=0)
+            nrm = np.stack([-d[:, 1], d[:, 0]], 1) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+            band = np.concatenate([mean + nrm * sd[:, None], (mean - nrm * sd[:, None])[::-1]])
+            ax.fill(band[:, 0], band[:, 1], color=c, alpha=0.2, lw=0)
+            ax.plot(mean[:, 0], mean[:, 1], "-", color=c, lw=2.2)
+    ax.plot(*scenario.start[:2], "o", color="k", ms=7, label="start")
+    ax.add_patch(plt.Circle(scenario.goal, scenario.goal_tolerance, color="gold", alpha=0.6, label="goal"))
+    ax.set_aspect("equal")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"{scenario.name}: paths (x: collision; tube: one standard deviation)")
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)

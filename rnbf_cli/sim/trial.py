@@ -1,0 +1,276 @@
+"""One closed-loop trial: a robot that knows nothing of the scene drives to its goal, its camera
+feeds the online SDF, and the CBF-QP on that SDF filters every input.
+
+One simulated timeline, ticked at the controller's rate (20 Hz):
+- the camera renders the scene at the robot's pose at its own rate, with the noise model;
+- the SDF updates at `sdf_rate`, each on the newest frame (added once), one optimiser step as
+  `rnbf train`'s simulated clock does. Under `clock="wall"` an update's result reaches the
+  controller only after its measured compute time, and the next update starts after that;
+- the filter runs on the latest published field; the robot moves by the filtered input.
+The robot holds still for `wait_s` while the first updates arrive (the nominal one too, so the
+durations compare). Deterministic for a seed under the simulated clock.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rnbf_cli.errors import ConfigError
+from rnbf_cli.sim.scenario import Scenario
+from rnbf_cli.sim.world import World
+
+METHODS = ("rnbf", "isdf", "parametric", "nominal")
+LEARNED = ("rnbf", "isdf")
+CLOCKS = ("sim", "wall")
+ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
+SNAPSHOT_EVERY_S = 2.0  # simulated seconds between the snapshots a learned trial's run folder keeps
+
+
+@dataclass
+class TrialOptions:
+    method: str = "rnbf"
+    seed: int = 0
+    barrier: str = "point"
+    noise: str = "d435"
+    sdf_rate: float = 10.0
+    clock: str = "sim"
+    rate: float = 20.0  # controller
+    margin: float = 0.1  # metres kept beyond the robot's radius (point, body)
+    gamma: float = 1.0
+    w_weight: float = 1e-4  # cost of turning against braking: the RNBF code's, so the filter steers round
+    sets: list[str] = field(default_factory=list)  # config overrides for the learned methods
+    device: str = "cpu"
+
+    def validate(self) -> "TrialOptions":
+        from rnbf_cli.control.barrier import BARRIERS
+        if self.method not in METHODS:
+            raise ConfigError(f"--method '{self.method}': unknown (known: {', '.join(METHODS)})")
+        if self.barrier not in BARRIERS:
+            raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"--clock '{self.clock}': expected sim or wall")
+        ok = all(math.isfinite(v) for v in (self.sdf_rate, self.rate, self.margin, self.gamma))
+        if not (ok and self.sdf_rate > 0 and self.rate > 0 and self.margin >= 0 and self.gamma > 0):
+            raise ConfigError("--sdf-rate, --rate and --gamma must be positive and --margin not negative")
+        return self
+
+
+def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
+    """The paper's method (Huber, floor segmented) or the iSDF baseline (L1, no floor), with the
+    user's overrides on top."""
+    from rnbf_cli.config import build_config
+    up = " ".join(f"{v:g}" for v in scenario.up)
+    base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
+            f"floor.up={up}"]
+    base += ["loss.near_surface=huber", "floor.method=geometric"] if method == "rnbf" else \
+        ["loss.near_surface=l1", "floor.method=none"]
+    return build_config(None, base + list(opts.sets), {})
+
+
+class LearnedField:
+    """The online SDF as the controller sees it: the latest published model."""
+
+    def __init__(self, method: str, scenario: Scenario, opts: TrialOptions):
+        from rnbf_cli.sdf.online import OnlineSDF
+        self.sdf = OnlineSDF(learned_config(method, scenario, opts), scenario.camera.intrinsics,
+                             up=np.asarray(scenario.up, float))
+        self.published = self.sdf.model
+        self.wall = opts.clock == "wall"
+        self.pending: tuple[float, object] | None = None  # (time it lands, model) under the wall clock
+        self.last_frame = -1
+        self.updates = 0
+        self.step_ms: list[float] = []
+        self.snapshot_every = SNAPSHOT_EVERY_S
+        self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was, for the run folder
+
+    def update(self, t: float, frame) -> None:
+        if frame is not None and frame.index != self.last_frame:
+            self.sdf.add_frame(frame)
+            self.last_frame = frame.index
+        if not self.sdf.has_frames:
+            return
+        t0 = time.perf_counter()
+        self.sdf.step()
+        self.updates += 1
+        dt = time.perf_counter() - t0
+        self.step_ms.append(dt * 1e3)
+        if self.wall:
+            self.pending = (t + dt, copy.deepcopy(self.sdf.model).eval())
+        if t + 1e-9 >= len(self.snapshots) * self.snapshot_every:
+            self.snapshots.append({"time": t, "update": self.updates,
+                                   "model": {k: v.detach().clone() for k, v in self.sdf.model.state_dict().items()}})
+
+    def busy(self, t: float) -> bool:
+        """Under the wall clock, an update in flight holds the next one back."""
+        if self.pending is not None and t + 1e-9 >= self.pending[0]:
+            self.published, self.pending = self.pending[1], None
+        return self.pending is not None
+
+    def query(self, points):
+        from rnbf_cli.sdf.online import query_model
+        return query_model(self.published, points)
+
+
+class Unfiltered:
+    """The nominal method: no map, no filter."""
+
+
+TICK_KEYS = ("t", "x", "y", "theta", "v_nom", "w_nom", "v", "w", "h", "active", "feasible", "clearance", "est",
+             "true", "updates", "filter_ms")
+
+
+def cbf_config(opts: TrialOptions, scenario: Scenario):
+    from rnbf_cli.control.cbf import CBFConfig
+    cfg = CBFConfig(a=scenario.robot.a, margin=opts.margin, gamma=opts.gamma, rate=opts.rate, v_min=-0.5,
+                    v_max=1.0, w_min=-1.5, w_max=1.5, w_weight=opts.w_weight)
+    if opts.barrier == "rnbf-code":  # the published controller's own constants
+        cfg.gamma, cfg.alpha, cfg.w_weight, cfg.stop_infeasible = 15.0, "quintic", 1e-4, True
+    return cfg.validate()
+
+
+class Trial:
+    """The timeline of one trial; `run()` ticks it to the goal, a collision or the timeout."""
+
+    def __init__(self, scenario: Scenario, world: World, opts: TrialOptions):
+        from rnbf_cli.control.cbf import SafetyFilter
+        from rnbf_cli.render.noise import load_noise
+        self.sc, self.world, self.opts = scenario, world, opts.validate()
+        self.cfg = cbf_config(opts, scenario)
+        self.learned = LearnedField(opts.method, scenario, opts) if opts.method in LEARNED else None
+        world.at(0.0)
+        self.filt = None if opts.method == "nominal" else SafetyFilter(
+            self.learned or world.parametric, world.frame, self.cfg, make_barrier(opts, scenario, world))
+        self.noise = load_noise(opts.noise)
+        self.rng = np.random.default_rng(opts.seed)
+        self.state = np.array(scenario.start, float)
+        self.frames: list = []  # what a learned method saw, for its dataset
+        self.newest = None
+        self.next_cam = self.next_sdf = 0.0
+        self.rec = {k: [] for k in TICK_KEYS}
+
+    def run(self, progress=None) -> tuple[dict, dict]:
+        from rnbf_cli.control.unicycle import step
+        dt = 1.0 / self.opts.rate
+        n = int(math.floor(self.sc.timeout_s * self.opts.rate + 1e-9)) + 1
+        goal = np.asarray(self.sc.goal, float)
+        outcome, t_end = "timeout", None
+        for k in range(n):
+            t = k * dt
+            if self.world.at(t) and self.filt is not None and self.learned is None:
+                self.filt.field = self.world.parametric  # the parametric method knows the change at once
+            self._camera(t)
+            self._sdf(t)
+            u = self._control(t, dt, goal)
+            if progress:
+                progress()
+            if self.rec["clearance"][-1] < 0:
+                outcome, t_end = "collided", t
+                break
+            if np.hypot(*(goal - self.state[:2])) <= self.sc.goal_tolerance:
+                outcome, t_end = "reached", t
+                break
+            if not self.world.inside_bounds(self.state[:2]):
+                outcome, t_end = "left the scene", t
+                break
+            self.state = step(self.state, u, dt, self.sc.robot.a)
+        ticks = {k: np.asarray(v) for k, v in self.rec.items()}
+        return summarise(ticks, self.sc, self.opts, outcome, t_end, self.learned, self.cfg), ticks
+
+    def _camera(self, t: float) -> None:
+        from rnbf_cli.readers.base import Frame
+        if t + 1e-9 < self.next_cam:
+            return
+        cam = self.sc.camera
+        pose = self.world.camera_pose(self.state)
+        r = self.world.renderer.render(pose, cam.intrinsics)
+        depth = self.noise.apply(r.depth, self.rng) if self.noise.name != "none" else r.depth
+        self.newest = Frame(len(self.frames), t, depth, pose, cam.intrinsics, r.rgb, name=f"sim@{t:.2f}s")
+        if self.learned is not None:
+            self.frames.append(self.newest)
+        self.next_cam += 1.0 / cam.rate
+
+    def _sdf(self, t: float) -> None:
+        lf = self.learned
+        if lf is None or t + 1e-9 < self.next_sdf or lf.busy(t):
+            return
+        lf.update(t, self.newest)
+        period = 1.0 / self.opts.sdf_rate
+        self.next_sdf += period
+        while self.next_sdf <= t + 1e-9:  # a slow update (wall clock) skips the slots it overran
+            self.next_sdf += period
+
+    def _control(self, t: float, dt: float, goal: np.ndarray) -> np.ndarray:
+        from rnbf_cli.control.unicycle import goal_input
+        moving = t + 1e-9 >= self.sc.wait_s
+        u_nom = goal_input(self.state, goal, self.sc.robot.speed, dt) if moving else np.zeros(2)
+        u_nom = np.clip(u_nom, self.cfg.lo, self.cfg.hi)
+        t0 = time.perf_counter()
+        if self.filt is not None:
+            st = self.filt(self.state, u_nom)
+            u, h, active, feasible = (st.u if moving else np.zeros(2)), st.h, st.active and moving, st.feasible
+        else:
+            u, h, active, feasible = u_nom, math.nan, False, True
+        fms = (time.perf_counter() - t0) * 1e3
+        est, true = _field_error(self.learned, self.world, self.state)
+        vals = (t, *self.state, *u_nom, *u, h, active, feasible, self.world.clearance(self.state), est, true,
+                self.learned.updates if self.learned else 0, fms)
+        for key, val in zip(TICK_KEYS, vals):
+            self.rec[key].append(float(val))
+        return u
+
+
+def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=None):
+    """(summary, per-tick arrays, frames kept for a learned method's dataset, its LearnedField)."""
+    trial = Trial(scenario, world, opts)
+    summary, ticks = trial.run(progress)
+    return summary, ticks, trial.frames, trial.learned
+
+
+def make_barrier(opts: TrialOptions, scenario: Scenario, world: World):
+    from rnbf_cli.control.barrier import BodyBarrier, ElevationBarrier, PointBarrier
+    rob = scenario.robot
+    if opts.barrier == "body":
+        return BodyBarrier.cylinder(world.frame, rob.radius, rob.height, opts.margin)
+    if opts.barrier == "point":
+        return PointBarrier(world.frame, scenario.camera.height, rob.radius + opts.margin)
+    return ElevationBarrier(world.frame, scenario.camera.height)
+
+
+def _field_error(learned, world: World, state) -> tuple[float, float]:
+    """The learned field's and the truth's distance from the robot's axis (min over its heights)."""
+    pts = world.base(state) + world.axis[:, None] * world.frame.up
+    true = float(world.truth.unsigned_distance(pts).min())
+    if learned is None:
+        return math.nan, true
+    s, _ = learned.query(pts.astype(np.float32))
+    return float(np.min(s)), true
+
+
+def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str, t_end, learned, cfg) -> dict:
+    xy = np.stack([ticks["x"], ticks["y"]], 1)
+    moving = ticks["t"] + 1e-9 >= scenario.wait_s
+    near = ticks["true"] < ERROR_RANGE_M  # where the barrier matters; far off, both are just "far"
+    err = np.abs(ticks["est"] - ticks["true"])[near]
+    out = {"scenario": scenario.name, "method": opts.method, "seed": opts.seed, "barrier": opts.barrier,
+           "clock": opts.clock, "noise": opts.noise, "sdf_rate_hz": opts.sdf_rate, "controller_hz": opts.rate,
+           "outcome": outcome, "safe": outcome != "collided", "reached": outcome == "reached",
+           "duration_s": None if outcome != "reached" else round(float(t_end) - scenario.wait_s, 3),
+           "min_clearance_m": float(ticks["clearance"].min()),
+           "path_length_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
+           "interventions": float(ticks["active"][moving].mean()) if moving.any() else 0.0,
+           "infeasible_ticks": int((ticks["feasible"] == 0).sum()),
+           "final_goal_distance_m": float(np.hypot(*(np.asarray(scenario.goal) - xy[-1]))),
+           "ticks": int(len(ticks["t"])),
+           "filter_ms_median": float(np.median(ticks["filter_ms"])),
+           "cbf": {"margin": cfg.margin, "gamma": cfg.gamma, "alpha": cfg.alpha, "a": cfg.a}}
+    if learned is not None:
+        out |= {"sdf_updates": learned.updates, "sdf_step_ms_median": float(np.median(learned.step_ms or [0.0])),
+                "sdf_error_mean_m": float(np.mean(err)) if err.size else None,
+                "sdf_error_max_m": float(np.max(err)) if err.size else None,
+                "sdf_signed_error_mean_m": float(np.mean((ticks["est"] - ticks["true"])[near])) if err.size else None}
+    return out

@@ -1,0 +1,109 @@
+"""The simulated world at one moment: what the camera renders and what the robot may not touch.
+
+A scenario's events add or remove boxes at set times (a quasi-static change); `World.at(t)`
+rebuilds the renderer and the ground truth when the scene changes, and only then.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rnbf_cli.sim.scenario import Scenario
+from rnbf_cli.sim.scenes import Scene
+
+EVENT_RGB = (0.90, 0.60, 0.10)
+AXIS_STEP = 0.05  # metres between the robot-axis samples of the true clearance
+
+
+class World:
+    def __init__(self, scene: Scene, scenario: Scenario):
+        from rnbf_cli.sim.scenario import plane_of
+        self.scene, self.scenario = scene, scenario
+        self.frame = plane_of(scene)
+        r = scenario.robot
+        self.axis = np.arange(AXIS_STEP, r.height + 1e-9, AXIS_STEP)  # heights above the floor
+        self._boxes: tuple = ()
+        self._build()
+
+    def _build(self) -> None:
+        import open3d as o3d
+
+        from rnbf_cli.fields.mesh_field import SignedMeshField
+        from rnbf_cli.render.raycast import MeshRenderer
+        mesh, obstacles = o3d.geometry.TriangleMesh(self.scene.mesh), o3d.geometry.TriangleMesh(self.scene.obstacles)
+        for lo, hi in self._boxes:
+            b = o3d.geometry.TriangleMesh.create_box(*(np.subtract(hi, lo)))
+            b.translate(lo)
+            b.paint_uniform_color(EVENT_RGB)
+            b.compute_triangle_normals()
+            mesh += b
+            obstacles += b
+        obstacles.compute_triangle_normals()
+        self.renderer = MeshRenderer(mesh)
+        self.truth = MeshRenderer(obstacles)  # unsigned distance to what the robot may not touch
+        self.parametric = SignedMeshField(obstacles, label="ground truth")
+
+    def at(self, t: float) -> bool:
+        """Apply the events due by time t; True when the scene changed."""
+        boxes = []
+        for e in sorted(self.scenario.events, key=lambda e: e.at_s):
+            if e.at_s <= t + 1e-9:
+                if e.add_box:
+                    boxes.append(e.add_box)
+                if e.remove_box and e.remove_box in boxes:
+                    boxes.remove(e.remove_box)
+        boxes = tuple(boxes)
+        if boxes == self._boxes:
+            return False
+        self._boxes = boxes
+        self._build()
+        return True
+
+    # -- the robot in the world ----------------------------------------------------------------
+    def base(self, xi) -> np.ndarray:
+        return self.frame.to_world(np.asarray(xi[:2], float))[0]
+
+    def clearance(self, xi) -> float:
+        """True distance from the robot's cylinder to the nearest obstacle (floor excluded);
+        negative when they overlap."""
+        pts = self.base(xi) + self.axis[:, None] * self.frame.up
+        return float(self.truth.unsigned_distance(pts).min()) - self.scenario.robot.radius
+
+    def camera_pose(self, state) -> np.ndarray:
+        """Camera-to-world (optical: x right, y down, z forward) on the robot's axis."""
+        m = self.scenario.camera
+        up, th = self.frame.up, float(state[2])
+        fwd = math.cos(th) * self.frame.e1 + math.sin(th) * self.frame.e2
+        p = math.radians(m.pitch_deg)
+        z = math.cos(p) * fwd - math.sin(p) * up
+        x = np.cross(z, up)
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        T = np.eye(4)
+        T[:3, :3] = np.stack([x, y, z], 1)
+        T[:3, 3] = self.base(state) + m.height * up
+        return T
+
+    def inside_bounds(self, xy) -> bool:
+        lo, hi = self.scene.bounds
+        p = self.base(xy)
+        return bool(np.all(p >= lo - 1e-6) and np.all(p <= hi + 1e-6))
+
+
+def check_scenario(world: World) -> None:
+    """A start in collision, or a goal inside an obstacle or outside the scene, is the scenario
+    file's mistake: one line naming it (exit 2)."""
+    from rnbf_cli.errors import ConfigError
+    sc = world.scenario
+    world.at(0.0)
+    if not world.inside_bounds(sc.start[:2]):
+        raise ConfigError(f"{sc.path}: start {list(sc.start[:2])} is outside the scene's bounds")
+    if world.clearance(sc.start) < 0:
+        raise ConfigError(f"{sc.path}: start {list(sc.start[:2])} is in collision: the robot's cylinder "
+                          f"(radius {sc.robot.radius} m) overlaps an obstacle")
+    if not world.inside_bounds(sc.goal):
+        raise ConfigError(f"{sc.path}: goal {list(sc.goal)} is outside the scene's bounds")
+    if world.clearance(sc.goal) < 0:
+        raise ConfigError(f"{sc.path}: goal {list(sc.goal)} is inside an obstacle (the robot cannot stand there)")

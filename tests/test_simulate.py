@@ -1,0 +1,172 @@
+"""`rnbf simulate`: the closed loop on a generated scene with a known box, and its failure modes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, error_line
+
+BOX = ROOT / "scenarios" / "box.yaml"
+# a small network and camera: the loop, not the accuracy, is under test
+SMALL = ["--set", "model.hidden_layers=3", "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1",
+         "--set", "sampling.rays_per_frame=100", "--set", "optim.lr=0.0013"]
+
+
+@pytest.fixture(scope="module")
+def box_sim(tmp_path_factory, cli):
+    out = tmp_path_factory.mktemp("sim") / "box"
+    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,nominal", "--trials", "1", *SMALL,
+              "--json", expect=0)
+    return out, json.loads(res.stdout[res.stdout.index("{"):])
+
+
+def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
+    out, sim = box_sim
+    by = {t["method"]: t for t in sim["trials"]}
+    assert by["parametric"]["outcome"] == "reached" and by["parametric"]["safe"], by["parametric"]
+    assert by["rnbf"]["outcome"] == "reached" and by["rnbf"]["safe"], by["rnbf"]
+    assert by["nominal"]["outcome"] == "collided" and not by["nominal"]["safe"], by["nominal"]
+    # the filter kept its distance from the box: the true clearance stayed positive throughout
+    for m in ("parametric", "rnbf"):
+        z = np.load(by[m]["files"]["ticks"])
+        assert z["clearance"].min() > 0 and np.hypot(z["x"][-1] - 4.5, z["y"][-1]) <= 0.3
+    # the straight line from start to goal crosses the box: the nominal robot stopped at it
+    z = np.load(by["nominal"]["files"]["ticks"])
+    assert 1.3 < z["x"][-1] < 1.5 and z["clearance"][-1] < 0
+    assert by["rnbf"]["sdf_updates"] >= 10 * (by["rnbf"]["duration_s"] + 2.0) - 1
+    for name in ("report.md", "paths_box.png", "sim.json"):
+        assert (out / name).stat().st_size > 0
+    assert "| box | rnbf | 1 | 100 | 100 |" in (out / "report.md").read_text()
+
+
+def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim, cli):
+    out, sim = box_sim
+    rnbf = next(t for t in sim["trials"] if t["method"] == "rnbf")
+    run = Path(rnbf["files"]["run"])
+    ds = json.loads((Path(rnbf["files"]["dataset"]) / "manifest.json").read_text())
+    assert ds["frame_count"] == (rnbf["ticks"] + 1) // 2  # the camera at 10 Hz, the controller at 20
+    res = cli("export-slice", run, "--out", out / "slice", "--axis", "z", "--at", "0.5", "--json", expect=0)
+    assert "slice" in res.stdout
+    res = cli("eval", run, "--out", out / "eval", "--no-mesh", "--json", expect=0)
+    assert json.loads(res.stdout[res.stdout.index("{"):])
+
+
+def test_rerun_skips_complete_trials(box_sim, cli):
+    out, sim = box_sim
+    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,nominal", "--trials", "1", *SMALL,
+              "--json", expect=0)
+    again = json.loads(res.stdout[res.stdout.index("{"):])
+    assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 3
+    assert [t["outcome"] for t in again["trials"]] == [t["outcome"] for t in sim["trials"]]
+
+
+def test_interrupted_trial_leaves_nothing_that_looks_complete(tmp_path):
+    out = tmp_path / "trial"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "simulate-trial", str(BOX), "--method", "rnbf",
+                          "--out", str(out), *SMALL], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    time.sleep(8)
+    p.send_signal(signal.SIGINT)
+    text = p.communicate(timeout=60)[0].decode()
+    assert p.returncode == 130, text
+    assert not out.exists() and not list(tmp_path.glob(".trial*")), list(tmp_path.iterdir())
+
+
+BAD = {
+    "start in collision": ({"start": [2.0, 0.5, 0.0]}, "in collision"),
+    "goal in an obstacle": ({"goal": [2.0, 0.5]}, "inside an obstacle"),
+    "goal outside": ({"goal": [40.0, 0.0]}, "outside the scene"),
+    "unknown key": ({"speed": 3}, "unknown key 'speed'"),
+    "bad start": ({"start": [0, 0]}, "start: expected a list of 3 numbers"),
+    "bad scene": ({"scene": "nowhere.ply"}, "neither a generated scene"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenarios_give_one_line_and_exit_2(case, tmp_path, cli):
+    import yaml
+    d = yaml.safe_load(BOX.read_text()) | BAD[case][0]
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump(d))
+    res = cli("simulate", f, "--out", tmp_path / "sim", "--method", "parametric", expect=2)
+    assert BAD[case][1] in error_line(res) and str(f) in error_line(res)
+    assert not (tmp_path / "sim").exists()
+
+
+def test_malformed_file_and_unknown_method(tmp_path, cli):
+    f = tmp_path / "broken.yaml"
+    f.write_text("name: [unclosed\n")
+    assert "not valid YAML" in error_line(cli("simulate", f, "--out", tmp_path / "a", expect=2))
+    res = cli("simulate", BOX, "--out", tmp_path / "b", "--method", "parametric,magic", expect=2)
+    assert "--method 'magic'" in error_line(res)
+    res = cli("simulate", BOX, "--out", tmp_path / "c", "--barrier", "wall", expect=2)
+    assert "--barrier 'wall'" in error_line(res)
+
+
+def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():
+    """floor_free_rays: rays to floor pixels give free-space samples whose bound is the distance to
+    the nearest non-floor surface point, never to the floor."""
+    import torch
+
+    from rnbf_cli.config import SamplingConfig
+    from rnbf_cli.geometry.camera import Intrinsics
+    from rnbf_cli.sdf.frames import PixelRays, make_train_frame
+    from rnbf_cli.sdf.sampling import FLOOR_GUARD, floor_free_space
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.world import World
+    sc = load_scenario(BOX)
+    world = World(load_scene(sc.scene), sc)
+    pose = world.camera_pose(np.array([0.0, 0.0, 0.0]))
+    intr = Intrinsics(64, 40, 40.0, 40.0, 31.5, 19.5)
+    r = world.renderer.render(pose, intr)
+    floor = r.normals[..., 2] > 0.99  # the floor's top faces (the box's top is out of view)
+    tf = make_train_frame(0, 0.0, r.depth, r.normals, pose, floor, 0.07, 8.0, "cpu", keep_floor=True)
+    assert tf.floor_idx.numel() == int((floor & (r.depth > 0.07)).sum()) > 100
+    cfg = SamplingConfig(floor_free_rays=64, n_strat=8)
+    surface = torch.tensor([[1.7, 0.5, 0.7], [2.3, 0.1, 1.0]], dtype=torch.float32)
+    pts, bounds, direction = floor_free_space([tf], PixelRays(intr, "cpu"), cfg, torch.Generator().manual_seed(0),
+                                              surface)
+    assert pts.shape == (64 * 8, 3)
+    assert float(pts[:, 2].min()) > 0.0  # above the floor: at least FLOOR_GUARD short of its reading
+    near = torch.cdist(pts, surface).min(dim=1).values
+    torch.testing.assert_close(bounds, near, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(direction.norm(dim=1), bounds)
+    assert FLOOR_GUARD > 0
+    # and in the trainer: the extra samples join the batch, the keyframe losses stay per ray
+    from rnbf_cli.config import build_config
+    from rnbf_cli.readers.base import Frame
+    from rnbf_cli.sdf.online import OnlineSDF
+    cfg = build_config(None, ["sampling.floor_free_rays=32", "model.hidden_layers=2", "model.hidden_dim=32",
+                              "model.concat_layer=1", "sampling.rays_per_frame=32", "floor.up=z"], {})
+    sdf = OnlineSDF(cfg, intr, up=np.array([0.0, 0.0, 1.0]))
+    added = sdf.add_frame(Frame(0, 0.0, r.depth, pose, intr, r.rgb))
+    assert added["used"] and sdf.latest[0].floor_idx.numel() > 100
+    terms = [sdf.step() for _ in range(3)]
+    assert all(torch.isfinite(t["total"]) for t in terms)
+
+
+def test_range_tolerance_widens_the_floor_band_with_depth():
+    from rnbf_cli.config import FloorConfig
+    from rnbf_cli.geometry.camera import Intrinsics
+    from rnbf_cli.perception.floor import FloorPlane, GeometricFloor
+    intr = Intrinsics(3, 1, 10.0, 10.0, 1.0, 0.0)
+    pose = np.eye(4)
+    pose[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]  # looking along +y, optical y down = world -z
+    pose[2, 3] = 1.0
+    depth = np.array([[1.0, 4.0, 4.0]], np.float32)
+    normals = np.zeros((1, 3, 3), np.float32)  # unknown normals, as at noisy far pixels
+    plane = FloorPlane(np.array([0.0, 0.0, 1.0]), -0.9)  # z = 0.9: 10 cm below the points (all at z = 1)
+    for k, want in ((0.0, [False, False, False]), (0.011, [False, True, True])):
+        seg = GeometricFloor(FloorConfig(range_tolerance=k), np.array([0.0, 0.0, 1.0]))
+        seg.plane = plane
+        assert seg.mask(None, depth, pose, intr, normals).ravel().tolist() == want
