@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import when, write_result
+
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ["--clock", "every-frame", "--snapshot-every", "1", "--set", "model.hidden_layers=3",
         "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1", "--set", "sampling.rays_per_frame=100",
@@ -62,10 +64,8 @@ def main() -> None:
            "overhead_train_min": round(best["rerun"]["train_s"] / best["plain"]["train_s"] - 1, 4),
            "seconds_in_recorder": in_recorder, "in_recorder_share_median": round(statistics.median(share), 4),
            "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
-           "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(out, indent=2))
+           "when": when()}
+    write_result(a.out, out)
 
 
 if __name__ == "__main__":

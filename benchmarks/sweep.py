@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import yaml
+from results import when, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"seeds": [0, 1], "grid": {"loss.near_surface": ["l1", "huber"]}}
@@ -81,10 +82,8 @@ def main() -> None:
         for name in a.sweeps:
             out[name] = {**one_sweep(tmp, name, a.repeat),
                          "command": f"python benchmarks/sweep.py --sweeps {name} --repeat {a.repeat}",
-                         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(out, indent=2))
+                         "when": when()}
+    write_result(a.out, out)
 
 
 if __name__ == "__main__":

@@ -72,9 +72,13 @@ def test_rerun_skips_complete_trials(box_sim, cli):
 def test_interrupted_trial_leaves_nothing_that_looks_complete(tmp_path):
     out = tmp_path / "trial"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "simulate-trial", str(BOX), "--method", "rnbf",
-                          "--out", str(out), *SMALL], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    long = ROOT / "scenarios" / "hospital-1-column.yaml"  # a trial of a minute or more: still running at 8 s
+    # a background job of a non-interactive shell (a CI runner) inherits SIGINT ignored; Ctrl-C is the default
+    p = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "simulate-trial", str(long), "--method", "rnbf",
+                          "--out", str(out), *SMALL], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(8)
+    assert p.poll() is None, p.communicate()[0].decode()
     p.send_signal(signal.SIGINT)
     text = p.communicate(timeout=60)[0].decode()
     assert p.returncode == 130, text

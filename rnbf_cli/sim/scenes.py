@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import ConfigError
+from rnbf_cli.render.shapes import box_mesh, joined
 
 FLOOR_RGB = (0.62, 0.70, 0.80)  # a pale blue no other part uses
 GENERATED = ("box", "hospital")
@@ -42,7 +43,7 @@ def load_scene(spec: str, up=(0.0, 0.0, 1.0), floor: float | None = None, where:
     import open3d as o3d
     up = np.asarray(up, float) / np.linalg.norm(up)
     if spec in GENERATED:
-        mesh = _box_scene(o3d) if spec == "box" else _hospital(o3d)
+        mesh = _box_scene() if spec == "box" else _hospital(o3d)
         mesh.compute_triangle_normals()
         return Scene(spec, mesh, np.array([0.0, 0.0, 1.0]), 0.0, without_floor(mesh, np.array([0, 0, 1.0]), 0.0))
     from rnbf_cli.render.raycast import load_mesh
@@ -83,31 +84,16 @@ def without_floor(mesh, up: np.ndarray, floor: float, tol: float = 0.03):
     return out
 
 
-def _box(o3d, lo, hi, rgb):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    m = o3d.geometry.TriangleMesh.create_box(*(hi - lo))
-    m.translate(lo)
-    m.paint_uniform_color(rgb)
-    return m
-
-
-def _join(parts):
-    mesh = parts[0]
-    for p in parts[1:]:
-        mesh += p
-    return mesh
-
-
-def _box_scene(o3d):
+def _box_scene():
     """An 8 x 4 m room with one 1.5 m box at x = 2 whose edge is 0.1 m from the x axis. (A flat
     face dead across the line would hold a CBF-QP in the symmetric deadlock of every
     gradient-based filter: the gradient has no sideways part to steer by.)"""
     wall = (0.80, 0.78, 0.72)
-    return _join([_box(o3d, (-1.6, -2.1, -0.1), (6.6, 2.1, 0.0), FLOOR_RGB),
-                  _box(o3d, (-1.6, -2.1, 0.0), (6.6, -2.0, 2.0), wall), _box(o3d, (-1.6, 2.0, 0.0), (6.6, 2.1, 2.0), wall),
-                  _box(o3d, (-1.6, -2.0, 0.0), (-1.5, 2.0, 2.0), (0.75, 0.74, 0.80)),
-                  _box(o3d, (6.5, -2.0, 0.0), (6.6, 2.0, 2.0), (0.82, 0.76, 0.70)),
-                  _box(o3d, (1.7, 0.1, 0.0), (2.3, 0.9, 1.5), (0.80, 0.15, 0.12))])
+    return joined([box_mesh((-1.6, -2.1, -0.1), (6.6, 2.1, 0.0), FLOOR_RGB),
+                  box_mesh((-1.6, -2.1, 0.0), (6.6, -2.0, 2.0), wall), box_mesh((-1.6, 2.0, 0.0), (6.6, 2.1, 2.0), wall),
+                  box_mesh((-1.6, -2.0, 0.0), (-1.5, 2.0, 2.0), (0.75, 0.74, 0.80)),
+                  box_mesh((6.5, -2.0, 0.0), (6.6, 2.0, 2.0), (0.82, 0.76, 0.70)),
+                  box_mesh((1.7, 0.1, 0.0), (2.3, 0.9, 1.5), (0.80, 0.15, 0.12))])
 
 
 def _hospital(o3d):
@@ -115,31 +101,31 @@ def _hospital(o3d):
     H, t = 2.5, 0.1
     corridor, ward = (0.85, 0.82, 0.70), (0.78, 0.84, 0.76)
     parts = [
-        _box(o3d, (-6.5, -4.0, -t), (9.5, 4.0, 0.0), FLOOR_RGB),
+        box_mesh((-6.5, -4.0, -t), (9.5, 4.0, 0.0), FLOOR_RGB),
         # corridor walls and its closed end
-        _box(o3d, (-6.0, 1.0, 0), (2.0, 1.0 + t, H), corridor),
-        _box(o3d, (-6.0, -1.0 - t, 0), (2.0, -1.0, H), corridor),
-        _box(o3d, (-6.0 - t, -1.0 - t, 0), (-6.0, 1.0 + t, H), (0.70, 0.72, 0.85)),
+        box_mesh((-6.0, 1.0, 0), (2.0, 1.0 + t, H), corridor),
+        box_mesh((-6.0, -1.0 - t, 0), (2.0, -1.0, H), corridor),
+        box_mesh((-6.0 - t, -1.0 - t, 0), (-6.0, 1.0 + t, H), (0.70, 0.72, 0.85)),
         # ward walls, the corridor opening in its west wall
-        _box(o3d, (2.0, 1.0, 0), (2.0 + t, 3.5, H), ward),
-        _box(o3d, (2.0, -3.5, 0), (2.0 + t, -1.0, H), ward),
-        _box(o3d, (9.0, -3.5, 0), (9.0 + t, 3.5, H), (0.86, 0.76, 0.74)),
-        _box(o3d, (2.0, 3.5, 0), (9.1, 3.5 + t, H), ward),
-        _box(o3d, (2.0, -3.5 - t, 0), (9.1, -3.5, H), (0.74, 0.80, 0.88)),
+        box_mesh((2.0, 1.0, 0), (2.0 + t, 3.5, H), ward),
+        box_mesh((2.0, -3.5, 0), (2.0 + t, -1.0, H), ward),
+        box_mesh((9.0, -3.5, 0), (9.0 + t, 3.5, H), (0.86, 0.76, 0.74)),
+        box_mesh((2.0, 3.5, 0), (9.1, 3.5 + t, H), ward),
+        box_mesh((2.0, -3.5 - t, 0), (9.1, -3.5, H), (0.74, 0.80, 0.88)),
     ]
     white, frame = (0.93, 0.93, 0.90), (0.45, 0.47, 0.52)
     for x in (3.2, 5.4, 7.6):  # beds along the north and south walls: a frame and a mattress
         for y0, y1 in ((2.4, 3.4), (-3.4, -2.4)):
-            parts += [_box(o3d, (x - 0.45, y0, 0.0), (x + 0.45, y1, 0.35), frame),
-                      _box(o3d, (x - 0.45, y0, 0.35), (x + 0.45, y1, 0.6), white)]
+            parts += [box_mesh((x - 0.45, y0, 0.0), (x + 0.45, y1, 0.35), frame),
+                      box_mesh((x - 0.45, y0, 0.35), (x + 0.45, y1, 0.6), white)]
     for lo, hi in (((4.3, 1.2), (4.9, 1.6)), ((6.4, -1.9), (6.8, -1.3))):  # carts: a low shelf and a top
-        parts += [_box(o3d, (*lo, 0.15), (*hi, 0.25), (0.55, 0.60, 0.70)),
-                  _box(o3d, (*lo, 0.8), (*hi, 0.9), (0.55, 0.60, 0.70))]
+        parts += [box_mesh((*lo, 0.15), (*hi, 0.25), (0.55, 0.60, 0.70)),
+                  box_mesh((*lo, 0.8), (*hi, 0.9), (0.55, 0.60, 0.70))]
         for cx in (lo[0] + 0.03, hi[0] - 0.03):
             for cy in (lo[1] + 0.03, hi[1] - 0.03):
-                parts.append(_box(o3d, (cx - 0.02, cy - 0.02, 0.0), (cx + 0.02, cy + 0.02, 0.8), frame))
+                parts.append(box_mesh((cx - 0.02, cy - 0.02, 0.0), (cx + 0.02, cy + 0.02, 0.8), frame))
     col = o3d.geometry.TriangleMesh.create_cylinder(radius=0.2, height=H, resolution=32, split=4)
     col.translate((5.5, 0.1, H / 2))  # the column between the corridor and the far wall
     col.paint_uniform_color((0.80, 0.55, 0.30))
     parts.append(col)
-    return _join(parts)
+    return joined(parts)

@@ -33,10 +33,9 @@ class World:
         from rnbf_cli.fields.mesh_field import SignedMeshField
         from rnbf_cli.render.raycast import MeshRenderer
         mesh, obstacles = o3d.geometry.TriangleMesh(self.scene.mesh), o3d.geometry.TriangleMesh(self.scene.obstacles)
+        from rnbf_cli.render.shapes import box_mesh
         for lo, hi in self._boxes:
-            b = o3d.geometry.TriangleMesh.create_box(*(np.subtract(hi, lo)))
-            b.translate(lo)
-            b.paint_uniform_color(EVENT_RGB)
+            b = box_mesh(lo, hi, EVENT_RGB)
             b.compute_triangle_normals()
             mesh += b
             obstacles += b
