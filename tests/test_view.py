@@ -120,3 +120,23 @@ def test_train_rerun_logs_live(cli, fixture_dataset, tmp_path):
     assert counts[("/world/camera/image/rgb", "Image:buffer")] == summary["rerun"]["images"] >= 3  # 1 per second
     assert counts[("/field/slice", "Image:buffer")] == summary["rerun"]["slices"] >= 1
     assert not list(tmp_path.glob(".live.rrd.*"))  # written under a temp name, renamed at the end
+
+
+def test_simulate_trial_rerun_logs_every_frame_and_tick(tmp_path, cli):
+    need("rerun")
+    from conftest import ROOT
+    rrd = tmp_path / "sim.rrd"
+    res = cli("simulate-trial", ROOT / "scenarios" / "box.yaml", "--method", "parametric", "--out", tmp_path / "trial",
+              "--noise", "none", "--rerun", rrd, "--json")
+    out = json.loads(res.stdout[res.stdout.index("{"):])
+    counts, timelines = logged(rrd)
+    ticks, frames = out["ticks"], (out["ticks"] + 1) // 2  # the camera at 10 Hz, the controller at 20
+    assert out["rerun"]["ticks"] == ticks and out["rerun"]["frames"] == frames
+    assert counts[("/world/camera", "Transform3D:translation")] == frames
+    assert counts[("/world/camera/image/rgb", "Image:buffer")] == out["rerun"]["images"] >= ticks // 20
+    assert counts[("/world/robot", "Arrows3D:origins")] == ticks
+    for k in ("h", "v", "w", "clearance"):
+        assert counts[(f"/sim/{k}", "Scalars:scalars")] == ticks
+    assert counts[("/world/mesh/gt", "Mesh3D:vertex_positions")] > 0
+    assert counts[("/world/robot/path", "LineStrips3D:strips")] == 1
+    assert "replay" in timelines

@@ -47,6 +47,8 @@ def simulate(
     jobs: int = typer.Option(1, "--jobs", help="local: trials at a time (the cores are split between them)."),
     cpus_per_task: int = typer.Option(1, "--cpus-per-task", help="ray: CPUs per trial."),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="ray: join this cluster."),
+    rerun: bool = typer.Option(False, "--rerun", help="Each trial also logs itself live to a Rerun recording "
+                               "(SIM/trials/SCENARIO/METHOD-sSEED/sim.rrd; needs rnbf[view])."),
     force: bool = typer.Option(False, "--force", help="Clear an earlier simulation folder and start over."),
     as_json: bool = typer.Option(False, "--json", help="Print sim.json's content on stdout."),
 ):
@@ -57,7 +59,7 @@ def simulate(
     opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device)
     c = Campaign(scenarios=[Path(s) for s in scenarios], out=out,
                  methods=[m.strip() for m in method.split(",") if m.strip()], trials=trials, seed=seed,
-                 opts=opts, force=force)
+                 opts=opts, force=force, rerun=rerun)
     ex = _executor(executor, jobs, cpus_per_task, ray_address, device)
     with progress() as bar:
         res = run(c, ex, _cell_bar(bar))
@@ -87,13 +89,14 @@ def simulate_trial(
     w_weight: float = typer.Option(1e-4, "--w-weight"),
     sets: Optional[List[str]] = typer.Option(None, "--set"),
     device: str = typer.Option("cpu", "--device"),
+    rerun: Optional[Path] = typer.Option(None, "--rerun"),
     force: bool = typer.Option(False, "--force"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """One trial of `rnbf simulate` into its own folder (what each of its cells runs)."""
     from rnbf_cli.sim.campaign import run_one
     opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, method, seed)
-    res = run_one(scenario, out, opts, force)
+    res = run_one(scenario, out, opts, force, rerun=rerun)
     if as_json:
         emit_json(res)
     else:

@@ -4,7 +4,8 @@
       sim.json                 every trial's figures, the options, the executor
       report.md                Table I's form per scenario and method, the paper's numbers beside
       paths_<scenario>.png     every method's paths over the scene's floor plan
-      trials/<scenario>/<method>-s<seed>/      a cell: log.txt, cell.json, trial/ (sim/outputs.py)
+      trials/<scenario>/<method>-s<seed>/      a cell: log.txt, cell.json, trial/ (sim/outputs.py),
+                                               sim.rrd with --rerun
 Rerunning into SIM runs only the trials not yet complete; a trial stopped mid-way left no
 trial folder and runs again. parametric and nominal do not depend on the seed (no camera, no
 learning): they run once per scenario.
@@ -22,6 +23,7 @@ from rnbf_cli.sim.trial import LEARNED, METHODS, TrialOptions
 SIM_JSON = "sim.json"
 MARKER = ".rnbf-sim"  # a folder rnbf simulate made: it may resume into it, and --force may clear it
 TRIAL_DIR = "trial"
+RECORDING = "sim.rrd"  # a trial's Rerun recording, beside its trial folder (--rerun)
 
 
 @dataclass
@@ -33,6 +35,7 @@ class Campaign:
     seed: int = 0
     opts: TrialOptions = field(default_factory=TrialOptions)
     force: bool = False
+    rerun: bool = False  # each trial also writes its Rerun recording, SIM/trials/.../sim.rrd
 
     def validate(self) -> "Campaign":
         bad = [m for m in self.methods if m not in METHODS]
@@ -67,7 +70,8 @@ def plan(c: Campaign, names: dict[Path, str]):
             seeds = range(c.seed, c.seed + c.trials) if m in LEARNED else [c.seed]
             for s in seeds:
                 folder = (c.out / "trials" / names[sc] / f"{m}-s{s}").resolve()
-                steps = (trial_args(sc.resolve(), m, s, folder / TRIAL_DIR, c.opts),)
+                args = trial_args(sc.resolve(), m, s, folder / TRIAL_DIR, c.opts)
+                steps = (args + (("--rerun", str(folder / RECORDING)) if c.rerun else ()),)
                 cells.append(Cell(f"{names[sc]}/{m}-s{s}", folder, steps, f"{TRIAL_DIR}/trial.json",
                                   {"scenario": names[sc], "method": m, "seed": s}))
     return cells
@@ -117,8 +121,10 @@ def simulate(c: Campaign, executor, on_progress=None) -> dict:
     return out
 
 
-def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None) -> dict:
-    """One trial into its folder: what each cell's `rnbf simulate-trial` does."""
+def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None,
+            rerun: Path | None = None) -> dict:
+    """One trial into its folder: what each cell's `rnbf simulate-trial` does. `rerun`: log the
+    trial live to that Rerun recording (viz/sim_live.py)."""
     from rnbf_cli.sim.outputs import write_trial
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.scenes import load_scene
@@ -132,5 +138,16 @@ def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = Fa
     from rnbf_cli.io import check_replaceable
     from rnbf_cli.sim.outputs import TRIAL_JSON
     check_replaceable(out, force, TRIAL_JSON, "simulation trial", "pass --force to overwrite it")
-    summary, ticks, frames, learned = run_trial(sc, world, opts, progress)
+    live = None
+    if rerun is not None:
+        from rnbf_cli.viz.sim_live import SimRecorder
+        live = SimRecorder(rerun, f"sim-{sc.name}-{opts.method}-s{opts.seed}", scene.mesh)
+    try:
+        summary, ticks, frames, learned = run_trial(sc, world, opts, progress, live)
+    except BaseException:
+        if live is not None:
+            live.abandon()
+        raise
+    if live is not None:
+        summary = summary | {"rerun": live.close()}
     return write_trial(out, summary, ticks, frames, learned, scene, force)

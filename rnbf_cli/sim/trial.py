@@ -136,7 +136,7 @@ def cbf_config(opts: TrialOptions, scenario: Scenario):
 class Trial:
     """The timeline of one trial; `run()` ticks it to the goal, a collision or the timeout."""
 
-    def __init__(self, scenario: Scenario, world: World, opts: TrialOptions):
+    def __init__(self, scenario: Scenario, world: World, opts: TrialOptions, observer=None):
         from rnbf_cli.control.cbf import SafetyFilter
         from rnbf_cli.render.noise import load_noise
         self.sc, self.world, self.opts = scenario, world, opts.validate()
@@ -152,6 +152,7 @@ class Trial:
         self.newest = None
         self.next_cam = self.next_sdf = 0.0
         self.rec = {k: [] for k in TICK_KEYS}
+        self.observer = observer  # e.g. viz/sim_live.SimRecorder: told of every frame and tick
 
     def run(self, progress=None) -> tuple[dict, dict]:
         from rnbf_cli.control.unicycle import step
@@ -192,6 +193,8 @@ class Trial:
         self.newest = Frame(len(self.frames), t, depth, pose, cam.intrinsics, r.rgb, name=f"sim@{t:.2f}s")
         if self.learned is not None:
             self.frames.append(self.newest)
+        if self.observer is not None:
+            self.observer.frame(t, self.newest)
         self.next_cam += 1.0 / cam.rate
 
     def _sdf(self, t: float) -> None:
@@ -221,12 +224,21 @@ class Trial:
                 self.learned.updates if self.learned else 0, fms)
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
+        if self.observer is not None:
+            self._tell(t, u, u_nom, h, active, feasible)
         return u
 
+    def _tell(self, t: float, u, u_nom, h: float, active: bool, feasible: bool) -> None:
+        f, th = self.world.frame, float(self.state[2])
+        xyz = self.world.base(self.state) + 0.05 * f.up
+        values = {"h": h, "v": u[0], "w": u[1], "v_nom": u_nom[0], "w_nom": u_nom[1],
+                  "clearance": self.rec["clearance"][-1]}
+        self.observer.tick(t, xyz, math.cos(th) * f.e1 + math.sin(th) * f.e2, values, bool(active), bool(feasible))
 
-def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=None):
+
+def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=None, observer=None):
     """(summary, per-tick arrays, frames kept for a learned method's dataset, its LearnedField)."""
-    trial = Trial(scenario, world, opts)
+    trial = Trial(scenario, world, opts, observer)
     summary, ticks = trial.run(progress)
     return summary, ticks, trial.frames, trial.learned
 

@@ -10,6 +10,7 @@ and by `rnbf train --rerun` (live), so both recordings have the same paths:
     world/mesh/snapshot        the snapshot's coarse mesh; world/mesh/final, world/mesh/gt
     losses/<term>, timing/step_ms, probe/<value>   scalars per training update
     check/<value>, world/robot  a cbf-check: inputs, h, clearance, path and heading
+    sim/<value>, world/robot    a simulation trial (rnbf simulate --rerun), live
 
 Timelines: `replay` (seconds from the first frame) everywhere, and `update` (the training
 update index) on what an update produced.
@@ -105,18 +106,25 @@ class Recorder:
                                           triangle_indices=np.asarray(faces, np.uint32), albedo_factor=color),
                      static=static)
 
+    def log_robot(self, xyz, heading, color) -> None:
+        """The robot at the current time: its position and a 0.4 m heading arrow."""
+        self.rec.log(ROBOT, self.rr.Arrows3D(origins=[xyz], vectors=[0.4 * np.asarray(heading)], colors=color))
+
+    def event(self, text: str) -> None:
+        self.rec.log(EVENTS, self.rr.TextLog(text, level="WARN"))
+
+    def robot_path(self, xyz) -> None:
+        self.rec.log(ROBOT_PATH, self.rr.LineStrips3D([np.asarray(xyz, np.float32)], colors=(90, 90, 90)), static=True)
+
     def robot(self, t, xyz, heading, active, infeasible) -> None:
         """The checked robot: its whole path (static), and per tick its position and heading,
         red while the filter intervenes; infeasible ticks are marked in the event log."""
-        rr = self.rr
-        self.rec.log(ROBOT_PATH, rr.LineStrips3D([np.asarray(xyz, np.float32)], colors=(90, 90, 90)), static=True)
+        self.robot_path(xyz)
         for k in range(len(t)):
             self.at(float(t[k]))
-            color = (230, 60, 40) if active[k] else (40, 140, 230)
-            self.rec.log(ROBOT, rr.Arrows3D(origins=[xyz[k]], vectors=[0.4 * heading[k]], colors=color))
+            self.log_robot(xyz[k], heading[k], (230, 60, 40) if active[k] else (40, 140, 230))
             if infeasible[k]:
-                self.rec.log(EVENTS, rr.TextLog(f"cbf-check tick {k}: no admissible input (infeasible)",
-                                                level="WARN"))
+                self.event(f"cbf-check tick {k}: no admissible input (infeasible)")
 
     def close(self) -> Path:
         self.rec.flush()
