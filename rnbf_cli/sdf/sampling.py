@@ -32,6 +32,13 @@ def sample_pixels(frame: TrainFrame, n: int, gen: torch.Generator) -> torch.Tens
     return frame.valid_idx[pick]
 
 
+def stratified(near: float, far: torch.Tensor, n: int, gen: torch.Generator) -> torch.Tensor:
+    """(R, n) depths: one uniform draw in each of n equal bins from `near` to each ray's `far`."""
+    u = torch.rand(far.numel(), n, generator=gen, device=gen.device).to(far.device)
+    bins = (torch.arange(n, device=far.device)[None] + u) / max(n, 1)
+    return near + (far - near)[:, None] * bins
+
+
 def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
                 gen: torch.Generator) -> RayBatch:
     dev = rays.dirs.device
@@ -46,17 +53,8 @@ def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
         fid.append(torch.full((pix.numel(),), k, device=dev, dtype=torch.long))
     dirs, origins, depth = torch.cat(dirs), torch.cat(origins), torch.cat(depth)
     n_rays = depth.numel()
-
-    def rand(*shape):
-        return torch.rand(*shape, generator=gen, device=gen.device).to(dev)
-
-    def randn(*shape):
-        return torch.randn(*shape, generator=gen, device=gen.device).to(dev)
-
-    far = depth + cfg.dist_behind_surf
-    bins = (torch.arange(cfg.n_strat, device=dev)[None] + rand(n_rays, cfg.n_strat)) / max(cfg.n_strat, 1)
-    strat = cfg.min_depth + (far - cfg.min_depth)[:, None] * bins
-    surf = depth[:, None] + cfg.surf_std * randn(n_rays, cfg.n_surf)
+    strat = stratified(cfg.min_depth, depth + cfg.dist_behind_surf, cfg.n_strat, gen)
+    surf = depth[:, None] + cfg.surf_std * torch.randn(n_rays, cfg.n_surf, generator=gen, device=gen.device).to(dev)
     surf[:, 0] = depth
     surf = surf.clamp(min=cfg.min_depth)
     z = torch.cat([surf, strat], dim=1)
@@ -84,11 +82,7 @@ def floor_free_space(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingCon
         pick = torch.randint(0, f.floor_idx.numel(), (cfg.floor_free_rays,), generator=gen,
                              device=gen.device).to(dev)
         pix, depth = f.floor_idx[pick], f.floor_depth[pick]
-        far = (depth - FLOOR_GUARD).clamp(min=cfg.min_depth)
-        n = max(cfg.n_strat, 1)
-        bins = (torch.arange(n, device=dev)[None] + torch.rand(pick.numel(), n, generator=gen,
-                                                                device=gen.device).to(dev)) / n
-        z = cfg.min_depth + (far - cfg.min_depth)[:, None] * bins
+        z = stratified(cfg.min_depth, (depth - FLOOR_GUARD).clamp(min=cfg.min_depth), max(cfg.n_strat, 1), gen)
         dirs = rays.dirs[pix] @ f.pose[:3, :3].T
         pts.append((f.pose[:3, 3] + z[..., None] * dirs[:, None, :]).reshape(-1, 3))
     if not pts or surface.numel() == 0:
