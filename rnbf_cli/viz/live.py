@@ -30,7 +30,7 @@ class LiveRecorder(TrainingObserver):
         self.next_image, self.next_slice = -np.inf, 0.0
         self.updates = self.images = self.slices = 0
         self.flush_every = flush_every
-        self.pending: dict[str, tuple[list, list, list]] = {}  # path -> (replay t, update, value)
+        self.pending = R.ScalarColumns()
         self.seconds = 0.0  # spent in this recorder's calls: what the recording costs the training loop
 
     def frame(self, t: float, frame, added: dict, floor_mask_bits) -> None:
@@ -62,14 +62,10 @@ class LiveRecorder(TrainingObserver):
         if line is not None:
             values |= {f"losses/{k}": line[k] for k in LOSS_TERMS if k in line}
             values |= {"timing/step_ms": line["step_ms"], "keyframes/count": line["n_keyframes"]}
-        for path, v in values.items():
-            col = self.pending.setdefault(path, ([], [], []))
-            col[0].append(rel)
-            col[1].append(update)
-            col[2].append(np.nan if v is None else float(v))
+        self.pending.add(rel, values, update)
         self.updates += 1
         if self.updates % self.flush_every == 0:
-            self._flush()
+            self.pending.flush(self.rec)
         if rel >= self.next_slice:
             plane = getattr(sdf.floor, "plane", None)
             spec = slice_plane(self.up, plane, None, np.asarray([probe["robot"]]), self.lo, self.hi)
@@ -77,14 +73,9 @@ class LiveRecorder(TrainingObserver):
             self.slices += 1
             self.next_slice = rel + self.slice_every_s
 
-    def _flush(self) -> None:
-        for path, (t, u, v) in self.pending.items():
-            self.rec.scalar_columns(path, t, v, u)
-        self.pending = {}
-
     def close(self) -> dict:
         start = time.perf_counter()
-        self._flush()
+        self.pending.flush(self.rec)
         path = self.rec.close()
         self.seconds += time.perf_counter() - start
         return {"recording": str(path), "updates": self.updates, "images": self.images, "slices": self.slices,

@@ -82,11 +82,6 @@ class Recorder:
                                                  colors=(255, 160, 0)))
         self.rec.log(EVENTS, self.rr.TextLog(f"frame {frame} became a keyframe", level="INFO"))
 
-    def scalars(self, values: dict) -> None:
-        for path, v in values.items():
-            if v is not None and np.isfinite(v):
-                self.rec.log(path, self.rr.Scalars(float(v)))
-
     def scalar_columns(self, path: str, t, values, updates=None) -> None:
         """A whole series at once (an offline recording): far cheaper than a log call per row.
         Non-finite values are left out, as `scalars` does."""
@@ -106,8 +101,10 @@ class Recorder:
                                           triangle_indices=np.asarray(faces, np.uint32), albedo_factor=color),
                      static=static)
 
-    def log_robot(self, xyz, heading, color) -> None:
-        """The robot at the current time: its position and a 0.4 m heading arrow."""
+    def log_robot(self, xyz, heading, active: bool) -> None:
+        """The robot at the current time: its position and a 0.4 m heading arrow, red while the
+        filter intervenes, blue otherwise."""
+        color = (230, 60, 40) if active else (40, 140, 230)
         self.rec.log(ROBOT, self.rr.Arrows3D(origins=[xyz], vectors=[0.4 * np.asarray(heading)], colors=color))
 
     def event(self, text: str) -> None:
@@ -122,7 +119,7 @@ class Recorder:
         self.robot_path(xyz)
         for k in range(len(t)):
             self.at(float(t[k]))
-            self.log_robot(xyz[k], heading[k], (230, 60, 40) if active[k] else (40, 140, 230))
+            self.log_robot(xyz[k], heading[k], bool(active[k]))
             if infeasible[k]:
                 self.event(f"cbf-check tick {k}: no admissible input (infeasible)")
 
@@ -135,6 +132,27 @@ class Recorder:
     def abandon(self) -> None:
         self.rec.disconnect()
         self.tmp.unlink(missing_ok=True)
+
+
+class ScalarColumns:
+    """Scalars gathered row by row and sent as one column per series (`Recorder.scalar_columns`):
+    what the live recorders do instead of a log call per value."""
+
+    def __init__(self):
+        self.rows: dict[str, tuple[list, list, list]] = {}  # path -> (replay t, update, value)
+
+    def add(self, t: float, values: dict, update: int | None = None) -> None:
+        for path, v in values.items():
+            col = self.rows.setdefault(path, ([], [], []))
+            col[0].append(t)
+            if update is not None:
+                col[1].append(update)
+            col[2].append(np.nan if v is None else float(v))
+
+    def flush(self, rec: "Recorder") -> None:
+        for path, (t, u, v) in self.rows.items():
+            rec.scalar_columns(path, t, v, u or None)
+        self.rows = {}
 
 
 def slice_rgb(sdf: np.ndarray, vmax: float = 1.0) -> np.ndarray:

@@ -25,7 +25,7 @@ class SimRecorder:
         self.image_every_s, self.flush_every = image_every_s, flush_every
         self.next_image = -np.inf
         self.frames = self.images = self.ticks = 0
-        self.pending: dict[str, list] = {k: [] for k in ("t", *SERIES)}
+        self.pending = R.ScalarColumns()
         self.path_xyz: list[np.ndarray] = []
         self.seconds = 0.0
         self.rec.mesh(R.GT_MESH, np.asarray(scene_mesh.vertices), np.asarray(scene_mesh.triangles), static=True)
@@ -44,27 +44,18 @@ class SimRecorder:
     def tick(self, t: float, xyz, heading, values: dict, active: bool, feasible: bool) -> None:
         start = time.perf_counter()
         self.rec.at(t)
-        color = (230, 60, 40) if active else (40, 140, 230)
-        self.rec.log_robot(xyz, heading, color)
+        self.rec.log_robot(xyz, heading, active)
         if not feasible:
             self.rec.event(f"t = {t:.2f} s: no admissible input (infeasible)")
-        self.pending["t"].append(t)
-        for k in SERIES:
-            self.pending[k].append(values[k])
+        self.pending.add(t, {f"sim/{k}": values[k] for k in SERIES})
         self.path_xyz.append(np.asarray(xyz, float))
         self.ticks += 1
         if self.ticks % self.flush_every == 0:
-            self._flush()
+            self.pending.flush(self.rec)
         self.seconds += time.perf_counter() - start
 
-    def _flush(self) -> None:
-        t = self.pending.pop("t")
-        for k in SERIES:
-            self.rec.scalar_columns(f"sim/{k}", t, self.pending[k])
-        self.pending = {k: [] for k in ("t", *SERIES)}
-
     def close(self) -> dict:
-        self._flush()
+        self.pending.flush(self.rec)
         if self.path_xyz:
             self.rec.robot_path(np.stack(self.path_xyz))
         path = self.rec.close()
