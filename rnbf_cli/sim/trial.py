@@ -116,10 +116,6 @@ class LearnedField:
         return query_model(self.published, points)
 
 
-class Unfiltered:
-    """The nominal method: no map, no filter."""
-
-
 TICK_KEYS = ("t", "x", "y", "theta", "v_nom", "w_nom", "v", "w", "h", "active", "feasible", "clearance", "est",
              "true", "updates", "filter_ms")
 
@@ -219,8 +215,9 @@ class Trial:
         else:
             u, h, active, feasible = u_nom, math.nan, False, True
         fms = (time.perf_counter() - t0) * 1e3
-        est, true = _field_error(self.learned, self.world, self.state)
-        vals = (t, *self.state, *u_nom, *u, h, active, feasible, self.world.clearance(self.state), est, true,
+        true = self.world.axis_distance(self.state)
+        est = _learned_distance(self.learned, self.world, self.state)
+        vals = (t, *self.state, *u_nom, *u, h, active, feasible, true - self.sc.robot.radius, est, true,
                 self.learned.updates if self.learned else 0, fms)
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
@@ -229,11 +226,10 @@ class Trial:
         return u
 
     def _tell(self, t: float, u, u_nom, h: float, active: bool, feasible: bool) -> None:
-        f, th = self.world.frame, float(self.state[2])
-        xyz = self.world.base(self.state) + 0.05 * f.up
+        xyz = self.world.base(self.state) + 0.05 * self.world.frame.up
         values = {"h": h, "v": u[0], "w": u[1], "v_nom": u_nom[0], "w_nom": u_nom[1],
                   "clearance": self.rec["clearance"][-1]}
-        self.observer.tick(t, xyz, math.cos(th) * f.e1 + math.sin(th) * f.e2, values, bool(active), bool(feasible))
+        self.observer.tick(t, xyz, self.world.forward(self.state), values, bool(active), bool(feasible))
 
 
 def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=None, observer=None):
@@ -253,14 +249,13 @@ def make_barrier(opts: TrialOptions, scenario: Scenario, world: World):
     return ElevationBarrier(world.frame, scenario.camera.height)
 
 
-def _field_error(learned, world: World, state) -> tuple[float, float]:
-    """The learned field's and the truth's distance from the robot's axis (min over its heights)."""
-    pts = world.base(state) + world.axis[:, None] * world.frame.up
-    true = float(world.truth.unsigned_distance(pts).min())
+def _learned_distance(learned, world: World, state) -> float:
+    """The learned field's distance from the robot's axis (min over its heights), beside the
+    truth's `World.axis_distance`; NaN for the methods that learn nothing."""
     if learned is None:
-        return math.nan, true
-    s, _ = learned.query(pts.astype(np.float32))
-    return float(np.min(s)), true
+        return math.nan
+    s, _ = learned.query(world.axis_points(state).astype(np.float32))
+    return float(np.min(s))
 
 
 def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str, t_end, learned, cfg) -> dict:

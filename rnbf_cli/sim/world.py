@@ -64,19 +64,30 @@ class World:
     def base(self, xi) -> np.ndarray:
         return self.frame.to_world(np.asarray(xi[:2], float))[0]
 
+    def axis_points(self, xi) -> np.ndarray:
+        """The robot's axis, sampled every AXIS_STEP from just above the floor to its top."""
+        return self.base(xi) + self.axis[:, None] * self.frame.up
+
+    def axis_distance(self, xi) -> float:
+        """True distance from the robot's axis to the nearest obstacle (floor excluded)."""
+        return float(self.truth.unsigned_distance(self.axis_points(xi)).min())
+
     def clearance(self, xi) -> float:
         """True distance from the robot's cylinder to the nearest obstacle (floor excluded);
         negative when they overlap."""
-        pts = self.base(xi) + self.axis[:, None] * self.frame.up
-        return float(self.truth.unsigned_distance(pts).min()) - self.scenario.robot.radius
+        return self.axis_distance(xi) - self.scenario.robot.radius
+
+    def forward(self, state) -> np.ndarray:
+        """The robot's heading as a world vector in the floor plane."""
+        th = float(state[2])
+        return math.cos(th) * self.frame.e1 + math.sin(th) * self.frame.e2
 
     def camera_pose(self, state) -> np.ndarray:
         """Camera-to-world (optical: x right, y down, z forward) on the robot's axis."""
         m = self.scenario.camera
-        up, th = self.frame.up, float(state[2])
-        fwd = math.cos(th) * self.frame.e1 + math.sin(th) * self.frame.e2
+        up = self.frame.up
         p = math.radians(m.pitch_deg)
-        z = math.cos(p) * fwd - math.sin(p) * up
+        z = math.cos(p) * self.forward(state) - math.sin(p) * up
         x = np.cross(z, up)
         x /= np.linalg.norm(x)
         y = np.cross(z, x)
