@@ -79,8 +79,9 @@ class LearnedField:
         from rnbf_cli.sdf.online import OnlineSDF
         self.sdf = OnlineSDF(learned_config(method, scenario, opts), scenario.camera.intrinsics,
                              up=np.asarray(scenario.up, float))
-        self.published = self.sdf.model
         self.wall = opts.clock == "wall"
+        # under the wall clock the controller holds a copy until an update lands; else the live model
+        self.published = copy.deepcopy(self.sdf.model).eval() if self.wall else self.sdf.model
         self.pending: tuple[float, object] | None = None  # (time it lands, model) under the wall clock
         self.last_frame = -1
         self.updates = 0
