@@ -16,7 +16,7 @@ space := $(empty) $(empty)
 comma := ,
 extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval sim fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -93,6 +93,20 @@ eval: setup
 	$(VENV)/bin/rnbf compare-losses $(EVAL_WORK)/replica_d435 --gt $(REPLICA)/mesh.ply \
 	  --work $(EVAL_WORK)/sweep --report docs/eval --deltas 0.05 --floor on --seeds "0 1 2" --tsdf \
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
+
+# The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
+# parametric and nominal once, two trials at a time (~30 min on 2 cores). The learned methods
+# run the tests' small preset (3 x 64 network, 100 rays, iSDF's learning rate): the paper's
+# 4 x 256 at 10 Hz would take hours here. tsdf is left out (an update at 2 cm grows to 0.5 s
+# here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
+SIM_WORK ?= sim-work
+SIM_PRESET ?= --set model.hidden_layers=3 --set model.hidden_dim=64 --set model.concat_layer=1 \
+  --set sampling.rays_per_frame=100 --set optim.lr=0.0013
+sim: setup
+	$(VENV)/bin/rnbf simulate scenarios/hospital-1-column.yaml scenarios/hospital-2-cart.yaml \
+	  scenarios/hospital-3-door.yaml scenarios/hospital-4-bedside.yaml --out $(SIM_WORK) \
+	  --method rnbf,isdf,parametric,nominal --trials 5 --jobs 2 $(SIM_PRESET)
+	$(PY) scripts/publish_sim.py $(SIM_WORK) docs/sim
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

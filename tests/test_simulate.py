@@ -24,7 +24,7 @@ SMALL = ["--set", "model.hidden_layers=3", "--set", "model.hidden_dim=64", "--se
 @pytest.fixture(scope="module")
 def box_sim(tmp_path_factory, cli):
     out = tmp_path_factory.mktemp("sim") / "box"
-    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,nominal", "--trials", "1", *SMALL,
+    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL,
               "--json", expect=0)
     return out, json.loads(res.stdout[res.stdout.index("{"):])
 
@@ -32,11 +32,11 @@ def box_sim(tmp_path_factory, cli):
 def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     out, sim = box_sim
     by = {t["method"]: t for t in sim["trials"]}
-    assert by["parametric"]["outcome"] == "reached" and by["parametric"]["safe"], by["parametric"]
-    assert by["rnbf"]["outcome"] == "reached" and by["rnbf"]["safe"], by["rnbf"]
+    for m in ("parametric", "rnbf", "tsdf"):  # tsdf: the baseline fused online from the robot's frames
+        assert by[m]["outcome"] == "reached" and by[m]["safe"], by[m]
     assert by["nominal"]["outcome"] == "collided" and not by["nominal"]["safe"], by["nominal"]
     # the filter kept its distance from the box: the true clearance stayed positive throughout
-    for m in ("parametric", "rnbf"):
+    for m in ("parametric", "rnbf", "tsdf"):
         z = np.load(by[m]["files"]["ticks"])
         assert z["clearance"].min() > 0 and np.hypot(z["x"][-1] - 4.5, z["y"][-1]) <= 0.3
     # the straight line from start to goal crosses the box: the nominal robot stopped at it
@@ -45,7 +45,14 @@ def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     assert by["rnbf"]["sdf_updates"] >= 10 * (by["rnbf"]["duration_s"] + 2.0) - 1
     for name in ("report.md", "paths_box.png", "sim.json"):
         assert (out / name).stat().st_size > 0
-    assert "| box | rnbf | 1 | 100 | 100 |" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "| box | rnbf | 1 | 100 | 100 |" in report and "| box | tsdf | 1 | 100 | 100 |" in report
+    # the animation of the rnbf trial: one frame per simulated second it kept a snapshot of
+    from PIL import Image
+    gif = Image.open(out / "movie_box.gif")
+    from rnbf_cli.fields.run import Run
+    assert gif.n_frames == len(Run(Path(by["rnbf"]["files"]["run"])).snapshots)
+    assert gif.n_frames >= by["rnbf"]["duration_s"] + 2.0 - 1 and "movie_box.gif" in report
 
 
 def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim, cli):
@@ -58,15 +65,41 @@ def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim
     assert "slice" in res.stdout
     res = cli("eval", run, "--out", out / "eval", "--no-mesh", "--json", expect=0)
     assert json.loads(res.stdout[res.stdout.index("{"):])
+    # the tsdf trial's run folder is a TSDF baseline run: eval scores it against the scene
+    tsdf = next(t for t in sim["trials"] if t["method"] == "tsdf")
+    res = cli("eval", tsdf["files"]["run"], "--out", out / "eval_tsdf", "--no-mesh", "--json", expect=0)
+    got = json.loads(res.stdout[res.stdout.index("{"):])
+    from rnbf_cli.fields.run import Run
+    assert Run(Path(tsdf["files"]["run"])).is_tsdf and got
 
 
 def test_rerun_skips_complete_trials(box_sim, cli):
     out, sim = box_sim
-    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,nominal", "--trials", "1", *SMALL,
+    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL,
               "--json", expect=0)
     again = json.loads(res.stdout[res.stdout.index("{"):])
-    assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 3
+    assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 4
     assert [t["outcome"] for t in again["trials"]] == [t["outcome"] for t in sim["trials"]]
+
+
+def test_wall_clock_charges_each_update_its_compute_time(tmp_path, cli):
+    """Updates asked for at every controller tick (20 Hz): the simulated clock does all of them;
+    the wall clock fits only as many as their measured compute times allow in the 3 s."""
+    import yaml
+    f = tmp_path / "short.yaml"
+    f.write_text(yaml.safe_dump(yaml.safe_load(BOX.read_text()) | {"timeout_s": 3.0, "wait_s": 1.0}))
+    got = {}
+    for clock in ("sim", "wall"):
+        res = cli("simulate-trial", f, "--method", "rnbf", "--sdf-rate", "20", "--clock", clock, "--out",
+                  tmp_path / clock, *SMALL, "--json", expect=0)
+        got[clock] = json.loads(res.stdout[res.stdout.index("{"):])
+    sim, wall = got["sim"], got["wall"]
+    assert sim["clock"] == "sim" and wall["clock"] == "wall" and sim["outcome"] == wall["outcome"] == "timeout"
+    assert sim["sdf_updates"] == sim["ticks"] == 61  # one per tick, t = 0 .. 3 s
+    step = wall["sdf_step_ms_median"] / 1e3
+    # back to back, each update waiting for the tick after the previous one landed
+    assert wall["sdf_updates"] * step <= 1.25 * 3.0 + 0.3, wall
+    assert wall["sdf_updates"] >= 0.6 * min(61, 3.0 / (step + 0.05)), wall
 
 
 def test_interrupted_trial_leaves_nothing_that_looks_complete(tmp_path):

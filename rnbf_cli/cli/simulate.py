@@ -10,8 +10,9 @@ import typer
 from rnbf_cli.cli.common import emit_json, handle_errors, progress, stdout
 from rnbf_cli.cli.sweep import EXECUTOR_HELP, _cell_bar, _executor
 
-METHOD_HELP = ("rnbf (Huber, floor segmented), isdf (L1, no floor segmentation), parametric (the scene's true "
-               "SDF), nominal (no filter); comma-separated.")
+METHOD_HELP = ("rnbf (Huber, floor segmented), isdf (L1, no floor segmentation), tsdf (a TSDF fused online from "
+               "the same frames, floor segmented), parametric (the scene's true SDF), nominal (no filter); "
+               "comma-separated.")
 BARRIER_HELP = ("point (default): the SDF at the camera, on the robot's axis, minus its radius and --margin | "
                 "body: the min SDF over the robot's axis, minus radius and margin (sees low obstacles, but its low "
                 "samples lie in the camera's blind spot) | rnbf-code: the RNBF authors' controller (SDF x cos "

@@ -4,8 +4,9 @@
     ticks.npz      every controller tick: state, nominal and filtered input, h, clearance, ...
     scene.ply      learned methods in a generated scene: its mesh (the dataset's gt_mesh)
     dataset/       learned methods: the rendered frames as a normalized dataset (gt_mesh: the scene)
-    run/           learned methods: a run folder (config, final model, snapshots, floor), so
-                   export-mesh, export-slice, eval and cbf-check work on what the robot learnt
+    run/           learned methods: a run folder (config, final model, snapshots, floor; for tsdf
+                   the fused mesh and voxels), so export-mesh, export-slice, eval and cbf-check
+                   work on what the robot learnt
 An interrupted trial leaves no folder, so a rerun sees it missing and runs it again.
 """
 
@@ -56,8 +57,13 @@ def _write_run(path: Path, dataset: Path, learned, summary: dict) -> None:
 
     from rnbf_cli import __version__
     from rnbf_cli.runfolder import RunWriter
-    sdf, cfg = learned.sdf, learned.sdf.cfg
     w = RunWriter.create(path, force=False)
+    source = f"rnbf simulate: {summary['scenario']} {summary['method']} seed {summary['seed']}"
+    if learned.method == "tsdf":  # the fused map, as `rnbf train --method tsdf` writes it
+        learned.fusion.save(w, {"dataset": str(dataset), "clock": "simulated", "updates": learned.updates,
+                                "source": source}, where=source)
+        return
+    sdf, cfg = learned.sdf, learned.sdf.cfg
     w.write_config(cfg)
     index: list[dict] = []
     for snap in learned.snapshots:
@@ -70,4 +76,4 @@ def _write_run(path: Path, dataset: Path, learned, summary: dict) -> None:
                   "python": platform.python_version(), "dataset": str(dataset), "device": str(sdf.device),
                   "seed": cfg.train.seed, "clock": "simulated", "rate_hz": cfg.train.rate,
                   "up": [float(v) for v in sdf.up], "status": "complete", "updates": learned.updates,
-                  "source": f"rnbf simulate: {summary['scenario']} {summary['method']} seed {summary['seed']}"})
+                  "source": source})

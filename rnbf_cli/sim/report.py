@@ -1,5 +1,6 @@
 """The simulation's report: Table I's form (safe %, reached %, duration) per scenario and method,
-the paper's numbers beside it, and a top-down figure of every method's paths per scenario."""
+the paper's numbers beside it, a top-down figure of every method's paths per scenario, and the
+animation of one neural trial per scenario."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 # Table I of the paper, scenario 1 (10 trials each): safe %, reached %, duration (s)
 PAPER = {"rnbf": (100, 100, 36.7), "parametric": (100, 100, 29.0), "isdf": (0, 0, None)}
-COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "parametric": "tab:blue", "nominal": "0.4"}
+COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "tsdf": "tab:orange", "parametric": "tab:blue", "nominal": "0.4"}
 
 
 def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[dict]:
@@ -75,10 +76,26 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         png = out / f"paths_{sc.name}.png"
         plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])
         lines.append(f"![paths in {sc.name}]({png.name})")
+    lines += _movies(out, sim["trials"], scenarios)
     if sim.get("failed"):
         lines += ["", "Failed trials (their logs):"] + [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     return rows
+
+
+def _movies(out: Path, trials: list[dict], scenarios: dict) -> list[str]:
+    """Per scenario, the animation of its first neural trial (rnbf before isdf, lowest seed):
+    camera, learnt SDF slice and path (sim/movie.py)."""
+    from rnbf_cli.sim.movie import write_trial_movie
+    lines = []
+    for sc in scenarios.values():
+        ts = sorted((t for t in trials if t["scenario"] == sc.name and t["method"] in ("rnbf", "isdf")
+                     and "run" in t.get("files", {})), key=lambda t: (t["method"] != "rnbf", t["seed"]))
+        if ts:
+            gif = out / f"movie_{sc.name}.gif"
+            write_trial_movie(Path(ts[0]["files"]["run"]).parent, sc, gif)
+            lines.append(f"![{ts[0]['method']} seed {ts[0]['seed']} in {sc.name}]({gif.name})")
+    return lines
 
 
 def _resample(xy: np.ndarray, n: int = 100) -> np.ndarray:
@@ -98,7 +115,7 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
 
     from rnbf_cli.io import atomic_path
     from rnbf_cli.sim.scenes import load_scene
-    from rnbf_cli.sim.world import World
+    from rnbf_cli.sim.world import AXIS_STEP, World
     world = World(load_scene(scenario.scene, scenario.up, scenario.floor_height), scenario)
     paths = {}
     for t in trials:
@@ -109,12 +126,14 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     n = 220
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], int(n * (hi[1] - lo[1]) / (hi[0] - lo[0])) + 2))
     base = world.frame.to_world(np.stack([gx.ravel(), gy.ravel()], 1))
-    occ = np.zeros(base.shape[0], bool)
+    # distance from a robot's axis standing at each cell, over the heights World.clearance uses
+    d = np.full(base.shape[0], np.inf)
+    for h in world.axis:
+        d = np.minimum(d, world.truth.unsigned_distance(base + h * world.frame.up))
     step = (hi[0] - lo[0]) / n
-    for h in np.linspace(0.05, scenario.robot.height, 6):
-        occ |= world.parametric.sdf(base + h * world.frame.up) < step  # inside, or on a surface
-    fig, ax = plt.subplots(figsize=(8, 6))
-    ax.imshow(occ.reshape(gx.shape), origin="lower", extent=(lo[0], hi[0], gy.min(), gy.max()), cmap="Greys",
+    shade = np.where(d < max(step, AXIS_STEP / 2), 1.0, np.where(d < scenario.robot.radius, 0.45, 0.0))
+    fig, ax = plt.subplots(figsize=(8, 6))  # obstacles dark, where the robot's centre collides light
+    ax.imshow(shade.reshape(gx.shape), origin="lower", extent=(lo[0], hi[0], gy.min(), gy.max()), cmap="Greys",
               vmin=0, vmax=1.6, interpolation="nearest")
     for m, ps in paths.items():
         c = COLOURS.get(m, "k")
@@ -137,7 +156,8 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{scenario.name}: paths (x: collision; tube: one standard deviation)")
+    ax.set_title(f"{scenario.name}: paths (x: collision; tube: one standard deviation; light grey: where the "
+                 "robot's centre would collide)", fontsize=9)
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)

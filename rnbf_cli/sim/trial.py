@@ -13,7 +13,6 @@ durations compare). Deterministic for a seed under the simulated clock.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -24,11 +23,10 @@ from rnbf_cli.errors import ConfigError
 from rnbf_cli.sim.scenario import Scenario
 from rnbf_cli.sim.world import World
 
-METHODS = ("rnbf", "isdf", "parametric", "nominal")
-LEARNED = ("rnbf", "isdf")
+METHODS = ("rnbf", "isdf", "tsdf", "parametric", "nominal")
+LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
-SNAPSHOT_EVERY_S = 2.0  # simulated seconds between the snapshots a learned trial's run folder keeps
 
 
 @dataclass
@@ -61,60 +59,23 @@ class TrialOptions:
 
 
 def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
-    """The paper's method (Huber, floor segmented) or the iSDF baseline (L1, no floor), with the
-    user's overrides on top."""
+    """The paper's method (Huber, floor segmented), the iSDF baseline (L1, no floor) or the TSDF
+    baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top."""
     from rnbf_cli.config import build_config
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
             f"floor.up={up}"]
-    base += ["loss.near_surface=huber", "floor.method=geometric"] if method == "rnbf" else \
-        ["loss.near_surface=l1", "floor.method=none"]
+    base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
+        ["loss.near_surface=huber", "floor.method=geometric"]
     return build_config(None, base + list(opts.sets), {})
 
 
-class LearnedField:
-    """The online SDF as the controller sees it: the latest published model."""
-
-    def __init__(self, method: str, scenario: Scenario, opts: TrialOptions):
-        from rnbf_cli.sdf.online import OnlineSDF
-        self.sdf = OnlineSDF(learned_config(method, scenario, opts), scenario.camera.intrinsics,
-                             up=np.asarray(scenario.up, float))
-        self.wall = opts.clock == "wall"
-        # under the wall clock the controller holds a copy until an update lands; else the live model
-        self.published = copy.deepcopy(self.sdf.model).eval() if self.wall else self.sdf.model
-        self.pending: tuple[float, object] | None = None  # (time it lands, model) under the wall clock
-        self.last_frame = -1
-        self.updates = 0
-        self.step_ms: list[float] = []
-        self.snapshot_every = SNAPSHOT_EVERY_S
-        self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was, for the run folder
-
-    def update(self, t: float, frame) -> None:
-        if frame is not None and frame.index != self.last_frame:
-            self.sdf.add_frame(frame)
-            self.last_frame = frame.index
-        if not self.sdf.has_frames:
-            return
-        t0 = time.perf_counter()
-        self.sdf.step()
-        self.updates += 1
-        dt = time.perf_counter() - t0
-        self.step_ms.append(dt * 1e3)
-        if self.wall:
-            self.pending = (t + dt, copy.deepcopy(self.sdf.model).eval())
-        if t + 1e-9 >= len(self.snapshots) * self.snapshot_every:
-            self.snapshots.append({"time": t, "update": self.updates,
-                                   "model": {k: v.detach().clone() for k, v in self.sdf.model.state_dict().items()}})
-
-    def busy(self, t: float) -> bool:
-        """Under the wall clock, an update in flight holds the next one back."""
-        if self.pending is not None and t + 1e-9 >= self.pending[0]:
-            self.published, self.pending = self.pending[1], None
-        return self.pending is not None
-
-    def query(self, points):
-        from rnbf_cli.sdf.online import query_model
-        return query_model(self.published, points)
+def online_map(method: str, scenario: Scenario, opts: TrialOptions):
+    """The map a learned method builds from the robot's frames (sim/maps.py)."""
+    from rnbf_cli.sim.maps import FusedTsdf, LearnedField
+    kind = FusedTsdf if method == "tsdf" else LearnedField
+    return kind(learned_config(method, scenario, opts), scenario.camera.intrinsics, scenario.up,
+                wall=opts.clock == "wall")
 
 
 TICK_KEYS = ("t", "x", "y", "theta", "v_nom", "w_nom", "v", "w", "h", "active", "feasible", "clearance", "est",
@@ -138,7 +99,7 @@ class Trial:
         from rnbf_cli.render.noise import load_noise
         self.sc, self.world, self.opts = scenario, world, opts.validate()
         self.cfg = cbf_config(opts, scenario)
-        self.learned = LearnedField(opts.method, scenario, opts) if opts.method in LEARNED else None
+        self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
         self.filt = None if opts.method == "nominal" else SafetyFilter(
             self.learned or world.parametric, world.frame, self.cfg, make_barrier(opts, scenario, world))

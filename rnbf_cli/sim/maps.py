@@ -1,0 +1,120 @@
+"""What the robot builds from its own camera during a trial, as the controller sees it: the
+online SDF (rnbf, isdf) or a TSDF fused frame by frame (tsdf).
+
+Both share one timing rule. Each update takes the newest frame (added once), then does its work
+(one optimiser step; one integration and a mesh extraction). Under the simulated clock the result
+is published at once; under `clock="wall"` it reaches the controller only after the update's
+measured compute time, and the next update waits for it (sim/trial.py asks `busy`).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+
+SNAPSHOT_EVERY_S = 1.0  # simulated seconds between the snapshots a learned trial's run folder keeps
+TSDF_VOXEL_M = 0.02  # the TSDF baseline's voxel (baselines/tsdf.py; make eval uses the same)
+TSDF_BLOCKS = 20000  # its voxel blocks (16^3 voxels each), allocated at once: 0.66 GB for a ward and corridor
+
+
+class OnlineMap:
+    """The timing; subclasses say what a frame and an update do, and what a published field is."""
+
+    method = "neural"
+
+    def __init__(self, wall: bool):
+        self.wall = wall
+        self.published = None  # what the controller queries
+        self.pending: tuple[float, object] | None = None  # (time it lands, field) under the wall clock
+        self.last_frame = -1
+        self.updates = 0
+        self.step_ms: list[float] = []
+
+    def update(self, t: float, frame) -> None:
+        if frame is not None and frame.index != self.last_frame:
+            self._add(frame)
+            self.last_frame = frame.index
+        if self.last_frame < 0:
+            return
+        t0 = time.perf_counter()
+        result = self._step()
+        dt = time.perf_counter() - t0
+        self.updates += 1
+        self.step_ms.append(dt * 1e3)
+        if self.wall:
+            self.pending = (t + dt, result)
+        else:
+            self.published = result
+        self._after(t)
+
+    def busy(self, t: float) -> bool:
+        """Under the wall clock, an update in flight holds the next one back."""
+        if self.pending is not None and t + 1e-9 >= self.pending[0]:
+            self.published, self.pending = self.pending[1], None
+        return self.pending is not None
+
+    def query(self, points):
+        """SDF and gradient of the published field (fields/base.DistanceField's contract)."""
+        return self.published.query(points)
+
+    def _add(self, frame) -> None: ...
+
+    def _step(self): ...
+
+    def _after(self, t: float) -> None: ...
+
+
+class LearnedField(OnlineMap):
+    """The online SDF (sdf/online.OnlineSDF), trained as `rnbf train` trains; its snapshots every
+    SNAPSHOT_EVERY_S become the trial's run folder."""
+
+    def __init__(self, cfg, intrinsics, up, wall: bool):
+        from rnbf_cli.sdf.online import OnlineSDF
+        super().__init__(wall)
+        self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
+        # under the wall clock the controller holds a copy until an update lands; else the live model
+        self.published = copy.deepcopy(self.sdf.model).eval() if wall else self.sdf.model
+        self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was
+
+    def query(self, points):
+        from rnbf_cli.sdf.online import query_model
+        return query_model(self.published, points)  # the live weights: no cached small-batch copy
+
+    def _add(self, frame) -> None:
+        self.sdf.add_frame(frame)
+
+    def _step(self):
+        self.sdf.step()
+        return copy.deepcopy(self.sdf.model).eval() if self.wall else self.sdf.model
+
+    def _after(self, t: float) -> None:
+        if t + 1e-9 >= len(self.snapshots) * SNAPSHOT_EVERY_S:
+            self.snapshots.append({"time": t, "update": self.updates,
+                                   "model": {k: v.detach().clone() for k, v in self.sdf.model.state_dict().items()}})
+
+
+class FusedTsdf(OnlineMap):
+    """The TSDF baseline (baselines/tsdf.TsdfFusion) fused online: each update integrates the
+    newest frame and extracts the field; frames between updates are not fused, as the neural
+    methods do not train on them either."""
+
+    method = "tsdf"
+
+    def __init__(self, cfg, intrinsics, up, wall: bool):
+        from rnbf_cli.baselines.tsdf import TsdfFusion
+        super().__init__(wall)
+        self.fusion = TsdfFusion(cfg, intrinsics, np.asarray(up, float), TSDF_VOXEL_M, block_count=TSDF_BLOCKS)
+        self.published = self.latest = self.fusion.field()
+        self.frame = None
+
+    def _add(self, frame) -> None:
+        self.frame = frame
+
+    def _step(self):
+        if self.frame is not None:  # a new frame: fuse it and extract the field again
+            self.fusion.integrate(self.frame)
+            self.frame = None
+            self.latest = self.fusion.field()
+        return self.latest
