@@ -1,6 +1,7 @@
 # Replica office0 (a real scan, z up, floor found at z = -1.13): from the open floor by the
-# south wall, north between the furniture, round the cabinet corner to the far end of the
-# free strip along x = 1.1. The scan is cluttered, so the robot is a small one.
+# south wall, round the corner of the furniture (the straight line cuts it) into the strip between
+# it and the cabinets. The scan is cluttered, so the robot is a small one, lower than the
+# top of the table and sofa block (about 0.75 m above the floor), its camera at 0.6 m.
 name: replica-office0
 scene: ../../shared/data/replica-office0/mesh.ply
 up: z

@@ -65,6 +65,8 @@ def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim
     assert "slice" in res.stdout
     res = cli("eval", run, "--out", out / "eval", "--no-mesh", "--json", expect=0)
     assert json.loads(res.stdout[res.stdout.index("{"):])
+    res = cli("cbf-check", run, "--out", out / "cbf", "--json", expect=0)  # along the path the robot drove
+    assert (out / "cbf" / "cbf_check.json").exists() and json.loads(res.stdout[res.stdout.index("{"):])["field"] == "snapshots"
     # the tsdf trial's run folder is a TSDF baseline run: eval scores it against the scene
     tsdf = next(t for t in sim["trials"] if t["method"] == "tsdf")
     res = cli("eval", tsdf["files"]["run"], "--out", out / "eval_tsdf", "--no-mesh", "--json", expect=0)

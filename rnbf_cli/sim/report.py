@@ -13,6 +13,19 @@ PAPER = {"rnbf": (100, 100, 36.7), "parametric": (100, 100, 29.0), "isdf": (0, 0
 COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "tsdf": "tab:orange", "parametric": "tab:blue", "nominal": "0.4"}
 
 
+# what each barrier sees, said under the table (README, rnbf simulate, has the reasons)
+BARRIER_NOTES = {
+    "point": "The `point` barrier reads the field at the camera, on the robot's axis: where every ray starts, "
+             "so a learned field is best known there, but an obstacle lower than the camera (a cart, a bed) counts "
+             "only by its distance at that height, and the floor never comes near.",
+    "body": "The `body` barrier takes the minimum over the robot's axis from just above the floor: low obstacles "
+            "and an unsegmented floor count, but its lower samples lie where a forward camera has not looked "
+            "(the robot's own footprint), so a learned field answers there by extrapolation.",
+    "rnbf-code": "The `rnbf-code` barrier is the RNBF authors' controller: the SDF at the camera times the cosine "
+                 "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
+}
+
+
 def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[dict]:
     rows = []
     for sc in scenarios:
@@ -66,7 +79,8 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         lines.append(f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} "
                      f"| {dur} | {outcomes} | {r['min_clearance_m']:.3f} | {100 * r['interventions']:.0f} % "
                      f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |")
-    lines += ["", "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
+    lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
+    lines += ["Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
               "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "
               "the end of the start wait to the goal, over the trials that reached it. Interventions: the share "
               "of moving ticks where the filter changed the nominal input. SDF error: mean |learned - true| "
