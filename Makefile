@@ -95,7 +95,7 @@ eval: setup
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
-# parametric and nominal once, two trials at a time (~30 min on 2 cores). The learned methods
+# parametric and nominal once, two trials at a time (~20 min on 2 cores). The learned methods
 # run the tests' small preset (3 x 64 network, 100 rays, iSDF's learning rate): the paper's
 # 4 x 256 at 10 Hz would take hours here. tsdf is left out (an update at 2 cm grows to 0.5 s
 # here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
