@@ -87,7 +87,7 @@ class TsdfFusion:
         summary = {"method": "tsdf", "voxel": self.voxel, "trunc_m": self.voxel * TRUNC_VOXELS,
                    "frames_used": self.frames, **meta, "voxel_blocks": blocks, "triangles": int(len(mesh.triangles)),
                    # the grid's own memory: blocks of 16^3 voxels with a float32 tsdf and weight each
-                   "grid_bytes": blocks * 16 ** 3 * 8}
+                   "grid_bytes": blocks * BLOCK_RESOLUTION ** 3 * 8}
         writer.write_meta({"rnbf": __version__, "status": "complete", "seed": self.cfg.train.seed,
                            "up": [float(v) for v in self.floor_up]} | summary)
         return summary
@@ -102,9 +102,9 @@ class TsdfFusion:
         buf, found = self.vbg.hashmap().find(self.o3c.Tensor(block.astype(np.int32)))
         buf, found = buf.numpy().astype(np.int64), found.numpy().astype(bool)
         loc = g - block * res
-        flat = np.where(found, buf * res ** 3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0)
-        tsdf = self.vbg.attribute("tsdf").reshape((-1,))[self.o3c.Tensor(flat)].numpy()
-        weight = self.vbg.attribute("weight").reshape((-1,))[self.o3c.Tensor(flat)].numpy()
+        flat = self.o3c.Tensor(np.where(found, buf * res ** 3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0))
+        tsdf = self.vbg.attribute("tsdf").reshape((-1,))[flat].numpy()
+        weight = self.vbg.attribute("weight").reshape((-1,))[flat].numpy()
         return tsdf, found & (weight > 0)
 
     def field(self):

@@ -69,6 +69,6 @@ class ElevationBarrier:
         p = self.frame.to_world(xi) + self.height * self.frame.up
         s, g = field.query(p.astype(np.float32))
         g = np.asarray(g[0], float)
-        n = max(float(np.linalg.norm(g)), 1e-9)
-        cos_el = float(np.linalg.norm(self.frame.vector_to_plane(g)[0])) / n
-        return float(s[0]) * cos_el - self.margin, self.frame.vector_to_plane(g)[0] * cos_el
+        planar = self.frame.vector_to_plane(g)[0]
+        cos_el = float(np.linalg.norm(planar)) / max(float(np.linalg.norm(g)), 1e-9)
+        return float(s[0]) * cos_el - self.margin, planar * cos_el

@@ -110,14 +110,13 @@ class SafetyFilter:
     cfg.margin (control/barrier.py has the robot-shaped ones)."""
 
     def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig, barrier=None):
-        self.field, self.frame, self.cfg, self._barrier = field, frame, cfg, barrier
+        from rnbf_cli.control.barrier import PointBarrier
+        self.field, self.frame, self.cfg = field, frame, cfg
+        self._barrier = barrier if barrier is not None else PointBarrier(frame, 0.0, cfg.margin)
 
     def barrier(self, xi) -> tuple[float, np.ndarray]:
         """h and its in-plane gradient at the planar point xi."""
-        if self._barrier is not None:
-            return self._barrier(self.field, xi)
-        s, g = self.field.query(self.frame.to_world(xi).astype(np.float32))
-        return float(s[0]) - self.cfg.margin, self.frame.vector_to_plane(g)[0]
+        return self._barrier(self.field, xi)
 
     def constraint(self, state, h: float, grad: np.ndarray) -> tuple[np.ndarray, float]:
         alpha = h if self.cfg.alpha == "linear" else h ** 5

@@ -140,10 +140,7 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     n = 220
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], int(n * (hi[1] - lo[1]) / (hi[0] - lo[0])) + 2))
     base = world.frame.to_world(np.stack([gx.ravel(), gy.ravel()], 1))
-    # distance from a robot's axis standing at each cell, over the heights World.clearance uses
-    d = np.full(base.shape[0], np.inf)
-    for h in world.axis:
-        d = np.minimum(d, world.truth.unsigned_distance(base + h * world.frame.up))
+    d = world.axis_distances(base)  # from a robot's axis standing at each cell, as World.clearance
     step = (hi[0] - lo[0]) / n
     shade = np.where(d < max(step, AXIS_STEP / 2), 1.0, np.where(d < scenario.robot.radius, 0.45, 0.0))
     fig, ax = plt.subplots(figsize=(8, 6))  # obstacles dark, where the robot's centre collides light

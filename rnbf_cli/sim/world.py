@@ -70,7 +70,13 @@ class World:
 
     def axis_distance(self, xi) -> float:
         """True distance from the robot's axis to the nearest obstacle (floor excluded)."""
-        return float(self.truth.unsigned_distance(self.axis_points(xi)).min())
+        return float(self.axis_distances(self.base(xi)[None])[0])
+
+    def axis_distances(self, bases: np.ndarray) -> np.ndarray:
+        """`axis_distance` of a robot standing at each of the world points `bases` (N, 3) on the
+        floor plane: one query for all of them (a floor plan's grid)."""
+        pts = np.asarray(bases, float)[:, None, :] + self.axis[None, :, None] * self.frame.up
+        return self.truth.unsigned_distance(pts.reshape(-1, 3)).reshape(len(bases), -1).min(axis=1)
 
     def clearance(self, xi) -> float:
         """True distance from the robot's cylinder to the nearest obstacle (floor excluded);

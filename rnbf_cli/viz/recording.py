@@ -84,7 +84,7 @@ class Recorder:
 
     def scalar_columns(self, path: str, t, values, updates=None) -> None:
         """A whole series at once (an offline recording): far cheaper than a log call per row.
-        Non-finite values are left out, as `scalars` does."""
+        Non-finite values are left out."""
         rr = self.rr
         values = np.asarray(values, float)
         ok = np.isfinite(values)
