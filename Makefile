@@ -16,7 +16,7 @@ space := $(empty) $(empty)
 comma := ,
 extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval sim fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval accuracy sim fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -93,6 +93,13 @@ eval: setup
 	$(VENV)/bin/rnbf compare-losses $(EVAL_WORK)/replica_d435 --gt $(REPLICA)/mesh.ply \
 	  --work $(EVAL_WORK)/sweep --report docs/eval --deltas 0.05 --floor on --seeds "0 1 2" --tsdf \
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
+
+# Each preset on Replica office0 (full resolution, D435 noise) at 100, 300 and 1000 updates with
+# --floor none, and at 300 with the default floor; the TSDF beside them; the 7-Scenes surface
+# residual on held-out frames. Complete runs are kept (a rerun re-scores). Writes docs/accuracy
+# and the ACCURACY table of BENCHMARKS.md.
+accuracy: setup
+	$(PY) benchmarks/accuracy.py
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
 # parametric and nominal once, two trials at a time (~20 min on 2 cores). The learned methods

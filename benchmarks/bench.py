@@ -336,14 +336,8 @@ def markdown(res: dict) -> str:
 
 
 def update_benchmarks_md(md: str) -> None:
-    path = ROOT / "BENCHMARKS.md"
-    text = path.read_text() if path.exists() else "# Benchmarks\n\n<!-- BENCH:START -->\n<!-- BENCH:END -->\n"
-    a, b = "<!-- BENCH:START -->", "<!-- BENCH:END -->"
-    if a not in text:
-        text += f"\n{a}\n{b}\n"
-    pre, rest = text.split(a, 1)
-    _, post = rest.split(b, 1)
-    path.write_text(pre + a + "\n" + md + b + post)
+    from results import update_section
+    update_section(ROOT / "BENCHMARKS.md", "BENCH", md)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,14 @@ class ModelConfig:
     softplus_beta: float = spec(100.0, gt=0)
     scale_input: float = spec(0.04, gt=0)  # RNBF's value; iSDF used 0.0594
     scale_output: float = spec(0.14, gt=0)
+    # pe: the paper's positional embedding; grid: a multi-resolution hashed feature grid
+    # (sdf/grid.py) whose memory is bounded by grid_levels * grid_features * 2**grid_log2_table floats
+    encoding: str = spec("pe", choices=("pe", "grid"))
+    grid_levels: int = spec(8, ge=1, le=32)
+    grid_features: int = spec(2, ge=1, le=64)
+    grid_log2_table: int = spec(17, ge=4, le=26)
+    grid_coarse_cell: float = spec(0.5, gt=0)  # metres, the coarsest level's cell
+    grid_fine_cell: float = spec(0.02, gt=0)  # metres, the finest level's cell
 
 
 @dataclass
@@ -51,7 +59,11 @@ class SamplingConfig:
     min_depth: float = spec(0.07, gt=0)
     max_depth: float = spec(8.0, gt=0)  # depth range limit: farther readings are not supervised
     dist_behind_surf: float = spec(0.1, ge=0)
+    clamp_surface: bool = True  # iSDF: surface samples no deeper than depth + dist_behind_surf
     bounds: str = spec("pc", choices=("ray", "normal", "pc"))
+    # >0: per window frame, this many more depth points join the `pc` bound's surface points
+    # (no samples of their own): a tighter bound, so less room to overestimate in free space
+    bound_points: int = spec(0, ge=0, le=1_000_000)
     # >0: per frame, this many rays to segmented floor pixels supervise the free space above the
     # floor (bounds: the nearest non-floor surface point). 0: the paper, floor rays dropped.
     floor_free_rays: int = spec(0, ge=0, le=1_000_000)
@@ -73,6 +85,7 @@ class LossConfig:
 class OptimConfig:
     lr: float = spec(0.0004, gt=0)  # RNBF's value; iSDF used 0.0013
     weight_decay: float = spec(0.012, ge=0)
+    grid_lr: float = spec(0.01, gt=0)  # the feature grid's table (no weight decay): it is local, like a map
 
 
 @dataclass
@@ -114,6 +127,7 @@ class TrainConfig:
     clock: str = spec("simulated", choices=("simulated", "wall", "every-frame"))
     rate: float = spec(10.0, gt=0)  # declared SDF update rate (Hz) for the simulated clock
     max_updates: int = spec(0, ge=0)  # 0 = until the sequence ends
+    warmup_iters: int = spec(0, ge=0)  # simulated clock: extra updates on the first frame before time runs
     checkpoint_every: int = spec(100, ge=1)
     checkpoint_every_s: float = spec(60.0, ge=0)  # also checkpoint after this much wall time (0 = never)
     snapshot_every_s: float = spec(0.0, ge=0)  # 0 = no snapshots
@@ -122,6 +136,9 @@ class TrainConfig:
     device: str = "auto"
     seed: int = spec(0, ge=0, le=2**63 - 1)
     fast: bool = True  # the fused forward/backward path; False = plain autograd reference
+    # highest: float32 matmuls. medium: float32 in and out, bfloat16 products inside (oneDNN; AMX
+    # or AVX512-BF16 CPUs and tensor-core GPUs run them 3-4x faster), relative error ~3e-3 per product
+    matmul_precision: str = spec("highest", choices=("highest", "high", "medium"))
 
 
 _TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
@@ -237,6 +254,13 @@ class Config:
             for f in dataclasses.fields(sec):
                 yield f"{section}.{f.name}", hints[f.name], dict(f.metadata)
 
+    @classmethod
+    def file_values(cls, path: Path) -> dict[str, Any]:
+        """{dotted key: checked value} of the keys a YAML config file names (and only those)."""
+        checked = cls.load(path).to_dict()
+        named = yaml.safe_load(Path(path).read_text()) or {}
+        return {f"{sec}.{k}": checked[sec][k] for sec, vals in named.items() for k in (vals or {})}
+
     def set(self, dotted: str, value: Any) -> None:
         """Set one key by name; values are validated together by `validate()` once all are set."""
         section, _, key = dotted.partition(".")
@@ -257,6 +281,9 @@ class Config:
         if not m.concat_layer < m.hidden_layers:
             raise ConfigError(f"model.concat_layer {m.concat_layer}: expected an integer that indexes a hidden "
                               f"layer, 0 to {m.hidden_layers - 1} (model.hidden_layers - 1)")
+        if m.encoding == "grid" and not m.grid_fine_cell <= m.grid_coarse_cell:
+            raise ConfigError(f"model.grid_fine_cell {m.grid_fine_cell}: expected a number at most "
+                              f"model.grid_coarse_cell ({m.grid_coarse_cell})")
         if not s.min_depth < s.max_depth:
             raise ConfigError(f"sampling.min_depth {s.min_depth}: expected a number below sampling.max_depth "
                               f"({s.max_depth})")
@@ -276,9 +303,17 @@ def parse_set(item: str) -> tuple[str, Any]:
         raise ConfigError(f"--set {key.strip()}: value is not valid YAML ({str(err).splitlines()[0]})") from None
 
 
-def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any]) -> Config:
-    """Defaults, then a --config YAML, then --set key=value, then the explicit flags (None: unset)."""
-    cfg = Config.load(config_file) if config_file else Config()
+def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any],
+                 preset: str | None = None) -> Config:
+    """Defaults, then the preset (rnbf_cli/presets.py; None: the default one), then a --config
+    YAML, then --set key=value, then the explicit flags (None: unset)."""
+    from rnbf_cli.presets import preset_values
+    cfg = Config()
+    for dotted, value in preset_values(preset).items():
+        cfg.set(dotted, value)
+    if config_file:
+        for dotted, value in Config.file_values(config_file).items():
+            cfg.set(dotted, value)
     for item in sets or []:
         cfg.set(*parse_set(item))
     for dotted, value in flags.items():

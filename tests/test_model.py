@@ -112,3 +112,71 @@ def test_a_loaded_field_answers_small_batches_like_large_ones():
     np.testing.assert_allclose(s_small, s_big, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(g_small, g_big, rtol=1e-4, atol=1e-6)
     assert field._small is not None  # the small path really served it
+
+
+def _fast_preset_config():
+    from rnbf_cli.config import build_config
+    cfg = build_config(None, ["model.grid_log2_table=14", "train.matmul_precision=highest"], {}, "fast")
+    cfg.train.device = "cpu"
+    return cfg
+
+
+def test_grid_encoding_fast_equals_autograd_on_a_real_fixture_batch(fixture_dataset):
+    """The feature grid's fused pass (sdf/grid.GridFused) against plain autograd through the
+    reference encoding, on a real batch after a few steps (so the table is no longer its init):
+    the same SDF, input gradient, loss, per-sample losses and parameter gradients (the table's
+    included), to 1e-4."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF, batch_loss
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    cfg = _fast_preset_config()
+    online = OnlineSDF(cfg, ds.intrinsics)
+    for i in (0, 10, 20):
+        online.add_frame(ds[i])
+    for _ in range(5):
+        online.step()
+    assert float(online.model.embed.table.detach().abs().max()) > 1e-3  # trained away from the init
+    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
+    x = batch.points.reshape(-1, 3)
+    s_ref, g_ref = online.model.sdf_and_grad_reference(x, create_graph=False)
+    s_fast, g_fast = online.model.sdf_and_grad_fast(x)
+    assert _rel(s_fast, s_ref) < 1e-4 and _rel(g_fast, g_ref) < 1e-4
+    b, gt, gv = compute_bounds(batch, "pc")
+    out = {}
+    for fast in (False, True):
+        cfg.train.fast = fast
+        online.model.zero_grad()
+        loss, per, _ = batch_loss(online.model, x, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg)
+        loss.backward()
+        out[fast] = (loss.item(), per.detach(), [p.grad.clone() for p in online.model.parameters()])
+    assert out[True][0] == pytest.approx(out[False][0], rel=1e-4)
+    assert _rel(out[True][1], out[False][1]) < 1e-4
+    assert len(out[True][2]) == len(list(online.model.parameters()))
+    for a, c in zip(out[True][2], out[False][2]):
+        assert _rel(a, c) < 1e-4
+
+
+def test_grid_gradient_is_continuous_across_cell_faces():
+    """Smoothstep weights: the SDF gradient does not jump where a point crosses a cell face
+    (the CBF reads it); trilinear weights would make it jump there."""
+    from rnbf_cli.config import ModelConfig
+    torch.manual_seed(3)
+    model = SDFModel(ModelConfig(encoding="grid", hidden_layers=2, hidden_dim=32, concat_layer=0, grid_levels=1,
+                                 grid_coarse_cell=0.1, grid_fine_cell=0.1, grid_log2_table=10))
+    with torch.no_grad():
+        model.embed.table.normal_(0, 1.0)
+    face = 0.3  # a cell face of the 0.1 m grid along x
+    x = torch.tensor([[face - 1e-5, 0.04, 0.07], [face + 1e-5, 0.04, 0.07]])
+    _, g = model.sdf_and_grad_fast(x)
+    assert float((g[0] - g[1]).norm()) < 1e-2 * float(g.norm(dim=1).max())
+    assert float(g.norm(dim=1).max()) > 1e-3  # not trivially flat
+
+
+def test_grid_memory_is_the_configured_bound():
+    from rnbf_cli.config import ModelConfig
+    from rnbf_cli.sdf.grid import grid_memory_mb
+    model = SDFModel(ModelConfig(encoding="grid", grid_levels=4, grid_features=2, grid_log2_table=12))
+    assert model.embed.table_bytes == 4 * 2 * 4096 * 4
+    assert grid_memory_mb(4, 2, 12) == pytest.approx(model.embed.table_bytes / 2**20)

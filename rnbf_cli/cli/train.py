@@ -17,6 +17,7 @@ def register(app: typer.Typer) -> None:
         dataset: Optional[Path] = typer.Argument(None, help="An rnbf dataset (from `rnbf ingest`)."),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run folder to write."),
         resume: Optional[Path] = typer.Option(None, "--resume", help="Continue an interrupted run folder."),
+        preset: Optional[str] = typer.Option(None, "--preset", help="paper (default) | fast: the starting config."),
         config: Optional[Path] = typer.Option(None, "--config", help="A YAML config (see `rnbf dump-config`)."),
         sets: Optional[List[str]] = typer.Option(None, "--set", help="Override any config key: section.key=value."),
         clock: Optional[str] = typer.Option(None, help="simulated | wall | every-frame."),
@@ -33,8 +34,7 @@ def register(app: typer.Typer) -> None:
         snapshot_every: Optional[float] = typer.Option(None, help="Snapshot the model every S seconds of replay."),
         reference: bool = typer.Option(False, "--reference", help="Use the plain autograd path (slow; for checks)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing run folder."),
-        rerun: Optional[Path] = typer.Option(None, "--rerun", help="Log the training live to this Rerun recording "
-                                             "(.rrd; needs the view extra)."),
+        rerun: Optional[Path] = typer.Option(None, "--rerun", help="Log live to this Rerun recording (.rrd; view extra)."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ):
         """Train the online neural SDF frame by frame, replaying a dataset under a clock."""
@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
             "loss.huber_delta": huber_delta, "floor.method": floor, "sampling.bounds": bounds,
             "train.device": device, "train.seed": seed, "train.max_updates": max_updates,
             "train.checkpoint_every": checkpoint_every, "train.snapshot_every_s": snapshot_every,
-            "train.fast": False if reference else None, "train.method": method})
+            "train.fast": False if reference else None, "train.method": method}, preset)
         with stop_on_signals() as stop, progress() as bar:
             task = bar.add_task("train", total=None, rate="")
             summary = train_any(dataset, out, cfg, resume=resume, device=device, force=force, stop=stop,

@@ -17,6 +17,9 @@ def sdf_errors(pred: np.ndarray, gt: np.ndarray, bins=BINS) -> dict:
            "signed": float(e.mean()) if len(e) else float("nan"),
            "overestimated": float((e > 0).mean()) if len(e) else float("nan"), "n": int(len(e)), "bins": []}
     a = np.abs(gt)
+    mid = (a >= 0.2) & (a < 1.0)
+    # the barrier's danger figure: where a robot drives (0.2-1 m out), the share over by > 5 cm
+    out["overestimated_5cm"] = float((e[mid] > 0.05).mean()) if mid.any() else float("nan")
     for lo, hi in zip(bins[:-1], bins[1:]):
         k = (a >= lo) & (a < hi)
         out["bins"].append({"from": lo, "to": None if np.isinf(hi) else hi, "n": int(k.sum()),

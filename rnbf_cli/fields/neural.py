@@ -18,7 +18,8 @@ class NeuralField:
     def query(self, points, chunk: int = 65536):
         """SDF and gradient; a controller's few points go through the small-batch path."""
         pts = np.asarray(points, np.float32).reshape(-1, 3)
-        if len(pts) <= self.SMALL and next(self.model.parameters()).device.type == "cpu":
+        small = self.model.cfg.encoding == "pe" and next(self.model.parameters()).device.type == "cpu"
+        if len(pts) <= self.SMALL and small:  # the numpy path implements the paper's embedding
             if self._small is None:  # the weights of a loaded run never change: copy them once
                 from rnbf_cli.sdf.query import SmallBatchQuery
                 self._small = SmallBatchQuery(self.model)

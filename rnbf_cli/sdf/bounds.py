@@ -36,6 +36,8 @@ def compute_bounds(batch: RayBatch, method: str) -> tuple[torch.Tensor, torch.Te
     unit = batch.dirs / dnorm
     if method == "pc":
         surf = batch.points[:, 0]  # (R, 3)
+        if batch.extra_surface is not None:
+            surf = torch.cat([surf, batch.extra_surface])
         pts = batch.points.reshape(-1, 3)
         direction = (pts - surf[nearest_surface(pts, surf)]).reshape(batch.points.shape)
         bounds = direction.norm(dim=-1)

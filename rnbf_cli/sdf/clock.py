@@ -26,16 +26,20 @@ class Tick:
 class SimulatedClock:
     """Updates at the declared rate on the recording's own timeline; at each, the newest frame
     that has arrived is added if it is new. Frames arriving between updates are skipped. Updates
-    run until the last frame has arrived (one last update at or after its stamp)."""
+    run until the last frame has arrived (one last update at or after its stamp).
 
-    def __init__(self, stamps: np.ndarray, rate: float):
-        self.stamps, self.rate = np.asarray(stamps, float), float(rate)
-        self.n_updates = int(np.ceil((self.stamps[-1] - self.stamps[0]) * self.rate - 1e-9)) + 1
+    `warmup` extra updates come first, all at the first frame's time on the first frame (iSDF's
+    iterations on the first frame): a robot waits for them before it moves, and without them the
+    first second's field is still the initial one."""
+
+    def __init__(self, stamps: np.ndarray, rate: float, warmup: int = 0):
+        self.stamps, self.rate, self.warmup = np.asarray(stamps, float), float(rate), int(warmup)
+        self.n_updates = int(np.ceil((self.stamps[-1] - self.stamps[0]) * self.rate - 1e-9)) + 1 + self.warmup
 
     def ticks(self, start: int = 0, last_frame: int = -1, start_time: float = 0.0) -> Iterator[Tick]:
         t0 = self.stamps[0]
         for k in range(start, self.n_updates):
-            t = t0 + k / self.rate
+            t = t0 + max(k - self.warmup, 0) / self.rate
             newest = int(np.searchsorted(self.stamps, t + 1e-9, side="right")) - 1
             frame = newest if newest > last_frame else None
             if frame is not None:

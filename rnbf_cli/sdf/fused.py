@@ -18,7 +18,9 @@ Notation (layer l = 0..L-1, c = the layer that takes the embedding again, K = hi
   g_l  = ds/dh_l;  g_{L-1} = so w;  u_l = g_l * sp'(z_l);  ds/d(in_l) = u_l W_l
   grad = J_emb^T (ds/d(in_0) + ds/d(emb part of in_c))
 Layer c's weight is used as two column blocks (h part, embedding part), so its input is never
-concatenated.
+concatenated. The encoding supplies emb, J_emb^T and its adjoint: `PEFused` below for the
+positional embedding, sdf/grid.GridFused for the feature grid (which also takes d/d(emb) into
+its table's gradient).
 """
 
 from __future__ import annotations
@@ -47,25 +49,74 @@ def _act(z: torch.Tensor, beta: float, relu: bool):
     return h, d1
 
 
-class FusedNet:
-    """The model's parameters as the fused passes use them (views, no copies)."""
+class PEFused:
+    """The positional embedding for the fused pass (no parameters): [sin(arg), cos(arg), xs]
+    with arg = freqs (xs . dirs), xs = scale (x - origin), and its Jacobian applied directly."""
 
-    def __init__(self, model):
-        emb = model.embed
-        self.Ws = [lin.weight for lin in model.layers]
-        self.bs = [lin.bias for lin in model.layers]
-        self.w_out, self.b_out = model.out.weight, model.out.bias
-        self.params = [t for pair in zip(self.Ws, self.bs) for t in pair] + [self.w_out, self.b_out]
-        self.origin, self.dirs, self.freqs = model.origin, emb.dirs, emb.freqs
-        arch = model.arch  # the one description of the network (sdf/architecture.py)
-        self.scale, self.so = float(emb.scale), arch.scale_output
-        self.beta, self.relu = arch.beta, arch.relu
-        self.L, self.K = arch.layers, arch.width
-        self.c = arch.concat
+    params: list = []
+
+    def __init__(self, emb):
+        self.dirs, self.freqs, self.scale = emb.dirs, emb.freqs, float(emb.scale)
         self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
         self.E = 2 * self.FD + 3
         # d(arg)/d(xs) as one (FD, 3) matrix: arg[:, f * 21 + d] = freqs[f] * (xs . dirs[:, d])
         self.J_arg = (self.freqs[:, None, None] * self.dirs.T[None, :, :]).reshape(self.FD, 3)
+
+    def embed(self, xr: torch.Tensor):
+        """(emb, ctx) of origin-relative points, written into one buffer."""
+        n = xr.shape[0]
+        xs = xr.mul_(self.scale)
+        arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
+        emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
+        torch.sin(arg, out=emb[:, :self.FD])
+        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
+        emb[:, 2 * self.FD:] = xs
+        return emb, emb
+
+    def input_grad(self, emb, g_emb: torch.Tensor) -> torch.Tensor:
+        FD = self.FD
+        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        q = torch.mul(g_emb[:, :FD], cs).addcmul_(g_emb[:, FD:2 * FD], sn, value=-1.0)  # ds/d(arg)
+        return torch.addmm(g_emb[:, 2 * FD:], q, self.J_arg).mul_(self.scale)
+
+    def grad_adjoint(self, emb, grad_bar: torch.Tensor) -> torch.Tensor:
+        """d(grad . grad_bar)/d(g_emb)."""
+        FD = self.FD
+        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
+        ge_bar = torch.empty(emb.shape[0], self.E, dtype=emb.dtype, device=emb.device)
+        torch.mul(q_bar, cs, out=ge_bar[:, :FD])
+        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
+        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
+        return ge_bar
+
+
+def fused_encoding(model):
+    """The model's encoding in its fused form (sdf/grid.py holds the grid's)."""
+    if model.cfg.encoding == "grid":
+        from rnbf_cli.sdf.grid import GridFused
+        return GridFused(model.embed)
+    return PEFused(model.embed)
+
+
+class FusedNet:
+    """The model's parameters as the fused passes use them (views, no copies); the MLP's
+    parameters first, then the encoding's (a grid's table; none for the embedding)."""
+
+    def __init__(self, model):
+        self.enc = fused_encoding(model)
+        self.Ws = [lin.weight for lin in model.layers]
+        self.bs = [lin.bias for lin in model.layers]
+        self.w_out, self.b_out = model.out.weight, model.out.bias
+        self.n_mlp = 2 * len(self.Ws) + 2
+        self.params = [t for pair in zip(self.Ws, self.bs) for t in pair] + [self.w_out, self.b_out] + self.enc.params
+        self.origin = model.origin
+        arch = model.arch  # the one description of the network (sdf/architecture.py)
+        self.so = arch.scale_output
+        self.beta, self.relu = arch.beta, arch.relu
+        self.L, self.K = arch.layers, arch.width
+        self.c = arch.concat
+        self.E = self.enc.E
 
     def w_in(self, l: int) -> torch.Tensor:
         """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
@@ -74,20 +125,9 @@ class FusedNet:
     def w_emb(self) -> torch.Tensor:
         return self.Ws[self.c][:, self.K:]
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """[sin(arg), cos(arg), xs], written into one buffer."""
-        n = x.shape[0]
-        xs = (x - self.origin).mul_(self.scale)
-        arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
-        emb = torch.empty(n, self.E, dtype=x.dtype, device=x.device)
-        torch.sin(arg, out=emb[:, :self.FD])
-        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
-        emb[:, 2 * self.FD:] = xs
-        return emb
-
     def forward(self, x: torch.Tensor, keep: bool):
         """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
-        emb = self.embed(x)
+        emb, ctx = self.enc.embed(x - self.origin)
         ins, d1s = [], []
         h = emb
         for l in range(self.L):
@@ -110,28 +150,22 @@ class FusedNet:
                 g_emb = torch.mm(u, self.Ws[0]) if g_emb is None else g_emb.addmm_(u, self.Ws[0])
             else:
                 u = torch.mm(u, self.w_in(l)).mul_(d1s[l - 1])
-        sn, cs = emb[:, :self.FD], emb[:, self.FD:2 * self.FD]
-        q = torch.mul(g_emb[:, :self.FD], cs).addcmul_(g_emb[:, self.FD:2 * self.FD], sn, value=-1.0)  # ds/d(arg)
-        grad = torch.addmm(g_emb[:, 2 * self.FD:], q, self.J_arg).mul_(self.scale)
-        return s, grad, ((emb, h, ins, d1s, us) if keep else None)
+        grad = self.enc.input_grad(ctx, g_emb)
+        return s, grad, ((emb, ctx, g_emb, h, ins, d1s, us) if keep else None)
 
     def new_accumulators(self) -> list[torch.Tensor]:
         return [torch.zeros_like(p) for p in self.params]
 
     def backward(self, saved, s_bar: torch.Tensor, grad_bar: torch.Tensor, acc: list[torch.Tensor]) -> None:
         """Add d(s_bar . s + grad_bar . grad)/d(params) to `acc` (laid out as self.params)."""
-        emb, h_last, ins, d1s, us = saved
-        n, K, FD, L, c, beta = emb.shape[0], self.K, self.FD, self.L, self.c, self.beta
+        emb, ctx, g_emb, h_last, ins, d1s, us = saved
+        K, L, c, beta = self.K, self.L, self.c, self.beta
         dW = acc[0:2 * L:2]
         db = acc[1:2 * L:2]
-        dw_out, db_out = acc[-2], acc[-1]
+        dw_out, db_out = acc[self.n_mlp - 2], acc[self.n_mlp - 1]
+        trainable = bool(self.enc.params)  # a grid: its table needs d/d(emb) too
         # -- the gradient path, in forward order: adjoint of the input-gradient walk ----------
-        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
-        q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
-        ge_bar = torch.empty(n, self.E, dtype=emb.dtype, device=emb.device)  # d/d(g_emb)
-        torch.mul(q_bar, cs, out=ge_bar[:, :FD])
-        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
-        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
+        ge_bar = self.enc.grad_adjoint(ctx, grad_bar)  # d/d(g_emb)
         zbar = [None] * L  # the gradient path's share of d/dz_l
         g_bar = None  # d/dg_{l-1}, from layer l-1
         for l in range(L):
@@ -155,16 +189,23 @@ class FusedNet:
         dw_out[0].addmv_(h_last.T, s_bar, alpha=self.so)
         db_out.add_(s_bar.sum(), alpha=self.so)
         h_bar = torch.outer(s_bar * self.so, self.w_out[0])
+        emb_bar = None
         for l in range(L - 1, -1, -1):
             zb = h_bar.mul_(d1s[l]) if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
             if l == c:
                 dW[l][:, :K].addmm_(zb.T, ins[l])
                 dW[l][:, K:].addmm_(zb.T, emb)
+                if trainable:
+                    emb_bar = zb @ self.w_emb()
             else:
                 dW[l].addmm_(zb.T, ins[l])
             db[l].add_(zb.sum(0))
-            if l > 0:  # the embedding needs no gradient
+            if l > 0:
                 h_bar = zb @ self.w_in(l)
+            elif trainable:  # the embedding's own gradient, only where it has parameters
+                emb_bar = zb @ self.Ws[0] if emb_bar is None else emb_bar.addmm_(zb, self.Ws[0])
+        if trainable:
+            self.enc.param_backward(ctx, emb_bar, g_emb, grad_bar, acc[self.n_mlp:])
 
 
 class _FusedSDF(torch.autograd.Function):

@@ -1,5 +1,6 @@
-"""The RNBF MLP: embedding -> hidden Softplus(beta) layers (embedding concatenated again at one
-layer) -> linear output times scale_output.
+"""The RNBF MLP: encoding (the paper's positional embedding, or a feature grid) -> hidden
+Softplus(beta) layers (encoding concatenated again at one layer) -> linear output times
+scale_output.
 
 Two ways to get the SDF gradient the losses and the controller need:
 - `reference`: plain autograd, torch.autograd.grad(..., create_graph=True); the loss then
@@ -42,12 +43,21 @@ def warm_up_math_kernels() -> None:
     _warmed_up = True
 
 
+def make_encoding(cfg: ModelConfig) -> torch.nn.Module:
+    """The input encoding the config names: the paper's embedding or the feature grid."""
+    if cfg.encoding == "grid":
+        from rnbf_cli.sdf.grid import GridEncoding
+        return GridEncoding(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_coarse_cell,
+                            cfg.grid_fine_cell, cfg.scale_input)
+    return PositionalEmbedding(cfg.embed_freqs, cfg.scale_input)
+
+
 class SDFModel(torch.nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         warm_up_math_kernels()
         self.cfg = cfg
-        self.embed = PositionalEmbedding(cfg.embed_freqs, cfg.scale_input)
+        self.embed = make_encoding(cfg)
         self.arch = arch = Architecture.from_config(cfg, self.embed.out_dim)  # what all three passes follow
         self.layers = torch.nn.ModuleList(torch.nn.Linear(d, arch.width) for d in arch.input_dims())
         self.out = torch.nn.Linear(arch.width, 1)

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
@@ -39,6 +40,18 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+@contextmanager
+def matmul_precision(name: str):
+    """torch's float32 matmul precision set to `name` while the block runs, then restored: the
+    setting is process-wide in torch, and a run's choice must not leak into other code."""
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(name)
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
+
+
 def configure_cpu() -> None:
     """Flush denormals: Softplus(beta=100) makes many, and on x86 CPUs they cost 3-12x time.
     Results change only at the 1e-38 level."""
@@ -56,8 +69,7 @@ class OnlineSDF:
         seed = int(config.train.seed)
         torch.manual_seed(seed)  # the weight init
         self.model = SDFModel(config.model).to(self.device)
-        self.optim = torch.optim.AdamW(self.model.parameters(), lr=config.optim.lr,
-                                       weight_decay=config.optim.weight_decay)
+        self.optim = make_optimizer(self.model, config)
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(seed)
         self.cpu_gen = torch.Generator()
@@ -75,6 +87,10 @@ class OnlineSDF:
     # -- frames ------------------------------------------------------------------------------
     def add_frame(self, frame: Frame, floor_mask: np.ndarray | None = None) -> dict:
         """Mask the floor, decide keyframe or not, and make the frame the newest in the window."""
+        with matmul_precision(self.cfg.train.matmul_precision):
+            return self._add_frame(frame, floor_mask)
+
+    def _add_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> dict:
         s = self.cfg.sampling
         normals = depth_normals(frame.depth, self.intr, frame.pose)
         if floor_mask is None:
@@ -111,6 +127,10 @@ class OnlineSDF:
         With `timings`, each stage's seconds are appended to it (for profiling; syncs a GPU)."""
         if not self.latest:
             raise InputError("no frame with valid depth has been added yet; nothing to train on")
+        with matmul_precision(self.cfg.train.matmul_precision):
+            return self._step(timings)
+
+    def _step(self, timings: dict[str, list[float]] | None) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         lap = Stopwatch(timings, self.device)
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
@@ -150,7 +170,8 @@ class OnlineSDF:
     # -- queries -----------------------------------------------------------------------------
     def query(self, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
         """SDF (N,) and gradient (N, 3) at world points, as numpy, without any graph."""
-        return query_model(self.model, points, chunk)
+        with matmul_precision(self.cfg.train.matmul_precision):
+            return query_model(self.model, points, chunk)
 
     # -- persistence -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -207,6 +228,16 @@ class OnlineSDF:
         else:
             obj.restore(state, frame_source)
         return obj
+
+
+def make_optimizer(model: SDFModel, cfg: Config) -> torch.optim.Optimizer:
+    """AdamW on the MLP; a feature grid's table gets its own learning rate and no weight decay
+    (decay would pull unvisited cells, which hold the map, towards zero)."""
+    o = cfg.optim
+    grid = [p for n, p in model.named_parameters() if n.startswith("embed.")]
+    mlp = [p for n, p in model.named_parameters() if not n.startswith("embed.")]
+    groups = [{"params": mlp}] + ([{"params": grid, "lr": o.grid_lr, "weight_decay": 0.0}] if grid else [])
+    return torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
 
 
 class Stopwatch:

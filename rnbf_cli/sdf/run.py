@@ -91,7 +91,7 @@ class RunProgress:
 
 def make_clock(cfg: Config, stamps: np.ndarray, decisions: dict[int, bool]):
     if cfg.train.clock == "simulated":
-        return SimulatedClock(stamps, cfg.train.rate)
+        return SimulatedClock(stamps, cfg.train.rate, cfg.train.warmup_iters)
     if cfg.train.clock == "every-frame":
         return EveryFrameClock(stamps, cfg.keyframes, decisions)
     return WallClock(stamps)

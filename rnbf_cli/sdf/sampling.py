@@ -1,5 +1,6 @@
 """Ray and point sampling (iSDF): per frame, random supervised pixels; per ray, stratified
-samples from min_depth to depth + dist_behind_surf plus surface samples around the depth.
+samples from min_depth to depth + dist_behind_surf plus surface samples around the depth,
+clamped to the same range.
 
 Sample 0 of every ray is exactly at the measured depth: the `pc` bound uses those as the batch's
 surface points.
@@ -23,6 +24,7 @@ class RayBatch:
     dirs: torch.Tensor  # (R, 3) world ray directions, camera z component = 1
     normals: torch.Tensor  # (R, 3) world normals at the surface point (0 if unknown)
     frame_ids: torch.Tensor  # (R,) position of the ray's frame in the window
+    extra_surface: torch.Tensor | None = None  # (M, 3) more surface points for the pc bound only
 
 
 def sample_pixels(frame: TrainFrame, n: int, gen: torch.Generator) -> torch.Tensor:
@@ -56,10 +58,24 @@ def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
     strat = stratified(cfg.min_depth, depth + cfg.dist_behind_surf, cfg.n_strat, gen)
     surf = depth[:, None] + cfg.surf_std * torch.randn(n_rays, cfg.n_surf, generator=gen, device=gen.device).to(dev)
     surf[:, 0] = depth
+    # iSDF's clamp: no sample deeper than depth + dist_behind_surf, where the stratified samples
+    # end too. Deeper ones (up to ~3 std behind) would get negative targets inside thin obstacles.
+    if cfg.clamp_surface:
+        surf = torch.minimum(surf, (depth + cfg.dist_behind_surf)[:, None])
     surf = surf.clamp(min=cfg.min_depth)
     z = torch.cat([surf, strat], dim=1)
     points = origins[:, None, :] + z[..., None] * dirs[:, None, :]
-    return RayBatch(points, z, depth, dirs, torch.cat(normals), torch.cat(fid))
+    extra = surface_points(frames, rays, cfg.bound_points, gen) if cfg.bound_points > 0 else None
+    return RayBatch(points, z, depth, dirs, torch.cat(normals), torch.cat(fid), extra)
+
+
+def surface_points(frames: list[TrainFrame], rays: PixelRays, n: int, gen: torch.Generator) -> torch.Tensor:
+    """(len(frames) * n, 3) world points at the measured depth of n random supervised pixels per frame."""
+    out = []
+    for f in frames:
+        pix = sample_pixels(f, n, gen)
+        out.append(f.pose[:3, 3] + (rays.dirs[pix] * f.depth.reshape(-1)[pix, None]) @ f.pose[:3, :3].T)
+    return torch.cat(out)
 
 
 FLOOR_GUARD = 0.05  # metres short of the floor reading: a noisy reading may lie below the floor

@@ -1,0 +1,142 @@
+"""`make accuracy`: each preset's accuracy and speed beside the TSDF baseline, as a user runs them.
+
+Repository tooling, not part of the installed package. Everything goes through the `rnbf` CLI:
+1. Replica office0, poses 0-299 of its trajectory, rendered at full resolution (1200 x 680)
+   with D435-like noise.
+2. Each preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s clip)
+   with --floor none; at --rate 30 also with the default floor segmentation. The TSDF baseline
+   (all frames) with --floor none.
+3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
+   0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
+4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
+   1, 3, 5, ... (`rnbf eval --holdout`), for each preset, for today's default of the previous
+   release (PREVIOUS_DEFAULT) and the TSDF.
+
+A run folder that is already complete is kept, so a second `make accuracy` only re-scores.
+Writes docs/accuracy/accuracy.json and the table between the ACCURACY markers of BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from results import update_section, when, write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+REPLICA = SHARED / "replica-office0"
+KITCHEN = SHARED / "7scenes-redkitchen"
+PRESETS = ("paper", "fast")
+RATES = (10, 30, 100)
+# The default before issue 14 (its code without the front-1 changes), as config keys.
+PREVIOUS_DEFAULT = ["--set", "sampling.clamp_surface=false", "--set", "train.warmup_iters=0",
+                    "--set", "optim.lr=0.0004", "--set", "train.matmul_precision=highest"]
+
+
+def rnbf(*args: str, capture: bool = False) -> str:
+    cmd = [sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)]
+    print("$ rnbf " + " ".join(map(str, args)), flush=True)
+    r = subprocess.run(cmd, check=True, capture_output=capture, text=True)
+    return r.stdout if capture else ""
+
+
+def complete(run: Path) -> bool:
+    try:
+        return json.loads((run / "run.json").read_text()).get("status") == "complete"
+    except (OSError, ValueError):
+        return False
+
+
+def train(dataset: Path, run: Path, *args: str) -> Path:
+    if not complete(run):
+        rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
+    return run
+
+
+def office_runs(work: Path) -> dict[str, Path]:
+    data = work / "office0_d435"
+    if not (data / "manifest.json").exists():
+        rnbf("render", REPLICA / "mesh.ply", data, "--poses", REPLICA / "traj.txt", "--first", "300",
+             "--noise", "d435", "--seed", "0", "--force")
+    runs = {}
+    for preset in PRESETS:
+        for rate in RATES:
+            runs[f"{preset} r{rate} floor-none"] = train(data, work / f"{preset}_r{rate}_none", "--preset", preset,
+                                                         "--rate", str(rate), "--floor", "none")
+        runs[f"{preset} r30 floor-default"] = train(data, work / f"{preset}_r30_default", "--preset", preset,
+                                                    "--rate", "30")
+    runs["tsdf floor-none"] = train(data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
+    return runs
+
+
+def score_office(work: Path, runs: dict[str, Path]) -> list[dict]:
+    out = work / "office_eval"
+    report = json.loads(rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force",
+                             "--json", capture=True))
+    rows = []
+    for (name, run), r in zip(runs.items(), report["runs"]):
+        obs = r["visible"]["observed"]
+        meta = json.loads((run / "run.json").read_text())
+        rows.append({"name": name, "updates": r["updates"], "l1": obs["l1"], "signed": obs["signed"],
+                     "overestimated_5cm": obs["overestimated_5cm"], "grad_cosine_distance": r["visible"][
+                         "grad_cosine_distance"], "f_score": r.get("mesh", {}).get("f_score"),
+                     "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
+                     "wall_s": meta["wall_s"], "memory_mb": (r["memory_bytes"] or 0) / 2**20})
+    return rows
+
+
+def kitchen_runs(work: Path) -> list[dict]:
+    full, even = work / "kitchen_all", work / "kitchen_even"
+    if not (full / "manifest.json").exists():
+        rnbf("ingest", KITCHEN, full, "--force")
+    if not (even / "manifest.json").exists():
+        rnbf("ingest", KITCHEN, even, "--every", "2", "--force")
+    runs = [train(even, work / f"kitchen_{p}", "--preset", p) for p in PRESETS]
+    runs.append(train(even, work / "kitchen_previous_default", *PREVIOUS_DEFAULT))
+    runs.append(train(even, work / "kitchen_tsdf", "--method", "tsdf"))
+    report = json.loads(rnbf("eval", *runs, "--holdout", full, "--out", work / "kitchen_eval", "--force", "--json",
+                             capture=True))
+    return report["runs"]
+
+
+def markdown(office: list[dict], kitchen: list[dict], wall: float) -> str:
+    lines = [f"Command: `make accuracy`, {when()}, {wall / 60:.1f} min. Replica office0 poses 0-299, 1200x680, "
+             "D435 noise; scored on the observed surfaces (points along the rays of every 5th frame).", "",
+             "| run | updates | L1 (cm) | signed (cm) | over by >5 cm, 0.2-1 m (%) | grad cos dist | F-score | "
+             "s / update | memory (MB) |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in office:
+        f = "" if r["f_score"] is None else f"{r['f_score']:.3f}"
+        lines.append(f"| {r['name']} | {r['updates'] or ''} | {100 * r['l1']:.2f} | {100 * r['signed']:+.2f} | "
+                     f"{100 * r['overestimated_5cm']:.1f} | {r['grad_cosine_distance']:.3f} | {f} | "
+                     f"{r['s_per_update']:.3f} | {r['memory_mb']:.1f} |")
+    lines += ["", "7-Scenes redkitchen: trained on even frames, scored on the odd ones (`rnbf eval --holdout`).", "",
+              "| run | updates | mean abs SDF at held-out depth (cm) | signed (cm) | real-time factor |",
+              "|---|---|---|---|---|"]
+    for r in kitchen:
+        rtf = "" if r.get("real_time_factor") is None else f"{r['real_time_factor']:.2f}"
+        lines.append(f"| {Path(r['run']).name} | {r['updates'] or ''} | {100 * r['mean_abs']:.2f} | "
+                     f"{100 * r['signed']:+.2f} | {rtf} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    args.work.mkdir(parents=True, exist_ok=True)
+    office = score_office(args.work, office_runs(args.work))
+    kitchen = kitchen_runs(args.work)
+    wall = time.perf_counter() - t0
+    write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
+                                                                 "kitchen": kitchen})
+    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or None)

@@ -1,0 +1,90 @@
+"""The surface residual: how far from zero a field is at measured surface points it never saw.
+
+Real recordings have no ground-truth mesh, but their depth is a measurement of the surface: a
+good field is ~0 at the back-projected depth of a frame, and a frame the run did not train on
+(held out by timestamp) tests the field, not its memory of that frame. `rnbf eval --holdout`
+reports the mean |SDF| there (and its signed mean: positive = the surface is seen as farther
+than it is, the unsafe side), for runs of any method, side by side with the TSDF.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rnbf_cli.errors import InputError
+
+STRIDE = 4  # every 4th pixel along each image axis: ~19k points of a 640x480 frame
+
+
+def held_out_frames(holdout, trained_stamps: np.ndarray, tol: float = 1e-4) -> list[int]:
+    """Indices of `holdout` frames whose timestamps are not among the run's training frames."""
+    stamps = np.asarray(holdout.timestamps, float)
+    trained = np.sort(np.asarray(trained_stamps, float))
+    pos = np.clip(np.searchsorted(trained, stamps), 1, max(len(trained) - 1, 1))
+    near = np.minimum(np.abs(trained[pos - 1] - stamps), np.abs(trained[np.minimum(pos, len(trained) - 1)] - stamps))
+    return [int(i) for i in np.flatnonzero(near > tol)]
+
+
+def surface_residual(field, holdout, frames: list[int], max_depth: float) -> dict:
+    """Mean |SDF| and signed mean at the held-out frames' depth points (within max_depth)."""
+    from rnbf_cli.geometry.camera import backproject
+    intr = holdout.intrinsics.scaled(1.0 / STRIDE)
+    per_frame, values = [], []
+    for i in frames:
+        d = holdout.depth(i)[::STRIDE, ::STRIDE][:intr.height, :intr.width]
+        d = np.where(d < max_depth, d, 0.0)
+        s = field.query(backproject(d, intr, holdout.poses[i]))[0]
+        per_frame.append(float(np.abs(s).mean()) if len(s) else float("nan"))
+        values.append(s)
+    s = np.concatenate(values) if values else np.zeros(0)
+    return {"frames": len(frames), "points": int(len(s)), "mean_abs": float(np.abs(s).mean()),
+            "median_abs": float(np.median(np.abs(s))), "signed": float(s.mean()),
+            "per_frame_mean_abs": per_frame}
+
+
+def residual_run(run_path: Path, holdout) -> dict:
+    from rnbf_cli.fields.run import Run
+    run = Run(run_path)
+    frames = held_out_frames(holdout, run.dataset().timestamps)
+    if not frames:
+        raise InputError(f"{holdout.root}: every frame has a timestamp the run {run_path} trained on; "
+                         f"nothing is held out")
+    cfg = run.config()
+    out = surface_residual(run.field(), holdout, frames, cfg.sampling.max_depth)
+    return {"run": str(run_path), "method": "tsdf" if run.is_tsdf else "neural",
+            "encoding": None if run.is_tsdf else cfg.model.encoding, "updates": run.meta.get("updates"),
+            "wall_s": run.meta.get("wall_s"), "real_time_factor": run.meta.get("real_time_factor")} | out
+
+
+def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool = False, on_run=None) -> dict:
+    """Score each run on the held-out frames; write residual.json, residual.md and a bar chart."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.eval.report import save_figure
+    from rnbf_cli.io import atomic_write_json, atomic_write_text, check_not_an_input, check_output_free
+    check_not_an_input(out, runs)
+    check_output_free(out / "residual.json", force)
+    holdout = Dataset(holdout_path)
+    results = []
+    for r in runs:
+        results.append(residual_run(r, holdout))
+        if on_run:
+            on_run()
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "residual.json", {"holdout": str(holdout_path), "runs": results})
+    lines = ["# Surface residual on held-out frames", "", f"held-out dataset: `{holdout_path}`", "",
+             "| run | method | updates | frames | mean abs SDF (cm) | median (cm) | signed (cm) |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {Path(r['run']).name} | {r['method']}{'/' + r['encoding'] if r['encoding'] else ''} | {r['updates']} | "
+              f"{r['frames']} | {100 * r['mean_abs']:.2f} | {100 * r['median_abs']:.2f} | {100 * r['signed']:+.2f} |"
+              for r in results]
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(results)), 3))
+    ax.bar([Path(r["run"]).name for r in results], [100 * r["mean_abs"] for r in results])
+    ax.set_ylabel("mean |SDF| at held-out depth (cm)")
+    ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    png = save_figure(fig, out / "residual.png")
+    atomic_write_text(out / "residual.md", "\n".join(lines) + f"\n\n![residual]({png.name})\n")
+    return {"runs": results, "report": str(out / "residual.md")}

@@ -1,0 +1,37 @@
+"""Named starting configs: `--preset paper` (the paper's network and losses) and `--preset fast`
+(a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a set of config
+keys laid over the defaults, under any --config file, --set and flag (config.build_config).
+The bare defaults (`Config()`) stay the paper's exact settings: sweeps, `compare-losses` and
+`make eval` use them, so their figures measure the paper's claim.
+
+The measurements behind each choice are in BENCHMARKS.md ("Accuracy").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rnbf_cli.errors import ConfigError
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's 4 x 256 network on the 297-d positional embedding (config.py's defaults), with
+    # iSDF's 200 iterations on the first frame and bfloat16 products in float32 matmuls (AMX /
+    # AVX512-BF16 CPUs, tensor cores).
+    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium"},
+    # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
+    # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
+    # growing away from surfaces, so: a stronger gradient term, 400 more depth points per window
+    # frame tightening the pc bound, and the near-surface loss out to 0.6 m of that tighter bound.
+    "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
+             "model.scale_output": 1.0, "model.grid_log2_table": 19, "optim.lr": 0.001, "loss.grad_weight": 0.5,
+             "sampling.bound_points": 400, "loss.trunc_distance": 0.6, "train.matmul_precision": "medium"},
+}
+DEFAULT_PRESET = "paper"  # what a command uses without --preset
+
+
+def preset_values(name: str | None) -> dict[str, Any]:
+    """The keys a preset sets (the default preset for None); one line naming the choices if unknown."""
+    name = DEFAULT_PRESET if name is None else name
+    if name not in PRESETS:
+        raise ConfigError(f"--preset {name}: unknown preset; known: " + ", ".join(PRESETS))
+    return dict(PRESETS[name])

@@ -1,0 +1,101 @@
+"""Presets, the first frame's warm-up, the tighter `pc` bound, and the surface residual on
+held-out frames of a real recording (7-Scenes)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rnbf_cli.config import Config, build_config
+from rnbf_cli.sdf.clock import SimulatedClock
+
+from conftest import error_line, shared_data
+
+
+def test_presets_lay_under_config_files_and_sets(tmp_path):
+    fast = build_config(None, [], {}, "fast")
+    assert fast.model.encoding == "grid" and fast.model.hidden_dim < Config().model.hidden_dim
+    assert build_config(None, [], {}, "paper").to_dict() == build_config(None, [], {}).to_dict()  # the default
+    assert build_config(None, [], {}, "paper").model == Config().model  # the paper's network
+    # a config file's keys (even one at its default value) and --set win over the preset
+    (tmp_path / "c.yaml").write_text("model:\n  hidden_dim: 256\n")
+    cfg = build_config(tmp_path / "c.yaml", ["model.grid_levels=4"], {}, "fast")
+    assert cfg.model.hidden_dim == 256 and cfg.model.grid_levels == 4 and cfg.model.encoding == "grid"
+
+
+def test_an_unknown_preset_is_one_line_and_exit_2(cli, fixture_dataset, tmp_path):
+    r = cli("train", fixture_dataset, "--out", tmp_path / "r", "--preset", "turbo", expect=2)
+    line = error_line(r)
+    assert "--preset turbo" in line and "paper" in line and "fast" in line
+    assert not (tmp_path / "r").exists()
+
+
+def test_warmup_updates_come_first_on_the_first_frame_and_resume_counts_them():
+    stamps = np.array([0.0, 0.05, 0.1, 0.16])
+    ticks = list(SimulatedClock(stamps, rate=10, warmup=3).ticks())
+    assert [t.frame for t in ticks] == [0, None, None, None, 2, 3]
+    assert [t.time for t in ticks[:4]] == [0.0] * 4 and ticks[4].time == pytest.approx(0.1)
+    assert SimulatedClock(stamps, rate=10, warmup=3).n_updates == len(ticks)
+    resumed = list(SimulatedClock(stamps, rate=10, warmup=3).ticks(start=2, last_frame=0))
+    assert [(t.update, t.frame) for t in resumed] == [(t.update, t.frame) for t in ticks[2:]]
+
+
+def test_bound_points_only_tighten_the_pc_bound(fixture_dataset):
+    """Extra surface points can only move each sample's nearest surface point closer."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    cfg = build_config(None, ["train.device=cpu", "sampling.bound_points=300"], {})
+    online = OnlineSDF(cfg, ds.intrinsics)
+    for i in (0, 15, 30):
+        online.add_frame(ds[i])
+    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
+    assert batch.extra_surface.shape == (300 * len(online.latest), 3)
+    tight, _, _ = compute_bounds(batch, "pc")
+    batch.extra_surface = None
+    loose, _, _ = compute_bounds(batch, "pc")
+    assert bool((tight.abs() <= loose.abs() + 1e-6).all())
+    assert float((loose.abs() - tight.abs()).max()) > 0.01  # and somewhere by more than a centimetre
+
+
+def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
+    """Train on the even frames of a slice of the real 7-Scenes recording, score the odd ones:
+    the TSDF (a good surface) sits within a few centimetres of the held-out depth, a network
+    trained for a handful of updates is farther, and each held-out frame is one the run never
+    trained on."""
+    src = shared_data("7scenes-redkitchen")
+    full, even = tmp_path / "all", tmp_path / "even"
+    cli("ingest", src, full, "--max-frames", "20")
+    cli("ingest", src, even, "--max-frames", "20", "--every", "2")
+    cli("train", even, "--out", tmp_path / "tsdf", "--method", "tsdf", "--floor", "none")
+    cli("train", even, "--out", tmp_path / "nn", "--floor", "none", "--max-updates", "3", "--set",
+        "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1")
+    rep = json.loads(cli("eval", tmp_path / "tsdf", tmp_path / "nn", "--holdout", full, "--out", tmp_path / "rep",
+                         "--json").stdout)
+    tsdf, nn = rep["runs"]
+    assert tsdf["frames"] == nn["frames"] == 10  # the odd ones
+    assert tsdf["mean_abs"] < 0.03 and nn["mean_abs"] > tsdf["mean_abs"]
+    assert (tmp_path / "rep" / "residual.png").stat().st_size > 0 and (tmp_path / "rep" / "residual.md").exists()
+    r = cli("eval", tmp_path / "tsdf", "--holdout", even, "--out", tmp_path / "rep2", expect=3)
+    assert "nothing is held out" in error_line(r)
+
+
+def test_the_fast_preset_trains_and_answers_small_batches(fixture_dataset, tmp_path):
+    """A grid run end to end: trains, saves, loads as a field; its few-point queries (the
+    controller's) equal its large-batch ones."""
+    from rnbf_cli.fields.run import Run
+    from rnbf_cli.sdf.run import train_run
+    cfg = build_config(None, ["model.grid_log2_table=12", "floor.method=none", "train.max_updates=20",
+                             "sampling.bound_points=50"], {}, "fast")
+    train_run(fixture_dataset, tmp_path / "g", cfg)
+    field = Run(tmp_path / "g").field()
+    pts = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
+    s_big, g_big = field.query(pts)
+    s_small, g_small = field.query(pts[:5])
+    np.testing.assert_allclose(s_small, s_big[:5], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(g_small, g_big[:5], rtol=1e-4, atol=1e-6)
+    assert float(field.model.embed.table.detach().abs().max()) > 1e-3
