@@ -101,7 +101,7 @@ def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dic
         t_fast += timed(fast.step, 1, warm=0, sync=sync)
         t_ref += timed(ref.step, 1, warm=0, sync=sync)
     label = "reference_flushed" if device == "cpu" else "reference_default"
-    rows = {"fast": {"median_s": statistics.median(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
+    rows = {"fast": {"median_s": statistics.median(t_fast), "max_s": max(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
             label: {"median_s": statistics.median(t_ref), "runs_s": [round(t, 4) for t in t_ref]}}
     if device == "cpu":
         slow = _trainer(ds, cfg_over, False, device)
@@ -242,7 +242,17 @@ def bench_end_to_end(tmp: Path) -> dict | None:
             "train_updates_per_s": s["updates_per_s"]}
 
 
-PAPER = {}
+def preset(name: str) -> dict:
+    """A preset (rnbf_cli/presets.py) as the nested dict Config.from_dict takes."""
+    from rnbf_cli.presets import preset_values
+    out: dict = {}
+    for dotted, value in preset_values(name).items():
+        sec, key = dotted.split(".")
+        out.setdefault(sec, {})[key] = value
+    return out
+
+
+PAPER = preset("paper")  # the paper's network as `rnbf train` runs it by default
 CPU_PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100}}
 
 
@@ -261,7 +271,7 @@ def main(argv=None) -> None:
         tmp = Path(tmp)
         ds = _fixture_dataset(tmp)
         print("training update, paper size ...", flush=True)
-        res["train_paper"] = bench_training(ds, "training update, paper size (4x256, 297-d PE), 1000 rays x 27",
+        res["train_paper"] = bench_training(ds, "training update, paper preset (4x256, 297-d PE, bf16 products), 1000 rays x 27",
                                             PAPER, args.device, args.reps)
         res["train_paper_shares"] = bench_step_shares(ds, PAPER, args.device)
         if args.device == "cpu":
@@ -302,7 +312,8 @@ def markdown(res: dict) -> str:
         f = r["fast"]["median_s"]
         lines.append(f"| {r['name']} | {r['reference_default']['median_s']:.3f} s (default torch settings) | "
                      f"{f:.3f} s = {1 / f:.2f} updates/s, {r['fast_points_per_s']:,.0f} points/s | "
-                     f"{r['ratio_vs_reference_default']:.2f}x | |")
+                     f"{r['ratio_vs_reference_default']:.2f}x | slowest of {len(r['fast']['runs_s'])}: "
+                     f"{r['fast']['max_s']:.3f} s ({r['fast']['max_s'] / f:.2f}x the median) |")
         if "reference_flushed" in r:
             lines.append(f"| same, reference with flushed denormals | {r['reference_flushed']['median_s']:.3f} s | "
                          f"{f:.3f} s | {r['ratio_vs_reference_flushed']:.2f}x | |")

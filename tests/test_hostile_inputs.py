@@ -110,7 +110,9 @@ def test_sigkill_right_after_the_first_update_leaves_a_checkpoint_to_resume(tmp_
     assert json.loads((run / "run.json").read_text())["status"] == "running"  # killed mid-run
     r = subprocess.run(exe + ["train", "--resume", str(run), "--json"], cwd=ROOT, capture_output=True, timeout=300)
     assert r.returncode == 0, r.stderr.decode()
-    assert json.loads(r.stdout)["updates"] == 40  # the 4 s fixture at 10 Hz, all of it
+    from rnbf_cli.presets import preset_values
+    warmup = preset_values(None).get("train.warmup_iters", 0)  # the default preset's first-frame updates
+    assert json.loads(r.stdout)["updates"] == warmup + 40  # and the 4 s fixture at 10 Hz, all of it
 
 
 def test_an_input_error_mid_run_marks_the_run_failed_and_keeps_a_checkpoint(cli, tmp_path, fixture_dataset):

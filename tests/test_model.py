@@ -169,7 +169,8 @@ def test_grid_gradient_is_continuous_across_cell_faces():
         model.embed.table.normal_(0, 1.0)
     face = 0.3  # a cell face of the 0.1 m grid along x
     x = torch.tensor([[face - 1e-5, 0.04, 0.07], [face + 1e-5, 0.04, 0.07]])
-    _, g = model.sdf_and_grad_fast(x)
+    with torch.no_grad():
+        _, g = model.sdf_and_grad_fast(x)
     assert float((g[0] - g[1]).norm()) < 1e-2 * float(g.norm(dim=1).max())
     assert float(g.norm(dim=1).max()) > 1e-3  # not trivially flat
 
