@@ -14,6 +14,7 @@ Repository tooling, not part of the installed package. Everything goes through t
 
 A run folder that is already complete is kept, so a second `make accuracy` only re-scores.
 Writes docs/accuracy/accuracy.json and the table between the ACCURACY markers of BENCHMARKS.md.
+`--fast-rates` and `--floor-presets` run a subset (the table then says which rows exist).
 """
 
 from __future__ import annotations
@@ -53,23 +54,29 @@ def complete(run: Path) -> bool:
 
 
 def train(dataset: Path, run: Path, *args: str) -> Path:
-    if not complete(run):
+    """Train unless complete; an interrupted run (Ctrl-C, a killed make) is resumed."""
+    if complete(run):
+        return run
+    if (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
+        rnbf("train", "--resume", run)
+    else:
         rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
     return run
 
 
-def office_runs(work: Path) -> dict[str, Path]:
+def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[str, Path]:
     data = work / "office0_d435"
     if not (data / "manifest.json").exists():
         rnbf("render", REPLICA / "mesh.ply", data, "--poses", REPLICA / "traj.txt", "--first", "300",
              "--noise", "d435", "--seed", "0", "--force")
     runs = {}
-    for preset in PRESETS:
-        for rate in RATES:
+    for preset in presets:
+        for rate in rates.get(preset, RATES):
             runs[f"{preset} r{rate} floor-none"] = train(data, work / f"{preset}_r{rate}_none", "--preset", preset,
                                                          "--rate", str(rate), "--floor", "none")
-        runs[f"{preset} r30 floor-default"] = train(data, work / f"{preset}_r30_default", "--preset", preset,
-                                                    "--rate", "30")
+        if preset in floors:
+            runs[f"{preset} r30 floor-default"] = train(data, work / f"{preset}_r30_default", "--preset", preset,
+                                                        "--rate", "30")
     runs["tsdf floor-none"] = train(data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
     return runs
 
@@ -104,8 +111,8 @@ def kitchen_runs(work: Path) -> list[dict]:
     return report["runs"]
 
 
-def markdown(office: list[dict], kitchen: list[dict], wall: float) -> str:
-    lines = [f"Command: `make accuracy`, {when()}, {wall / 60:.1f} min. Replica office0 poses 0-299, 1200x680, "
+def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str) -> str:
+    lines = [f"Command: `{cmd}`, {when()}, {wall / 60:.1f} min. Replica office0 poses 0-299, 1200x680, "
              "D435 noise; scored on the observed surfaces (points along the rays of every 5th frame).", "",
              "| run | updates | L1 (cm) | signed (cm) | over by >5 cm, 0.2-1 m (%) | grad cos dist | F-score | "
              "s / update | memory (MB) |", "|---|---|---|---|---|---|---|---|---|"]
@@ -127,15 +134,19 @@ def markdown(office: list[dict], kitchen: list[dict], wall: float) -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
+    ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates (a shorter run: '10 30')")
+    ap.add_argument("--floor-presets", default="paper fast", help="presets also run with the default floor")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     args.work.mkdir(parents=True, exist_ok=True)
-    office = score_office(args.work, office_runs(args.work))
+    rates = {"paper": RATES, "fast": tuple(int(r) for r in args.fast_rates.split())}
+    office = score_office(args.work, office_runs(args.work, PRESETS, rates, args.floor_presets.split()))
     kitchen = kitchen_runs(args.work)
     wall = time.perf_counter() - t0
     write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
                                                                  "kitchen": kitchen})
-    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall))
+    cmd = "make accuracy" if not argv else "python benchmarks/accuracy.py " + " ".join(argv)
+    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall, cmd))
 
 
 if __name__ == "__main__":
