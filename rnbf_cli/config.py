@@ -231,6 +231,11 @@ class Config:
 
     @classmethod
     def load(cls, path: Path) -> "Config":
+        return cls._read(path)[1]
+
+    @classmethod
+    def _read(cls, path: Path) -> tuple[Any, "Config"]:
+        """(the file's YAML as parsed, the checked Config it gives); errors name the file."""
         try:
             data = yaml.safe_load(Path(path).read_text())
         except FileNotFoundError:
@@ -238,7 +243,7 @@ class Config:
         except (yaml.YAMLError, UnicodeDecodeError) as err:
             raise ConfigError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from None
         try:
-            return cls.from_dict(data)
+            return data, cls.from_dict(data)
         except ConfigError as err:
             raise ConfigError(f"{path}: {err}") from None
 
@@ -257,9 +262,9 @@ class Config:
     @classmethod
     def file_values(cls, path: Path) -> dict[str, Any]:
         """{dotted key: checked value} of the keys a YAML config file names (and only those)."""
-        checked = cls.load(path).to_dict()
-        named = yaml.safe_load(Path(path).read_text()) or {}
-        return {f"{sec}.{k}": checked[sec][k] for sec, vals in named.items() for k in (vals or {})}
+        named, cfg = cls._read(path)
+        checked = cfg.to_dict()
+        return {f"{sec}.{k}": checked[sec][k] for sec, vals in (named or {}).items() for k in (vals or {})}
 
     def set(self, dotted: str, value: Any) -> None:
         """Set one key by name; values are validated together by `validate()` once all are set."""

@@ -21,10 +21,9 @@ STRIDE = 4  # every 4th pixel along each image axis: ~19k points of a 640x480 fr
 def held_out_frames(holdout, trained_stamps: np.ndarray, tol: float = 1e-4) -> list[int]:
     """Indices of `holdout` frames whose timestamps are not among the run's training frames."""
     stamps = np.asarray(holdout.timestamps, float)
-    trained = np.sort(np.asarray(trained_stamps, float))
-    pos = np.clip(np.searchsorted(trained, stamps), 1, max(len(trained) - 1, 1))
-    near = np.minimum(np.abs(trained[pos - 1] - stamps), np.abs(trained[np.minimum(pos, len(trained) - 1)] - stamps))
-    return [int(i) for i in np.flatnonzero(near > tol)]
+    trained = np.asarray(trained_stamps, float)
+    nearest = np.abs(stamps[:, None] - trained[None, :]).min(axis=1)  # recordings: thousands of frames at most
+    return [int(i) for i in np.flatnonzero(nearest > tol)]
 
 
 def surface_residual(field, holdout, frames: list[int], max_depth: float) -> dict:

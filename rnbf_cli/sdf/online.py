@@ -29,7 +29,7 @@ from rnbf_cli.sdf.fused import fused_loss
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss
 from rnbf_cli.sdf.model import SDFModel
-from rnbf_cli.sdf.sampling import floor_free_space, sample_rays
+from rnbf_cli.sdf.sampling import floor_free_space, pixel_points, sample_rays
 
 
 def resolve_device(name: str) -> torch.device:
@@ -112,8 +112,7 @@ class OnlineSDF:
 
     def _set_origin(self, tf: TrainFrame) -> None:
         """Centre the embedding on the first frame's observed points (data, never ground truth)."""
-        pix = tf.valid_idx
-        pts = tf.pose[:3, 3] + (self.rays.dirs[pix] * tf.depth.reshape(-1)[pix, None]) @ tf.pose[:3, :3].T
+        pts = pixel_points(tf, self.rays, tf.valid_idx)
         self.model.origin.copy_(pts.mean(0))
         self.origin_set = True
 

@@ -69,13 +69,14 @@ def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
     return RayBatch(points, z, depth, dirs, torch.cat(normals), torch.cat(fid), extra)
 
 
+def pixel_points(frame: TrainFrame, rays: PixelRays, pix: torch.Tensor) -> torch.Tensor:
+    """(len(pix), 3) world points at the measured depth of the frame's flat pixels `pix`."""
+    return frame.pose[:3, 3] + (rays.dirs[pix] * frame.depth.reshape(-1)[pix, None]) @ frame.pose[:3, :3].T
+
+
 def surface_points(frames: list[TrainFrame], rays: PixelRays, n: int, gen: torch.Generator) -> torch.Tensor:
     """(len(frames) * n, 3) world points at the measured depth of n random supervised pixels per frame."""
-    out = []
-    for f in frames:
-        pix = sample_pixels(f, n, gen)
-        out.append(f.pose[:3, 3] + (rays.dirs[pix] * f.depth.reshape(-1)[pix, None]) @ f.pose[:3, :3].T)
-    return torch.cat(out)
+    return torch.cat([pixel_points(f, rays, sample_pixels(f, n, gen)) for f in frames])
 
 
 FLOOR_GUARD = 0.05  # metres short of the floor reading: a noisy reading may lie below the floor
