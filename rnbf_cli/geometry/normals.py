@@ -47,7 +47,7 @@ def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None =
 
     A pixel is invalid without depth, or when even the smoother neighbour jumps by more than
     5 % of the depth per pixel (no surface to speak of there). Computed with torch on the CPU:
-    its elementwise kernels use every core, numpy's one (a 1200 x 680 frame: 0.15 against 0.24 s here).
+    its elementwise kernels use every core, numpy's one.
     """
     d = torch.from_numpy(np.ascontiguousarray(depth, np.float32))
     pts = (_directions(intr) * d[..., None].double()).float()
