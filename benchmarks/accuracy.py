@@ -3,9 +3,11 @@
 Repository tooling, not part of the installed package. Everything goes through the `rnbf` CLI:
 1. Replica office0, poses 0-299 of its trajectory, rendered at full resolution (1200 x 680)
    with D435-like noise.
-2. Each preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s clip)
-   with --floor none; at --rate 30 also with the default floor segmentation. The TSDF baseline
-   (all frames) with --floor none.
+2. The paper preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s
+   clip) with --floor none, and at --rate 30 with the default floor segmentation; the fast
+   preset at --rate 10 and 30 with --floor none. The TSDF baseline (all frames) with --floor
+   none. That set takes ~50 min on the 2-core machine; `make accuracy-full` adds the fast preset
+   at --rate 100 and with the default floor (~70 min).
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
@@ -14,7 +16,7 @@ Repository tooling, not part of the installed package. Everything goes through t
 
 A run folder that is already complete is kept, so a second `make accuracy` only re-scores.
 Writes docs/accuracy/accuracy.json and the table between the ACCURACY markers of BENCHMARKS.md.
-`--fast-rates` and `--floor-presets` run a subset (the table then says which rows exist).
+`--fast-rates` and `--floor-presets` choose the set (the table says which rows exist).
 """
 
 from __future__ import annotations
@@ -28,15 +30,20 @@ from pathlib import Path
 
 from results import update_section, when, write_result
 
+from rnbf_cli.presets import preset_values
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 REPLICA = SHARED / "replica-office0"
 KITCHEN = SHARED / "7scenes-redkitchen"
 PRESETS = ("paper", "fast")
 RATES = (10, 30, 100)
+RECIPE = "accuracy_recipe.json"  # beside each run: what it was trained from
 # The default before issue 14 (its code without the front-1 changes), as config keys.
-PREVIOUS_DEFAULT = ["--set", "sampling.clamp_surface=false", "--set", "train.warmup_iters=0",
-                    "--set", "optim.lr=0.0004", "--set", "train.matmul_precision=highest"]
+PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
+    "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
+    "keyframes.test_model=current", "sampling.window_latest=2", "sampling.window_recent_keyframe=false",
+    "sampling.bound_keyframe_points=0")]
 
 
 def rnbf(*args: str, capture: bool = False) -> str:
@@ -46,21 +53,32 @@ def rnbf(*args: str, capture: bool = False) -> str:
     return r.stdout if capture else ""
 
 
-def complete(run: Path) -> bool:
+def recipe(args: tuple[str, ...]) -> dict:
+    """What a run folder was made from: its arguments and its preset's keys as the code has them
+    now, so that a kept run whose preset has changed since is trained again."""
+    preset = args[args.index("--preset") + 1] if "--preset" in args else None
+    return {"args": list(args), "preset": preset_values(preset) if "--method" not in args else None}
+
+
+def complete(run: Path, args: tuple[str, ...]) -> bool:
     try:
-        return json.loads((run / "run.json").read_text()).get("status") == "complete"
+        done = json.loads((run / "run.json").read_text()).get("status") == "complete"
+        return done and json.loads((run / RECIPE).read_text()) == recipe(args)
     except (OSError, ValueError):
         return False
 
 
 def train(dataset: Path, run: Path, *args: str) -> Path:
-    """Train unless complete; an interrupted run (Ctrl-C, a killed make) is resumed."""
-    if complete(run):
+    """Train unless complete with the same recipe; an interrupted run (Ctrl-C, a killed make) is
+    resumed."""
+    if complete(run, args):
         return run
-    if (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
+    same = (run / RECIPE).exists() and json.loads((run / RECIPE).read_text()) == recipe(args)
+    if same and (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
         rnbf("train", "--resume", run)
     else:
         rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
+    (run / RECIPE).write_text(json.dumps(recipe(args)))
     return run
 
 
@@ -134,8 +152,8 @@ def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str) -> 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
-    ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates (a shorter run: '10 30')")
-    ap.add_argument("--floor-presets", default="paper fast", help="presets also run with the default floor")
+    ap.add_argument("--fast-rates", default="10 30", help="the fast preset's rates ('10 30 100': the full grid)")
+    ap.add_argument("--floor-presets", default="paper", help="presets also run with the default floor ('paper fast')")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     args.work.mkdir(parents=True, exist_ok=True)
@@ -145,7 +163,7 @@ def main(argv=None) -> None:
     wall = time.perf_counter() - t0
     write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
                                                                  "kitchen": kitchen})
-    cmd = "make accuracy" if not argv else "python benchmarks/accuracy.py " + " ".join(argv)
+    cmd = "python benchmarks/accuracy.py " + " ".join(argv) if argv else "make accuracy"
     update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall, cmd))
 
 

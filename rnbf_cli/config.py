@@ -53,6 +53,9 @@ class SamplingConfig:
     rays_per_frame: int = spec(200, ge=1, le=1_000_000)
     window_latest: int = spec(2, ge=1)  # newest frames always in the window
     window_keyframes: int = spec(3, ge=0)  # keyframes drawn in proportion to their loss
+    # iSDF's window also always holds the newest keyframe (besides the newest frames and the
+    # drawn ones): the last place the map was extended stays in every step
+    window_recent_keyframe: bool = False
     n_strat: int = spec(19, ge=0, le=1000)
     n_surf: int = spec(8, ge=1, le=1000)  # one at the measured depth, the rest at depth + N(0, surf_std)
     surf_std: float = spec(0.1, ge=0)
@@ -64,6 +67,9 @@ class SamplingConfig:
     # >0: per window frame, this many more depth points join the `pc` bound's surface points
     # (no samples of their own): a tighter bound, so less room to overestimate in free space
     bound_points: int = spec(0, ge=0, le=1_000_000)
+    # >0: every keyframe keeps this many of its depth points, and they join every step's `pc`
+    # bound (sdf/surface_cloud.py): surfaces seen from outside the window bound the field too
+    bound_keyframe_points: int = spec(0, ge=0, le=100_000)
     # >0: per frame, this many rays to segmented floor pixels supervise the free space above the
     # floor (bounds: the nearest non-floor surface point). 0: the paper, floor rays dropped.
     floor_free_rays: int = spec(0, ge=0, le=1_000_000)
@@ -98,6 +104,11 @@ class KeyframeConfig:
     iters_keyframe: int = spec(60, ge=1)
     iters_other: int = spec(10, ge=1)
     render_samples: int = spec(64, ge=1, le=4096)
+    # which model renders the test rays: iSDF's copy frozen just after the last keyframe was
+    # trained on ("frozen": keyframes then come at the same spacing along the path whatever the
+    # update rate), or the model as it is ("current": at high rates it has already fitted the
+    # newest frames, so few frames look new)
+    test_model: str = spec("frozen", choices=("frozen", "current"))
     # the keyframe store's budget: beyond it the best-learnt keyframe (lowest replay loss) is evicted
     max_memory_mb: float = spec(1024.0, gt=0)
 

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from rnbf_cli.config import Config, build_config
 from rnbf_cli.sdf.clock import SimulatedClock
@@ -60,6 +61,81 @@ def test_bound_points_only_tighten_the_pc_bound(fixture_dataset):
     loose, _, _ = compute_bounds(batch, "pc")
     assert bool((tight.abs() <= loose.abs() + 1e-6).all())
     assert float((loose.abs() - tight.abs()).max()) > 0.01  # and somewhere by more than a centimetre
+
+
+def test_keyframe_surface_points_tighten_the_pc_bound_and_come_back_on_resume(fixture_dataset):
+    """Every keyframe's fixed depth points join the `pc` bound: each bound becomes the distance to
+    the nearest of the batch's and the keyframes' surface points (never looser), and a resumed
+    trainer redraws the same points from its keyframes."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "sampling.bound_keyframe_points=200",
+            "keyframes.force_every_s=0.01"]  # every frame a keyframe
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    for i in (0, 8, 16, 24, 32):
+        online.add_frame(ds[i])
+    online.cloud.sync(online.keyframes.frames)
+    assert sorted(online.cloud.points) == [0, 8, 16, 24, 32]
+    batch = sample_rays(online.latest, online.rays, online.cfg.sampling, online.gen)
+    loose, _, _ = compute_bounds(batch, "pc")
+    tight, direction, _ = compute_bounds(batch, "pc", online.cloud)
+    assert bool((tight.abs() <= loose.abs() + 1e-6).all()) and float((loose.abs() - tight.abs()).max()) > 0.05
+    every = torch.cat([batch.points[:, 0]] + list(online.cloud.points.values()))
+    pts = batch.points.reshape(-1, 3)
+    brute = torch.cdist(pts, every, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values.reshape(tight.shape)
+    assert torch.allclose(tight.abs(), brute, atol=1e-4)
+    assert torch.allclose(direction[:, 1:].norm(dim=-1), tight[:, 1:].abs(), atol=1e-6)  # 0: the normal
+    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again.restore(online.state(), lambda i: ds[i])
+    again.cloud.sync(again.keyframes.frames)
+    assert all(torch.equal(again.cloud.points[i], online.cloud.points[i]) for i in online.cloud.points)
+
+
+def test_the_isdf_window_always_holds_the_newest_keyframe(fixture_dataset):
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.keyframes import window
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "keyframes.force_every_s=0.01",
+            "sampling.window_latest=1", "sampling.window_recent_keyframe=true", "sampling.window_keyframes=1"]
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    for i in range(0, 40, 4):
+        online.add_frame(ds[i])  # every one a keyframe: the newest keyframe besides the latest is frame 32
+    for _ in range(10):
+        frames, _ = window(online.latest, online.keyframes, online.cfg.sampling, online.cpu_gen)
+        assert [f.index for f in frames[:2]] == [36, 32] and len(frames) == 3 and frames[2].index < 32
+
+
+def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe(fixture_dataset):
+    """iSDF's keyframe test: the model is copied when the frame after a keyframe arrives (after
+    the keyframe's updates) and that copy, not the training model, judges the frames until the
+    next keyframe; a resumed trainer gets the same copy back."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "keyframes.test_rays=50",
+            "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000"]  # keyframe 0 only
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    assert online.add_frame(ds[0])["keyframe"]
+    for _ in range(3):
+        online.step()
+    trained = {k: v.clone() for k, v in online.model.state_dict().items()}
+    assert not online.add_frame(ds[1])["keyframe"]
+    for k, v in online.frozen.state_dict().items():  # frozen on this arrival, after frame 0's updates
+        assert torch.equal(v, trained[k]), k
+    for _ in range(3):
+        online.step()
+    online.add_frame(ds[2])
+    assert all(torch.equal(v, trained[k]) for k, v in online.frozen.state_dict().items())  # kept
+    assert not all(torch.equal(v, trained[k]) for k, v in online.model.state_dict().items())  # trained on
+    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again.restore(online.state(), lambda i: ds[i])
+    assert all(torch.equal(v, trained[k]) for k, v in again.frozen.state_dict().items())
+    current = OnlineSDF(build_config(None, sets + ["keyframes.test_model=current"], {}), ds.intrinsics)
+    assert current._test_model() is current.model
 
 
 def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):

@@ -29,8 +29,9 @@ def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) ->
     return near
 
 
-def compute_bounds(batch: RayBatch, method: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(bounds (R, S), target direction (R, S, 3), target valid (R, S))."""
+def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(bounds (R, S), target direction (R, S, 3), target valid (R, S)). With `pc`, a
+    `SurfaceCloud` (the keyframes' surface points) can only tighten each bound."""
     behind = batch.z > batch.depth[:, None]
     dnorm = batch.dirs.norm(dim=-1, keepdim=True)
     unit = batch.dirs / dnorm
@@ -39,7 +40,12 @@ def compute_bounds(batch: RayBatch, method: str) -> tuple[torch.Tensor, torch.Te
         if batch.extra_surface is not None:
             surf = torch.cat([surf, batch.extra_surface])
         pts = batch.points.reshape(-1, 3)
-        direction = (pts - surf[nearest_surface(pts, surf)]).reshape(batch.points.shape)
+        direction = pts - surf[nearest_surface(pts, surf)]
+        if cloud is not None and cloud.points:
+            dist, near = cloud.nearest(pts)
+            closer = dist < direction.norm(dim=-1)
+            direction = torch.where(closer[:, None], pts - near, direction)
+        direction = direction.reshape(batch.points.shape)
         bounds = direction.norm(dim=-1)
     else:
         ray = (batch.depth[:, None] - batch.z) * dnorm

@@ -1,9 +1,12 @@
 """Keyframes and active replay (iSDF).
 
-A new frame becomes a keyframe when the current model renders fewer than 65 % of 400 test rays
-within 10 % relative depth error (it shows the model something new), or when 5 s have passed
-since the last keyframe. Each step's window is the newest frames plus keyframes drawn in
-proportion to their last measured loss, so poorly-fit parts of the map are replayed more.
+A new frame becomes a keyframe when the test model renders fewer than 65 % of 400 test rays
+within 10 % relative depth error (it shows the map something new), or when 5 s have passed
+since the last keyframe. The test model is iSDF's copy frozen after the last keyframe's updates
+(OnlineSDF._test_model), or the training model itself with `keyframes.test_model: current`.
+Each step's window is the newest frames, the newest keyframe when asked (iSDF's window), and
+keyframes drawn in proportion to their last measured loss, so poorly-fit parts of the map are
+replayed more.
 """
 
 from __future__ import annotations
@@ -100,6 +103,11 @@ class KeyframeSet:
 
 def window(latest: list[TrainFrame], keyframes: KeyframeSet, sampling: SamplingConfig,
            cpu_gen: torch.Generator) -> tuple[list[TrainFrame], list[int]]:
-    """The step's frames: the newest ones plus sampled keyframes; also the keyframe positions."""
-    chosen = keyframes.choose(sampling.window_keyframes, {f.index for f in latest}, cpu_gen)
+    """The step's frames: the newest ones, the newest keyframe not among them (when asked), and
+    keyframes drawn by loss from the rest; also the keyframe positions."""
+    exclude = {f.index for f in latest}
+    fixed = [i for i, f in enumerate(keyframes.frames) if f.index not in exclude][-1:]
+    fixed = fixed if sampling.window_recent_keyframe else []
+    exclude |= {keyframes.frames[i].index for i in fixed}
+    chosen = fixed + keyframes.choose(sampling.window_keyframes, exclude, cpu_gen)
     return list(latest) + [keyframes.frames[i] for i in chosen], chosen

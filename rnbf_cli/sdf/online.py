@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import copy
 from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
@@ -30,6 +31,7 @@ from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss
 from rnbf_cli.sdf.model import SDFModel
 from rnbf_cli.sdf.sampling import floor_free_space, pixel_points, sample_rays
+from rnbf_cli.sdf.surface_cloud import SurfaceCloud
 
 
 def resolve_device(name: str) -> torch.device:
@@ -79,6 +81,9 @@ class OnlineSDF:
         self.up = parse_up(config.floor.up) if up is None else np.asarray(up, float)
         self.floor = make_floor(config.floor, seed, self.up)
         self.keyframes = KeyframeSet(config.keyframes)
+        self.cloud = SurfaceCloud(config.sampling.bound_keyframe_points, seed, self.rays)
+        self.frozen: SDFModel | None = None  # the keyframe test's model (iSDF), see _test_model
+        self.freeze_next = False  # the last frame was a keyframe: freeze on the next arrival
         self.latest: list[TrainFrame] = []
         self.floor_masks: dict[int, np.ndarray] = {}  # packed masks of frames still held (resume)
         self.steps = 0
@@ -101,14 +106,27 @@ class OnlineSDF:
             return {"used": False, "keyframe": False, "floor_pixels": tf.floor_pixels}
         if not self.origin_set:
             self._set_origin(tf)
-        is_kf, good = self.keyframes.is_informative(self.model, tf, self.rays, s.min_depth, self.gen)
+        is_kf, good = self.keyframes.is_informative(self._test_model(), tf, self.rays, s.min_depth, self.gen)
         evicted = self.keyframes.add(tf) if is_kf else []
+        self.freeze_next = is_kf
         self.latest = (self.latest + [tf])[-s.window_latest:]
         self.floor_masks[tf.index] = np.packbits(floor_mask)
         held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
         self.floor_masks = {k: v for k, v in self.floor_masks.items() if k in held}
         return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels,
                 "evicted": evicted}
+
+    def _test_model(self) -> SDFModel:
+        """The model the keyframe test renders with. iSDF's: a copy taken when the frame after a
+        keyframe arrives (so after the keyframe's own updates) and kept until the next keyframe.
+        Tested against it, a frame is new when it shows what the map lacked at the last keyframe,
+        however many updates have run since: keyframe spacing does not depend on the update rate."""
+        if self.cfg.keyframes.test_model == "current":
+            return self.model
+        if self.freeze_next or self.frozen is None:
+            self.frozen = copy.deepcopy(self.model).requires_grad_(False)
+            self.freeze_next = False
+        return self.frozen
 
     def _set_origin(self, tf: TrainFrame) -> None:
         """Centre the embedding on the first frame's observed points (data, never ground truth)."""
@@ -135,7 +153,11 @@ class OnlineSDF:
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
         lap("sampling")
-        bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds)  # batch-distance bounds
+        cloud = None
+        if cfg.sampling.bound_keyframe_points > 0:
+            self.cloud.sync(self.keyframes.frames)
+            cloud = self.cloud
+        bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds, cloud)  # batch-distance bounds
         pts, b, g_t, g_v = batch.points.reshape(-1, 3), bounds.reshape(-1), g_target.reshape(-1, 3), g_valid.reshape(-1)
         if cfg.sampling.floor_free_rays > 0:  # free space above the floor, the floor no obstacle
             extra = floor_free_space(frames, self.rays, cfg.sampling, self.gen, batch.points[:, 0])
@@ -180,6 +202,7 @@ class OnlineSDF:
             "keyframes": self.keyframes.state(), "latest": [f.index for f in self.latest],
             "floor_masks": self.floor_masks, "floor": self.floor.state(), "steps": self.steps,
             "origin_set": self.origin_set, "config": self.cfg.to_dict(),
+            "frozen": None if self.frozen is None else self.frozen.state_dict(), "freeze_next": self.freeze_next,
         }
 
     def save(self, path: Path, extra: dict | None = None) -> None:
@@ -196,6 +219,10 @@ class OnlineSDF:
         self.floor.load_state(state["floor"])
         self.steps, self.origin_set = state["steps"], state["origin_set"]
         self.floor_masks = state["floor_masks"]
+        self.freeze_next = state.get("freeze_next", False)
+        if state.get("frozen") is not None:  # checkpoints before the frozen test have none: it freezes anew
+            self.frozen = copy.deepcopy(self.model).requires_grad_(False)
+            self.frozen.load_state_dict(state["frozen"])
         s = self.cfg.sampling
         cache: dict[int, TrainFrame] = {}
 
