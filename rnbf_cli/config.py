@@ -104,11 +104,10 @@ class KeyframeConfig:
     iters_keyframe: int = spec(60, ge=1)
     iters_other: int = spec(10, ge=1)
     render_samples: int = spec(64, ge=1, le=4096)
-    # which model renders the test rays: iSDF's copy frozen just after the last keyframe was
-    # trained on ("frozen": keyframes then come at the same spacing along the path whatever the
-    # update rate), or the model as it is ("current": at high rates it has already fitted the
-    # newest frames, so few frames look new)
-    test_model: str = spec("frozen", choices=("frozen", "current"))
+    # which model renders the test rays: the model as it is ("current"), or iSDF's copy frozen
+    # when the frame after a keyframe arrives ("frozen"): far better on office0 at --rate 30 and
+    # 100, worse at --rate 10 and on 7-Scenes (BENCHMARKS.md, "Accuracy")
+    test_model: str = spec("current", choices=("frozen", "current"))
     # the keyframe store's budget: beyond it the best-learnt keyframe (lowest replay loss) is evicted
     max_memory_mb: float = spec(1024.0, gt=0)
 

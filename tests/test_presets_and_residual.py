@@ -14,6 +14,8 @@ from rnbf_cli.sdf.clock import SimulatedClock
 
 from conftest import error_line, shared_data
 
+SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1"]
+
 
 def test_presets_lay_under_config_files_and_sets(tmp_path):
     fast = build_config(None, [], {}, "fast")
@@ -72,7 +74,7 @@ def test_keyframe_surface_points_tighten_the_pc_bound_and_come_back_on_resume(fi
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
     ds = Dataset(fixture_dataset)
-    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "sampling.bound_keyframe_points=200",
+    sets = [*SMALL, "sampling.bound_keyframe_points=200",
             "keyframes.force_every_s=0.01"]  # every frame a keyframe
     online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     for i in (0, 8, 16, 24, 32):
@@ -99,7 +101,7 @@ def test_the_isdf_window_always_holds_the_newest_keyframe(fixture_dataset):
     from rnbf_cli.sdf.keyframes import window
     from rnbf_cli.sdf.online import OnlineSDF
     ds = Dataset(fixture_dataset)
-    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "keyframes.force_every_s=0.01",
+    sets = [*SMALL, "keyframes.force_every_s=0.01",
             "sampling.window_latest=1", "sampling.window_recent_keyframe=true", "sampling.window_keyframes=1"]
     online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     for i in range(0, 40, 4):
@@ -116,8 +118,9 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
     ds = Dataset(fixture_dataset)
-    sets = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "keyframes.test_rays=50",
-            "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000"]  # keyframe 0 only
+    sets = [*SMALL, "keyframes.test_rays=50",
+            "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",  # keyframe 0 only
+            "keyframes.test_model=frozen"]
     online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     assert online.add_frame(ds[0])["keyframe"]
     for _ in range(3):
@@ -134,7 +137,7 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     again.restore(online.state(), lambda i: ds[i])
     assert all(torch.equal(v, trained[k]) for k, v in again.frozen.state_dict().items())
-    current = OnlineSDF(build_config(None, sets + ["keyframes.test_model=current"], {}), ds.intrinsics)
+    current = OnlineSDF(build_config(None, sets[:-1], {}), ds.intrinsics)  # the default: the training model
     assert current._test_model() is current.model
 
 

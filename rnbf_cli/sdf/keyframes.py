@@ -2,8 +2,8 @@
 
 A new frame becomes a keyframe when the test model renders fewer than 65 % of 400 test rays
 within 10 % relative depth error (it shows the map something new), or when 5 s have passed
-since the last keyframe. The test model is iSDF's copy frozen after the last keyframe's updates
-(OnlineSDF._test_model), or the training model itself with `keyframes.test_model: current`.
+since the last keyframe. The test model is the training model, or with `keyframes.test_model:
+frozen` iSDF's copy frozen after the last keyframe's updates (OnlineSDF._test_model).
 Each step's window is the newest frames, the newest keyframe when asked (iSDF's window), and
 keyframes drawn in proportion to their last measured loss, so poorly-fit parts of the map are
 replayed more.
