@@ -108,6 +108,9 @@ class KeyframeConfig:
     # when the frame after a keyframe arrives ("frozen"): far better on office0 at --rate 30 and
     # 100, worse at --rate 10 and on 7-Scenes (BENCHMARKS.md, "Accuracy")
     test_model: str = spec("current", choices=("frozen", "current"))
+    # with "frozen": the copy is taken once the newest keyframe has had this many updates (iSDF
+    # trains a keyframe 60 iterations before it); the training model tests until then
+    freeze_after: int = spec(0, ge=0)
     # the keyframe store's budget: beyond it the best-learnt keyframe (lowest replay loss) is evicted
     max_memory_mb: float = spec(1024.0, gt=0)
 

@@ -141,6 +141,27 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     assert current._test_model() is current.model
 
 
+def test_with_freeze_after_the_training_model_tests_until_the_keyframe_has_its_updates(fixture_dataset):
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    sets = [*SMALL, "keyframes.test_rays=50", "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",
+            "keyframes.test_model=frozen", "keyframes.freeze_after=5"]
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online.add_frame(ds[0])
+    for _ in range(3):
+        online.step()
+    assert online._test_model() is online.model  # 3 of 5 updates: not yet
+    online.add_frame(ds[1])
+    for _ in range(2):
+        online.step()
+    trained = {k: v.clone() for k, v in online.model.state_dict().items()}
+    online.add_frame(ds[2])  # 5 updates: the copy is taken now
+    online.step()
+    assert online.frozen is not online.model
+    assert all(torch.equal(v, trained[k]) for k, v in online.frozen.state_dict().items())
+
+
 def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
     """Train on the even frames of a slice of the real 7-Scenes recording, score the odd ones:
     the TSDF (a good surface) sits within a few centimetres of the held-out depth, a network

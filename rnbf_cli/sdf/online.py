@@ -83,7 +83,8 @@ class OnlineSDF:
         self.keyframes = KeyframeSet(config.keyframes)
         self.cloud = SurfaceCloud(config.sampling.bound_keyframe_points, seed, self.rays)
         self.frozen: SDFModel | None = None  # the keyframe test's model (iSDF), see _test_model
-        self.freeze_next = False  # the last frame was a keyframe: freeze on the next arrival
+        self.freeze_next = False  # a keyframe came since the copy: take a new one when due
+        self.since_keyframe = 0  # updates since the newest keyframe
         self.latest: list[TrainFrame] = []
         self.floor_masks: dict[int, np.ndarray] = {}  # packed masks of frames still held (resume)
         self.steps = 0
@@ -108,7 +109,8 @@ class OnlineSDF:
             self._set_origin(tf)
         is_kf, good = self.keyframes.is_informative(self._test_model(), tf, self.rays, s.min_depth, self.gen)
         evicted = self.keyframes.add(tf) if is_kf else []
-        self.freeze_next = is_kf
+        if is_kf:
+            self.freeze_next, self.since_keyframe = True, 0
         self.latest = (self.latest + [tf])[-s.window_latest:]
         self.floor_masks[tf.index] = np.packbits(floor_mask)
         held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
@@ -121,7 +123,8 @@ class OnlineSDF:
         keyframe arrives (so after the keyframe's own updates) and kept until the next keyframe.
         Tested against it, a frame is new when it shows what the map lacked at the last keyframe,
         however many updates have run since: keyframe spacing does not depend on the update rate."""
-        if self.cfg.keyframes.test_model == "current":
+        k = self.cfg.keyframes
+        if k.test_model == "current" or (self.freeze_next and self.since_keyframe < k.freeze_after):
             return self.model
         if self.freeze_next or self.frozen is None:
             self.frozen = copy.deepcopy(self.model).requires_grad_(False)
@@ -174,6 +177,7 @@ class OnlineSDF:
         lap("optimiser")
         self._update_keyframe_losses(per.detach()[:batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
+        self.since_keyframe += 1
         terms["total"] = loss.detach()
         return {k: v.detach() for k, v in terms.items()}
 
@@ -203,6 +207,7 @@ class OnlineSDF:
             "floor_masks": self.floor_masks, "floor": self.floor.state(), "steps": self.steps,
             "origin_set": self.origin_set, "config": self.cfg.to_dict(),
             "frozen": None if self.frozen is None else self.frozen.state_dict(), "freeze_next": self.freeze_next,
+            "since_keyframe": self.since_keyframe,
         }
 
     def save(self, path: Path, extra: dict | None = None) -> None:
@@ -220,6 +225,7 @@ class OnlineSDF:
         self.steps, self.origin_set = state["steps"], state["origin_set"]
         self.floor_masks = state["floor_masks"]
         self.freeze_next = state.get("freeze_next", False)
+        self.since_keyframe = state.get("since_keyframe", 0)
         if state.get("frozen") is not None:  # checkpoints before the frozen test have none: it freezes anew
             self.frozen = copy.deepcopy(self.model).requires_grad_(False)
             self.frozen.load_state_dict(state["frozen"])
