@@ -38,7 +38,7 @@ REPLICA = SHARED / "replica-office0"
 KITCHEN = SHARED / "7scenes-redkitchen"
 PRESETS = ("paper", "fast")
 RATES = (10, 30, 100)
-RECIPE = "accuracy_recipe.json"  # beside each run: what it was trained from
+RECIPE = "recipe.json"  # beside each run folder: what it was trained from
 # The default before issue 14 (its code without the front-1 changes), as config keys.
 PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
     "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
@@ -60,19 +60,38 @@ def recipe(args: tuple[str, ...]) -> dict:
     return {"args": list(args), "preset": preset_values(preset) if "--method" not in args else None}
 
 
-def complete(run: Path, args: tuple[str, ...]) -> bool:
+def recipe_path(run: Path) -> Path:
+    """Beside the run folder, not in it: written before training starts (`--force` clears the
+    folder), so an interrupted run is known to be of the same recipe and is resumed."""
+    return run.with_name(run.name + "." + RECIPE)
+
+
+def same_recipe(run: Path, args: tuple[str, ...]) -> bool:
     try:
-        done = json.loads((run / "run.json").read_text()).get("status") == "complete"
-        return done and json.loads((run / RECIPE).read_text()) == recipe(args)
+        return json.loads(recipe_path(run).read_text()) == recipe(args)
+    except (OSError, ValueError):
+        return False
+
+
+def complete(run: Path) -> bool:
+    try:
+        return json.loads((run / "run.json").read_text()).get("status") == "complete"
     except (OSError, ValueError):
         return False
 
 
 def train(dataset: Path, run: Path, *args: str) -> Path:
-    """Train unless complete with the same recipe; an interrupted run (Ctrl-C, a killed make) is
-    resumed."""
-    if complete(run, args):
+    """Train unless complete with the same recipe; an interrupted run of the same recipe (Ctrl-C,
+    a killed make) is resumed."""
+    same = same_recipe(run, args)
+    if same and complete(run):
         return run
+    if same and (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
+        rnbf("train", "--resume", run)
+    else:
+        recipe_path(run).write_text(json.dumps(recipe(args)))
+        rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
+    return run
     same = (run / RECIPE).exists() and json.loads((run / RECIPE).read_text()) == recipe(args)
     if same and (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
         rnbf("train", "--resume", run)
