@@ -14,9 +14,9 @@ from typing import Any
 from rnbf_cli.errors import ConfigError
 
 PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's 4 x 256 network on the 297-d positional embedding (config.py's defaults, with
-    # iSDF's keyframe test against a frozen model), with iSDF's 200 iterations on the first frame
-    # and bfloat16 products in float32 matmuls (AMX / AVX512-BF16 CPUs, tensor cores).
+    # The paper's 4 x 256 network on the 297-d positional embedding (config.py's defaults), with
+    # iSDF's 200 iterations on the first frame and bfloat16 products in float32 matmuls (AMX /
+    # AVX512-BF16 CPUs, tensor cores).
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium"},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
     # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
