@@ -92,13 +92,6 @@ def train(dataset: Path, run: Path, *args: str) -> Path:
         recipe_path(run).write_text(json.dumps(recipe(args)))
         rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
     return run
-    same = (run / RECIPE).exists() and json.loads((run / RECIPE).read_text()) == recipe(args)
-    if same and (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
-        rnbf("train", "--resume", run)
-    else:
-        rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
-    (run / RECIPE).write_text(json.dumps(recipe(args)))
-    return run
 
 
 def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[str, Path]:
