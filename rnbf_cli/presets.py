@@ -15,9 +15,11 @@ from rnbf_cli.errors import ConfigError
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's 4 x 256 network on the 297-d positional embedding (config.py's defaults), with
-    # iSDF's 200 iterations on the first frame and bfloat16 products in float32 matmuls (AMX /
-    # AVX512-BF16 CPUs, tensor cores).
-    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium"},
+    # iSDF's 200 iterations on the first frame, bfloat16 products in float32 matmuls (AMX /
+    # AVX512-BF16 CPUs, tensor cores), and a Huber delta of 0.2 m: past delta the Huber's slope is
+    # delta, so at the paper's 0.05 the surface pulls 20x weaker than L1 beside the Eikonal term
+    # and a field 5-10 cm too low converges slowly (office0 at 300 updates 7.3 -> 4.2 cm).
+    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
     # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so: a stronger gradient term, 400 more depth points per window
