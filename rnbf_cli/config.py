@@ -70,6 +70,14 @@ class SamplingConfig:
     # >0: every keyframe keeps this many of its depth points, and they join every step's `pc`
     # bound (sdf/surface_cloud.py): surfaces seen from outside the window bound the field too
     bound_keyframe_points: int = spec(0, ge=0, le=100_000)
+    # >0: every frame's draw of this many depth points joins a cloud of one averaged point per
+    # bound_frame_voxel (memory grows with the observed surface, not the run's length), and it
+    # bounds every step in place of the keyframe points above: surfaces seen between keyframes too
+    bound_frame_points: int = spec(0, ge=0, le=100_000)
+    bound_frame_voxel: float = spec(0.02, gt=0)
+    # metres added to each distance to a kept cloud's points (either option above): the nearest of
+    # many noisy depth points lies closer than the surface, so without it the bound sits low
+    bound_margin: float = spec(0.0, ge=0)
     # >0: per frame, this many rays to segmented floor pixels supervise the free space above the
     # floor (bounds: the nearest non-floor surface point). 0: the paper, floor rays dropped.
     floor_free_rays: int = spec(0, ge=0, le=1_000_000)

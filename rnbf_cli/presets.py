@@ -18,8 +18,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # iSDF's 200 iterations on the first frame, bfloat16 products in float32 matmuls (AMX /
     # AVX512-BF16 CPUs, tensor cores), and a Huber delta of 0.2 m: past delta the Huber's slope is
     # delta, so at the paper's 0.05 the surface pulls 20x weaker than L1 beside the Eikonal term
-    # and a field 5-10 cm too low converges slowly (office0 at 300 updates 7.3 -> 4.2 cm).
-    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2},
+    # and a field 5-10 cm too low converges slowly (office0 at 300 updates 7.3 -> 4.2 cm). And
+    # every frame's depth points (200 each, averaged per 2 cm voxel) in the `pc` bound, with the
+    # near-surface loss out to 1 m of that bound: keyframes are few (two on office0), so surfaces
+    # seen between them bounded no later step, and the field rose to the loose bound there
+    # (10 % of the 0.2-1 m band over by 5 cm); a tight bound alone only caps the field from above
+    # and it sags (-8.5 cm), so it is also the two-sided target within 1 m (office0 4.2 -> 3.4 cm,
+    # 10 -> 4.3 % over). BENCHMARKS.md, "Every frame's points in the bound".
+    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2,
+              "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
     # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so: a stronger gradient term, 400 more depth points per window

@@ -3,6 +3,7 @@ held-out frames of a real recording (7-Scenes)."""
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -65,7 +66,7 @@ def test_bound_points_only_tighten_the_pc_bound(fixture_dataset):
     assert float((loose.abs() - tight.abs()).max()) > 0.01  # and somewhere by more than a centimetre
 
 
-def test_keyframe_surface_points_tighten_the_pc_bound_and_come_back_on_resume(fixture_dataset):
+def test_keyframe_surface_points_tighten_the_pc_bound_by_their_margin_and_come_back_on_resume(fixture_dataset):
     """Every keyframe's fixed depth points join the `pc` bound: each bound becomes the distance to
     the nearest of the batch's and the keyframes' surface points (never looser), and a resumed
     trainer redraws the same points from its keyframes."""
@@ -90,6 +91,15 @@ def test_keyframe_surface_points_tighten_the_pc_bound_and_come_back_on_resume(fi
     brute = torch.cdist(pts, every, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values.reshape(tight.shape)
     assert torch.allclose(tight.abs(), brute, atol=1e-4)
     assert torch.allclose(direction[:, 1:].norm(dim=-1), tight[:, 1:].abs(), atol=1e-6)  # 0: the normal
+    # with a margin, a keyframe point counts at its distance plus the margin, the batch's at theirs
+    online.cloud.margin = 0.03
+    padded, _, _ = compute_bounds(batch, "pc", online.cloud)
+    exact = "donot_use_mm_for_euclid_dist"
+    own = torch.cdist(pts, batch.points[:, 0], compute_mode=exact).min(dim=1).values
+    kept = torch.cat(list(online.cloud.points.values()))
+    theirs = torch.cdist(pts, kept, compute_mode=exact).min(dim=1).values + 0.03
+    assert torch.allclose(padded.abs(), torch.minimum(own, theirs).reshape(tight.shape), atol=1e-4)
+    assert bool((padded.abs() >= tight.abs() - 1e-6).all()) and bool((padded.abs() <= loose.abs() + 1e-6).all())
     again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     again.restore(online.state(), lambda i: ds[i])
     again.cloud.sync(again.keyframes.frames)
@@ -199,3 +209,38 @@ def test_the_fast_preset_trains_and_answers_small_batches(fixture_dataset, tmp_p
     np.testing.assert_allclose(s_small, s_big[:5], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(g_small, g_big[:5], rtol=1e-4, atol=1e-6)
     assert float(field.model.embed.table.detach().abs().max()) > 1e-3
+
+
+def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixture_dataset):
+    """`sampling.bound_frame_points`: a draw of every frame's depth points, averaged per voxel,
+    tightens each `pc` bound to the nearest of the batch's and the cloud's points (brute force);
+    the cloud's size follows the surface, not the number of frames; a resumed trainer has the same."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05"]
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    for i in range(0, 32, 4):
+        online.add_frame(ds[i])
+    cloud = online.frame_cloud
+    points = (cloud.sums / cloud.counts[:, None]).float()
+    assert cloud.points == len(points) and int(cloud.counts.sum()) == 8 * 300 and cloud.nbytes == 40 * cloud.points
+    cells = torch.floor(points / 0.05)  # each average lies in its own voxel, one per voxel
+    assert len(torch.unique(cells, dim=0)) == cloud.points
+    again_pts = cloud.points
+    online.frame_cloud.add(online.latest[-1])  # the same frame again: the same voxels, more readings
+    assert cloud.points == again_pts and int(cloud.counts.sum()) == 9 * 300
+    batch = sample_rays(online.latest, online.rays, online.cfg.sampling, online.gen)
+    loose, _, _ = compute_bounds(batch, "pc")
+    tight, _, _ = compute_bounds(batch, "pc", cloud)
+    exact = "donot_use_mm_for_euclid_dist"
+    pts = batch.points.reshape(-1, 3)
+    every = torch.cat([batch.points[:, 0], (cloud.sums / cloud.counts[:, None]).float()])
+    brute = torch.cdist(pts, every, compute_mode=exact).min(dim=1).values.reshape(tight.shape)
+    assert torch.allclose(tight.abs(), brute, atol=1e-4) and float((loose.abs() - tight.abs()).max()) > 0.05
+    state = copy.deepcopy(online.state())
+    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again.restore(state, lambda i: ds[i])
+    assert torch.equal(again.frame_cloud.keys, cloud.keys) and torch.equal(again.frame_cloud.sums, cloud.sums)

@@ -31,7 +31,8 @@ def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) ->
 
 def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(bounds (R, S), target direction (R, S, 3), target valid (R, S)). With `pc`, a
-    `SurfaceCloud` (the keyframes' surface points) can only tighten each bound."""
+    `SurfaceCloud` (the keyframes' surface points, each distance plus the cloud's margin) can only
+    tighten each bound."""
     behind = batch.z > batch.depth[:, None]
     dnorm = batch.dirs.norm(dim=-1, keepdim=True)
     unit = batch.dirs / dnorm
@@ -41,12 +42,15 @@ def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tens
             surf = torch.cat([surf, batch.extra_surface])
         pts = batch.points.reshape(-1, 3)
         direction = pts - surf[nearest_surface(pts, surf)]
+        bounds = direction.norm(dim=-1)
         if cloud is not None and cloud.points:
             dist, near = cloud.nearest(pts)
-            closer = dist < direction.norm(dim=-1)
+            dist = dist + cloud.margin
+            closer = dist < bounds
             direction = torch.where(closer[:, None], pts - near, direction)
+            bounds = torch.where(closer, dist, bounds)
         direction = direction.reshape(batch.points.shape)
-        bounds = direction.norm(dim=-1)
+        bounds = bounds.reshape(batch.points.shape[:2])
     else:
         ray = (batch.depth[:, None] - batch.z) * dnorm
         direction = -unit[:, None, :].expand_as(batch.points).clone()

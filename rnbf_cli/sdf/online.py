@@ -31,7 +31,7 @@ from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss
 from rnbf_cli.sdf.model import SDFModel
 from rnbf_cli.sdf.sampling import floor_free_space, pixel_points, sample_rays
-from rnbf_cli.sdf.surface_cloud import SurfaceCloud
+from rnbf_cli.sdf.surface_cloud import FrameCloud, SurfaceCloud
 
 
 def resolve_device(name: str) -> torch.device:
@@ -81,7 +81,9 @@ class OnlineSDF:
         self.up = parse_up(config.floor.up) if up is None else np.asarray(up, float)
         self.floor = make_floor(config.floor, seed, self.up)
         self.keyframes = KeyframeSet(config.keyframes)
-        self.cloud = SurfaceCloud(config.sampling.bound_keyframe_points, seed, self.rays)
+        s = config.sampling
+        self.cloud = SurfaceCloud(s.bound_keyframe_points, seed, self.rays, s.bound_margin)
+        self.frame_cloud = FrameCloud(s.bound_frame_points, seed, self.rays, s.bound_frame_voxel, s.bound_margin)
         self.frozen: SDFModel | None = None  # the keyframe test's model (iSDF), see _test_model
         self.freeze_next = False  # a keyframe came since the copy: take a new one when due
         self.since_keyframe = 0  # updates since the newest keyframe
@@ -112,6 +114,8 @@ class OnlineSDF:
         if is_kf:
             self.freeze_next, self.since_keyframe = True, 0
         self.latest = (self.latest + [tf])[-s.window_latest:]
+        if s.bound_frame_points > 0:
+            self.frame_cloud.add(tf)
         self.floor_masks[tf.index] = np.packbits(floor_mask)
         held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
         self.floor_masks = {k: v for k, v in self.floor_masks.items() if k in held}
@@ -160,6 +164,8 @@ class OnlineSDF:
         if cfg.sampling.bound_keyframe_points > 0:
             self.cloud.sync(self.keyframes.frames)
             cloud = self.cloud
+        if cfg.sampling.bound_frame_points > 0:
+            cloud = self.frame_cloud
         bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds, cloud)  # batch-distance bounds
         pts, b, g_t, g_v = batch.points.reshape(-1, 3), bounds.reshape(-1), g_target.reshape(-1, 3), g_valid.reshape(-1)
         if cfg.sampling.floor_free_rays > 0:  # free space above the floor, the floor no obstacle
@@ -207,7 +213,7 @@ class OnlineSDF:
             "floor_masks": self.floor_masks, "floor": self.floor.state(), "steps": self.steps,
             "origin_set": self.origin_set, "config": self.cfg.to_dict(),
             "frozen": None if self.frozen is None else self.frozen.state_dict(), "freeze_next": self.freeze_next,
-            "since_keyframe": self.since_keyframe,
+            "since_keyframe": self.since_keyframe, "frame_cloud": self.frame_cloud.state(),
         }
 
     def save(self, path: Path, extra: dict | None = None) -> None:
@@ -226,6 +232,8 @@ class OnlineSDF:
         self.floor_masks = state["floor_masks"]
         self.freeze_next = state.get("freeze_next", False)
         self.since_keyframe = state.get("since_keyframe", 0)
+        if "frame_cloud" in state:
+            self.frame_cloud.load_state(state["frame_cloud"])
         if state.get("frozen") is not None:  # checkpoints before the frozen test have none: it freezes anew
             self.frozen = copy.deepcopy(self.model).requires_grad_(False)
             self.frozen.load_state_dict(state["frozen"])

@@ -258,6 +258,8 @@ class TrainingJob:
         summary = {"updates": st.update, "frames_used": st.frames_used, "frames_skipped": st.frames_skipped,
                    "keyframes": len(self.sdf.keyframes.frames), "keyframes_evicted": self.sdf.keyframes.evicted,
                    "keyframe_mb": round(self.sdf.keyframes.nbytes / 2**20, 3), SNAPSHOTS: len(st.snapshots),
+                   "bound_cloud_points": self.sdf.frame_cloud.points,
+                   "bound_cloud_mb": round(self.sdf.frame_cloud.nbytes / 2**20, 3),
                    "wall_s": round(st.wall_s, 3), "updates_per_s": round(st.update / max(st.wall_s, 1e-9), 3),
                    "sequence_s": sequence_s, "final_losses": {k: v for k, v in st.last_log.items() if k in LOSS_TERMS},
                    "real_time_factor": round(st.wall_s / max(sequence_s, 1e-9), 3)}
