@@ -31,8 +31,8 @@ def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) ->
 
 def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(bounds (R, S), target direction (R, S, 3), target valid (R, S)). With `pc`, a
-    `SurfaceCloud` (the keyframes' surface points, each distance plus the cloud's margin) can only
-    tighten each bound."""
+    kept cloud (sdf/surface_cloud.py: the keyframes' or every frame's points, each distance plus
+    the cloud's margin) can only tighten each bound."""
     behind = batch.z > batch.depth[:, None]
     dnorm = batch.dirs.norm(dim=-1, keepdim=True)
     unit = batch.dirs / dnorm

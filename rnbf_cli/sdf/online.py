@@ -161,11 +161,11 @@ class OnlineSDF:
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
         lap("sampling")
         cloud = None
-        if cfg.sampling.bound_keyframe_points > 0:
+        if cfg.sampling.bound_frame_points > 0:  # every frame's points; the keyframes' are then not used
+            cloud = self.frame_cloud
+        elif cfg.sampling.bound_keyframe_points > 0:
             self.cloud.sync(self.keyframes.frames)
             cloud = self.cloud
-        if cfg.sampling.bound_frame_points > 0:
-            cloud = self.frame_cloud
         bounds, g_target, g_valid = compute_bounds(batch, cfg.sampling.bounds, cloud)  # batch-distance bounds
         pts, b, g_t, g_v = batch.points.reshape(-1, 3), bounds.reshape(-1), g_target.reshape(-1, 3), g_valid.reshape(-1)
         if cfg.sampling.floor_free_rays > 0:  # free space above the floor, the floor no obstacle

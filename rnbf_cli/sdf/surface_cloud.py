@@ -44,10 +44,14 @@ class SurfaceCloud:
         if self._index is None or self._index[0] != key:
             cloud = torch.cat([self.points[i] for i in key])
             self._index = (key, NearestPoints(cloud.cpu().numpy()), cloud)
-        _, nns, cloud = self._index
-        dist, idx = nns.query(pts.detach().cpu().numpy())
-        idx_t = torch.from_numpy(idx).to(cloud.device)
-        return torch.from_numpy(dist.astype(np.float32)).to(pts.device), cloud[idx_t].to(pts.device)
+        return _nearest(self._index[1], self._index[2], pts)
+
+
+def _nearest(nns: NearestPoints, cloud: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(distance (N,), nearest cloud point (N, 3)) of world points (N, 3), on pts' device."""
+    dist, idx = nns.query(pts.detach().cpu().numpy())
+    idx_t = torch.from_numpy(idx).to(cloud.device)
+    return torch.from_numpy(dist.astype(np.float32)).to(pts.device), cloud[idx_t].to(pts.device)
 
 
 class FrameCloud:
@@ -96,9 +100,7 @@ class FrameCloud:
         if self._index is None:
             cloud = (self.sums / self.counts[:, None]).float()
             self._index = (NearestPoints(cloud.numpy()), cloud)
-        nns, cloud = self._index
-        dist, idx = nns.query(pts.detach().cpu().numpy())
-        return torch.from_numpy(dist.astype(np.float32)).to(pts.device), cloud[torch.from_numpy(idx)].to(pts.device)
+        return _nearest(*self._index, pts)
 
     def state(self) -> dict:
         return {"keys": self.keys, "sums": self.sums, "counts": self.counts}
