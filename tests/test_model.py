@@ -181,3 +181,23 @@ def test_grid_memory_is_the_configured_bound():
     model = SDFModel(ModelConfig(encoding="grid", grid_levels=4, grid_features=2, grid_log2_table=12))
     assert model.embed.table_bytes == 4 * 2 * 4096 * 4
     assert grid_memory_mb(4, 2, 12) == pytest.approx(model.embed.table_bytes / 2**20)
+
+
+@pytest.mark.parametrize("preset", ["paper", "fast"])
+def test_value_pass_equals_the_plain_forward_across_chunks(preset):
+    """SDFModel.values (the fused value pass the keyframe test renders with) is the plain
+    forward's function, also over a batch that spans several CPU chunks without dividing them."""
+    from rnbf_cli.config import build_config
+    from rnbf_cli.sdf.fused import CPU_CHUNK
+    torch.manual_seed(0)
+    cfg = build_config(None, ["model.grid_log2_table=14"], {}, preset)
+    model = SDFModel(cfg.model)
+    if preset == "fast":  # a table away from its init, so the grid's features matter
+        with torch.no_grad():
+            model.embed.table.normal_(0.0, 0.1)
+    x = torch.randn(2 * CPU_CHUNK + 123, 3) * 2
+    with torch.no_grad():
+        ref = model(x)
+    got = model.values(x)
+    assert not got.requires_grad and got.shape == ref.shape
+    assert _rel(got, ref) < 1e-5 and float((got - ref).abs().max()) < 1e-5 * max(1.0, float(ref.abs().max()))

@@ -29,10 +29,10 @@ class NeuralField:
 
     @torch.no_grad()
     def sdf(self, points, chunk: int = 131072) -> np.ndarray:
-        """Values only (a plain forward): what marching cubes needs, 4x cheaper than with gradients."""
+        """Values only (the fused value pass): what marching cubes needs, 4x cheaper than with gradients."""
         dev = next(self.model.parameters()).device
         pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
-        return torch.cat([self.model(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
+        return torch.cat([self.model.values(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
 
 
 def load_neural_field(state: dict, label: str, time: float | None) -> NeuralField:

@@ -157,6 +157,22 @@ class FusedNet:
         grad = self.enc.input_grad(ctx, g_emb)
         return s, grad, ((emb, ctx, g_emb, h, ins, d1s, us) if keep else None)
 
+    @torch.no_grad()
+    def values(self, x: torch.Tensor, chunk: int) -> torch.Tensor:
+        """SDF values only (n,), `chunk` rows at a time: the value half of `forward`, with each
+        chunk's activations in cache (render and mesh queries need no gradient)."""
+        out = torch.empty(x.shape[0], dtype=x.dtype, device=x.device)
+        for i in range(0, x.shape[0], chunk):
+            emb, _ = self.enc.embed(x[i:i + chunk] - self.origin)
+            h = emb
+            for l in range(self.L):
+                z = torch.addmm(self.bs[l], h, self.w_in(l).T)
+                if l == self.c:
+                    z.addmm_(emb, self.w_emb().T)
+                h, _ = _act(z, self.beta, self.relu)
+            out[i:i + chunk] = torch.mv(h, self.w_out[0]).add_(self.b_out[0]).mul_(self.so)
+        return out
+
     def new_accumulators(self) -> list[torch.Tensor]:
         return [torch.zeros_like(p) for p in self.params]
 
@@ -277,6 +293,12 @@ class _FusedLoss(torch.autograd.Function):
     def backward(ctx, loss_bar):
         acc, ctx.acc = ctx.acc, None
         return (None,) * 6 + tuple(a.mul_(loss_bar) for a in acc)
+
+
+def fused_values(model, x: torch.Tensor) -> torch.Tensor:
+    """SDF values (N,) through the fused value pass, in CPU-sized chunks (one chunk on a GPU)."""
+    chunk = CPU_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])
+    return FusedNet(model).values(x, chunk)
 
 
 def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None):

@@ -29,7 +29,7 @@ def render_depth(model, frame: TrainFrame, rays: PixelRays, pix: torch.Tensor, n
     z = min_depth + (far - min_depth)[:, None] * t[None]  # (P, S)
     dirs = rays.dirs[pix] @ frame.pose[:3, :3].T
     pts = frame.pose[:3, 3] + z[..., None] * dirs[:, None, :]
-    s = model(pts.reshape(-1, 3)).reshape(z.shape)
+    s = model.values(pts.reshape(-1, 3)).reshape(z.shape)
     neg = s < 0
     first = torch.where(neg.any(1), neg.float().argmax(1), torch.full_like(far, -1, dtype=torch.long))
     k = first.clamp(min=1)

@@ -81,6 +81,12 @@ class SDFModel(torch.nn.Module):
             h = self._act(lin(h))
         return self.out(h)[:, 0] * self.arch.scale_output
 
+    def values(self, x: torch.Tensor) -> torch.Tensor:
+        """SDF values (N,) without a graph, through the fused value pass (sdf/fused.py): the same
+        function as `forward`, ~3x faster on a CPU (the keyframe test's render, mesh queries)."""
+        from rnbf_cli.sdf.fused import fused_values
+        return fused_values(self, x)
+
     def sdf_and_grad_reference(self, x: torch.Tensor, create_graph: bool = True):
         """Plain autograd: value and d(sdf)/dx, with a graph for the loss when asked."""
         with torch.enable_grad():
