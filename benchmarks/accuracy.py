@@ -44,7 +44,7 @@ PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
     "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
     "keyframes.test_model=current", "sampling.window_latest=2", "sampling.window_recent_keyframe=false",
     "sampling.bound_keyframe_points=0", "loss.huber_delta=0.05", "sampling.bound_frame_points=0",
-    "loss.trunc_distance=0.28327")]
+    "loss.trunc_distance=0.28327", "train.served_average=0")]
 
 
 def rnbf(*args: str, capture: bool = False) -> str:

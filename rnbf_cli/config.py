@@ -75,6 +75,9 @@ class SamplingConfig:
     # bounds every step in place of the keyframe points above: surfaces seen between keyframes too
     bound_frame_points: int = spec(0, ge=0, le=100_000)
     bound_frame_voxel: float = spec(0.02, gt=0)
+    # >0: each step also trains on this many rays from that cloud (needs bound_frame_points), one
+    # per voxel drawn: the whole observed surface is replayed, not only the window's frames
+    cloud_rays: int = spec(0, ge=0, le=1_000_000)
     # metres added to each distance to a kept cloud's points (either option above): the nearest of
     # many noisy depth points lies closer than the surface, so without it the bound sits low
     bound_margin: float = spec(0.0, ge=0)
@@ -100,6 +103,10 @@ class OptimConfig:
     lr: float = spec(0.0004, gt=0)  # RNBF's value; iSDF used 0.0013
     weight_decay: float = spec(0.012, ge=0)
     grid_lr: float = spec(0.01, gt=0)  # the feature grid's table (no weight decay): it is local, like a map
+    # the output layer's learning rate over `lr`. Adam moves each of its weights by about lr a step
+    # whatever the gradient's size, so with 256 inputs the field's overall level moves ~1 cm a step
+    # and oscillates by centimetres (BENCHMARKS.md, "The field's level")
+    out_lr_scale: float = spec(1.0, gt=0)
 
 
 @dataclass
@@ -160,6 +167,11 @@ class TrainConfig:
     # highest: float32 matmuls. medium: float32 in and out, bfloat16 products inside (oneDNN; AMX
     # or AVX512-BF16 CPUs and tensor-core GPUs run them 3-4x faster), relative error ~3e-3 per product
     matmul_precision: str = spec("highest", choices=("highest", "high", "medium"))
+    # >0: the field a run serves (queries, the probe, snapshots, model.pt) is an exponential average
+    # of the trained weights, this much of the old average kept per update (0.9: about the last 10
+    # updates). The trained weights' level swings by centimetres from update to update (Adam's
+    # steps); the average smooths that, at the price of a lag. 0: the trained weights themselves
+    served_average: float = spec(0.0, ge=0, le=0.999)
 
 
 _TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
@@ -310,6 +322,9 @@ class Config:
         if m.encoding == "grid" and not m.grid_fine_cell <= m.grid_coarse_cell:
             raise ConfigError(f"model.grid_fine_cell {m.grid_fine_cell}: expected a number at most "
                               f"model.grid_coarse_cell ({m.grid_coarse_cell})")
+        if s.cloud_rays > 0 and s.bound_frame_points == 0:
+            raise ConfigError(f"sampling.cloud_rays {s.cloud_rays}: replays the frame cloud, which needs "
+                              f"sampling.bound_frame_points > 0")
         if not s.min_depth < s.max_depth:
             raise ConfigError(f"sampling.min_depth {s.min_depth}: expected a number below sampling.max_depth "
                               f"({s.max_depth})")

@@ -24,9 +24,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # seen between them bounded no later step, and the field rose to the loose bound there
     # (10 % of the 0.2-1 m band over by 5 cm); a tight bound alone only caps the field from above
     # and it sags (-8.5 cm), so it is also the two-sided target within 1 m (office0 4.2 -> 3.4 cm,
-    # 10 -> 4.3 % over). BENCHMARKS.md, "Every frame's points in the bound".
+    # 10 -> 4.3 % over). BENCHMARKS.md, "Every frame's points in the bound". And the field it
+    # serves is an average of the trained weights (0.8 kept per update, a lag of ~4 updates): the
+    # trained field's level jumps by centimetres from one update to the next, so the barrier at the
+    # robot jittered 3.4 cm per update (0.6 averaged) and a run's final score was a lottery
+    # (office0 at 300 updates: 14.0 -> 6.3 % over 5 cm). BENCHMARKS.md, "The served average".
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2,
-              "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0},
+              "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0, "train.served_average": 0.8},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
     # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so: a stronger gradient term, 400 more depth points per window

@@ -226,7 +226,7 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
         online.add_frame(ds[i])
     cloud = online.frame_cloud
     points = (cloud.sums / cloud.counts[:, None]).float()
-    assert cloud.points == len(points) and int(cloud.counts.sum()) == 8 * 300 and cloud.nbytes == 40 * cloud.points
+    assert cloud.points == len(points) and int(cloud.counts.sum()) == 8 * 300 and cloud.nbytes == 96 * cloud.points
     cells = torch.floor(points / 0.05)  # each average lies in its own voxel, one per voxel
     assert len(torch.unique(cells, dim=0)) == cloud.points
     again_pts = cloud.points
@@ -244,3 +244,43 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
     again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
     again.restore(state, lambda i: ds[i])
     assert torch.equal(again.frame_cloud.keys, cloud.keys) and torch.equal(again.frame_cloud.sums, cloud.sums)
+    assert torch.equal(again.frame_cloud.views, cloud.views)
+
+
+def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fixture_dataset):
+    """`sampling.cloud_rays`: each replayed ray ends at a voxel's mean point and starts where the
+    camera saw it from (exactly the camera for a voxel read once); its normal faces the camera;
+    a step trains on the window's rays and these, whose samples short of the surface are free space."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05", "sampling.cloud_rays=64"]
+    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    for i in range(0, 32, 4):
+        online.add_frame(ds[i])
+    cloud = online.frame_cloud
+    origins, dirs, rng, nrm = cloud.replay_rays(2000, torch.Generator().manual_seed(0), "cpu")
+    assert torch.allclose(dirs.norm(dim=1), torch.ones(2000), atol=1e-5)
+    ends = origins + dirs * rng[:, None]
+    means = (cloud.sums / cloud.counts[:, None]).float()
+    d, voxel = torch.cdist(ends, means, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1)
+    assert float(d.max()) < 1e-4
+    cams = torch.stack([torch.as_tensor(ds[i].pose[:3, 3], dtype=torch.float32) for i in range(0, 32, 4)])
+    once = cloud.counts[voxel] == 1
+    assert once.sum() > 100
+    assert float(torch.cdist(origins[once], cams).min(dim=1).values.max()) < 1e-4
+    has = nrm.norm(dim=1) > 0
+    assert has.float().mean() > 0.8 and bool(((nrm[has] * dirs[has]).sum(1) < 0).all())
+    frames = online.latest
+    replay = cloud.replay_rays(64, online.gen, "cpu")
+    batch = sample_rays(frames, online.rays, online.cfg.sampling, online.gen, replay)
+    n_win = len(frames) * online.cfg.sampling.rays_per_frame
+    assert batch.depth.numel() == n_win + 64 and bool((batch.frame_ids[n_win:] == len(frames)).all())
+    bounds, _, _ = compute_bounds(batch, "pc", cloud)
+    short = batch.z[n_win:] < batch.depth[n_win:, None] - 0.01
+    assert bool((bounds[n_win:][short] > 0).all())
+    before = [p.detach().clone() for p in online.model.parameters()]
+    online.step()
+    assert any(not torch.equal(a, b) for a, b in zip(before, online.model.parameters()))

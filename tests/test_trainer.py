@@ -72,10 +72,16 @@ def test_same_seed_gives_identical_weights(fixture_dataset, tmp_path):
     assert c["updates"] == 12
 
 
-@pytest.mark.parametrize("clock", ["simulated", "every-frame"])
-def test_interrupted_then_resumed_equals_uninterrupted(fixture_dataset, tmp_path, clock):
+CLOUD = {"sampling__bound_frame_points": 100, "sampling__cloud_rays": 30, "optim__out_lr_scale": 0.3,
+         "train__served_average": 0.8}
+
+
+@pytest.mark.parametrize("clock, extra", [("simulated", {}), ("every-frame", {}), ("simulated", CLOUD)])
+def test_interrupted_then_resumed_equals_uninterrupted(fixture_dataset, tmp_path, clock, extra):
+    """Also with the frame cloud's replay rays, the output layer's own learning rate and the served
+    average: the cloud, both optimiser groups and the average are in the checkpoint."""
     kw = {"train__clock": clock, "train__max_updates": 25, "keyframes__iters_first": 6,
-          "keyframes__iters_keyframe": 4, "keyframes__iters_other": 2}
+          "keyframes__iters_keyframe": 4, "keyframes__iters_other": 2} | extra
     train_run(fixture_dataset, tmp_path / "full", tiny(**kw))
     with pytest.raises(Interrupted, match="--resume"):
         train_run(fixture_dataset, tmp_path / "cut", tiny(**kw), stop=StopFlag(after_update=13))
@@ -141,3 +147,46 @@ def test_sigint_writes_a_checkpoint_and_resume_finishes(fixture_dataset, tmp_pat
     train_run(fixture_dataset, tmp_path / "full", Config.load(cfg))
     for x, y in zip(weights(tmp_path / "full"), weights(run)):
         assert torch.equal(x, y)
+
+
+def test_the_output_layer_learns_at_its_own_rate(fixture_dataset):
+    """`optim.out_lr_scale`: Adam's first step moves each weight by its group's learning rate
+    (whatever the gradient's size), so the output layer's weights move by lr * scale and the
+    hidden layers' by lr."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    cfg = tiny(optim__out_lr_scale=0.1)
+    online = OnlineSDF(cfg, ds.intrinsics)
+    online.add_frame(ds[0])
+    before = {n: p.detach().clone() for n, p in online.model.named_parameters()}
+    online.step()
+    moved = {n: float((p.detach() - before[n]).abs().max()) for n, p in online.model.named_parameters()}
+    lr = cfg.optim.lr
+    assert moved["out.weight"] == pytest.approx(0.1 * lr, rel=0.05)
+    assert moved["layers.0.weight"] == pytest.approx(lr, rel=0.05)
+
+
+def test_the_served_field_is_the_average_of_the_trained_weights(fixture_dataset, tmp_path):
+    """`train.served_average`: after each step the average keeps that share of itself and takes
+    the rest from the trained weights; queries, snapshots and model.pt answer with it."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.fields.neural import load_neural_field
+    from rnbf_cli.sdf.online import OnlineSDF, query_model
+    ds = Dataset(fixture_dataset)
+    online = OnlineSDF(tiny(train__served_average=0.75), ds.intrinsics)
+    online.add_frame(ds[0])
+    avg = [p.detach().clone() for p in online.model.parameters()]
+    for _ in range(4):
+        online.step()
+        avg = [0.75 * a + 0.25 * p.detach() for a, p in zip(avg, online.model.parameters())]
+    for a, b, p in zip(avg, online.average.parameters(), online.model.parameters()):
+        assert torch.allclose(a, b, atol=1e-7) and not torch.equal(b, p)
+    # buffers are the model's own (the origin is set from the first frame, after the average was made)
+    assert float(online.model.origin.abs().sum()) > 0 and torch.equal(online.average.origin, online.model.origin)
+    pts = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32)
+    served = query_model(online.average, pts)[0]
+    assert np.array_equal(online.query(pts)[0], served)
+    assert not np.array_equal(query_model(online.model, pts)[0], served)
+    field = load_neural_field(online.state() | {"config": online.cfg.to_dict()}, "final", None)
+    np.testing.assert_allclose(field.query(pts)[0], served, atol=1e-6)

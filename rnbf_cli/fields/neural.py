@@ -42,5 +42,5 @@ def load_neural_field(state: dict, label: str, time: float | None) -> NeuralFiel
     from rnbf_cli.sdf.online import configure_cpu
     configure_cpu()
     model = SDFModel(Config.from_dict(state["config"]).model)
-    model.load_state_dict(state["model"])
+    model.load_state_dict(state.get("served", state["model"]))  # a run's model.pt: the weights it serves
     return NeuralField(model, time, label)

@@ -72,6 +72,8 @@ class OnlineSDF:
         torch.manual_seed(seed)  # the weight init
         self.model = SDFModel(config.model).to(self.device)
         self.optim = make_optimizer(self.model, config)
+        # the served field: an average of the trained weights (train.served_average), or the model
+        self.average = copy.deepcopy(self.model).requires_grad_(False) if config.train.served_average > 0 else None
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(seed)
         self.cpu_gen = torch.Generator()
@@ -158,7 +160,9 @@ class OnlineSDF:
         cfg = self.cfg
         lap = Stopwatch(timings, self.device)
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
-        batch = sample_rays(frames, self.rays, cfg.sampling, self.gen)  # sample rays and points
+        replay = self.frame_cloud.replay_rays(cfg.sampling.cloud_rays, self.gen, self.device) \
+            if cfg.sampling.cloud_rays > 0 else None  # the whole map seen so far, a few rays of it
+        batch = sample_rays(frames, self.rays, cfg.sampling, self.gen, replay)  # sample rays and points
         lap("sampling")
         cloud = None
         if cfg.sampling.bound_frame_points > 0:  # every frame's points; the keyframes' are then not used
@@ -180,6 +184,13 @@ class OnlineSDF:
         loss.backward()
         lap("model_loss_backward")
         self.optim.step()
+        if self.average is not None:
+            keep = self.cfg.train.served_average
+            with torch.no_grad():
+                for a, p in zip(self.average.parameters(), self.model.parameters()):
+                    a.lerp_(p, 1.0 - keep)
+                for a, b in zip(self.average.buffers(), self.model.buffers()):  # the origin: set, not averaged
+                    a.copy_(b)
         lap("optimiser")
         self._update_keyframe_losses(per.detach()[:batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
@@ -190,8 +201,8 @@ class OnlineSDF:
     def _update_keyframe_losses(self, per: torch.Tensor, frame_ids: torch.Tensor, frames) -> None:
         """Active replay: each keyframe in the window gets its latest mean loss as its weight."""
         ray_loss = per.mean(1)
-        sums = torch.zeros(len(frames), device=per.device).index_add_(0, frame_ids, ray_loss)
-        counts = torch.bincount(frame_ids, minlength=len(frames)).clamp(min=1)
+        sums = torch.zeros(len(frames) + 1, device=per.device).index_add_(0, frame_ids, ray_loss)
+        counts = torch.bincount(frame_ids, minlength=len(frames) + 1).clamp(min=1)  # + the replay rays
         means = (sums / counts).tolist()
         pos = {f.index: i for i, f in enumerate(self.keyframes.frames)}
         for f, m in zip(frames, means):
@@ -199,10 +210,15 @@ class OnlineSDF:
                 self.keyframes.losses[pos[f.index]] = float(m)
 
     # -- queries -----------------------------------------------------------------------------
+    @property
+    def served(self) -> SDFModel:
+        """The model behind queries, snapshots and model.pt: the weights' average when one is kept."""
+        return self.model if self.average is None else self.average
+
     def query(self, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-        """SDF (N,) and gradient (N, 3) at world points, as numpy, without any graph."""
+        """SDF (N,) and gradient (N, 3) of the served field at world points, as numpy, without any graph."""
         with matmul_precision(self.cfg.train.matmul_precision):
-            return query_model(self.model, points, chunk)
+            return query_model(self.served, points, chunk)
 
     # -- persistence -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -214,6 +230,7 @@ class OnlineSDF:
             "origin_set": self.origin_set, "config": self.cfg.to_dict(),
             "frozen": None if self.frozen is None else self.frozen.state_dict(), "freeze_next": self.freeze_next,
             "since_keyframe": self.since_keyframe, "frame_cloud": self.frame_cloud.state(),
+            "served": self.served.state_dict(),  # what a loaded field answers with (fields/neural.py)
         }
 
     def save(self, path: Path, extra: dict | None = None) -> None:
@@ -224,6 +241,8 @@ class OnlineSDF:
     def restore(self, state: dict, frame_source) -> None:
         """Continue from a saved state; `frame_source(i)` gives dataset frame i back."""
         self.model.load_state_dict(state["model"])
+        if self.average is not None:
+            self.average.load_state_dict(state["served"])
         self.optim.load_state_dict(state["optim"])
         self.gen.set_state(state["gen"])
         self.cpu_gen.set_state(state["cpu_gen"])
@@ -263,8 +282,8 @@ class OnlineSDF:
         if device:
             cfg.train.device = device
         obj = cls(cfg, intrinsics)
-        if frame_source is None:
-            obj.model.load_state_dict(state["model"])
+        if frame_source is None:  # queries only: the served weights
+            obj.model.load_state_dict(state.get("served", state["model"]))
         else:
             obj.restore(state, frame_source)
         return obj
@@ -275,8 +294,10 @@ def make_optimizer(model: SDFModel, cfg: Config) -> torch.optim.Optimizer:
     (decay would pull unvisited cells, which hold the map, towards zero)."""
     o = cfg.optim
     grid = [p for n, p in model.named_parameters() if n.startswith("embed.")]
-    mlp = [p for n, p in model.named_parameters() if not n.startswith("embed.")]
-    groups = [{"params": mlp}] + ([{"params": grid, "lr": o.grid_lr, "weight_decay": 0.0}] if grid else [])
+    out = [p for n, p in model.named_parameters() if n.startswith("out.")]
+    mlp = [p for n, p in model.named_parameters() if not n.startswith(("embed.", "out."))]
+    groups = [{"params": mlp}, {"params": out, "lr": o.lr * o.out_lr_scale}]
+    groups += [{"params": grid, "lr": o.grid_lr, "weight_decay": 0.0}] if grid else []
     return torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
 
 

@@ -121,7 +121,11 @@ class TrainingJob:
 
     def _restore(self) -> None:
         saved = self.writer.load_checkpoint()
-        self.sdf.restore(saved, self.ds.__getitem__)
+        try:
+            self.sdf.restore(saved, self.ds.__getitem__)
+        except (KeyError, ValueError) as err:  # e.g. an optimiser of another layout: another rnbf wrote it
+            raise InputError(f"{self.writer.path}: its checkpoint does not fit this rnbf's trainer ({err}); "
+                             f"train the run again with --force") from None
         self.state = RunState(**saved["run"])
         self.writer.truncate_logs(self.state.update)
 
@@ -225,7 +229,7 @@ class TrainingJob:
         st, every = self.state, self.cfg.train.snapshot_every_s
         if every <= 0 or tick.time < st.next_snapshot - 1e-9:
             return
-        state = {"model": self.sdf.model.state_dict(), "config": self.cfg.to_dict(), "time": tick.time,
+        state = {"model": self.sdf.served.state_dict(), "config": self.cfg.to_dict(), "time": tick.time,
                  "update": tick.update}
         st.snapshots = self.writer.save_snapshot(st.snapshots, state, {"time": round(tick.time, 6),
                                                  "update": tick.update, "frames_seen": st.last_frame + 1})

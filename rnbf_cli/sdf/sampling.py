@@ -42,7 +42,9 @@ def stratified(near: float, far: torch.Tensor, n: int, gen: torch.Generator) -> 
 
 
 def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
-                gen: torch.Generator) -> RayBatch:
+                gen: torch.Generator, replay: tuple[torch.Tensor, ...] | None = None) -> RayBatch:
+    """Rays of the window's frames, then the `replay` rays (origins, directions, depths, normals;
+    FrameCloud.replay_rays), which count as one more frame, numbered len(frames)."""
     dev = rays.dirs.device
     fid, dirs, origins, depth, normals = [], [], [], [], []
     for k, f in enumerate(frames):
@@ -53,6 +55,10 @@ def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
         depth.append(f.depth.reshape(-1)[pix])
         normals.append(f.normals.reshape(-1, 3)[pix])
         fid.append(torch.full((pix.numel(),), k, device=dev, dtype=torch.long))
+    if replay is not None:
+        for out, t in zip((origins, dirs, depth, normals), replay):
+            out.append(t)
+        fid.append(torch.full((replay[2].numel(),), len(frames), device=dev, dtype=torch.long))
     dirs, origins, depth = torch.cat(dirs), torch.cat(origins), torch.cat(depth)
     n_rays = depth.numel()
     strat = stratified(cfg.min_depth, depth + cfg.dist_behind_surf, cfg.n_strat, gen)

@@ -63,6 +63,8 @@ class FrameCloud:
     the voxel's face, not by the run's length, and averaging a voxel's readings takes the depth
     noise out of the nearest distance (the nearest of many noisy points lies too close).
 
+    Each voxel also sums its readings' viewing directions, ranges and normals, so it can stand in
+    for a ray (`replay_rays`): the camera saw free space along that direction up to the point.
     It is the run's own state (stored in the checkpoint), so a resumed run continues from it.
     """
 
@@ -71,6 +73,7 @@ class FrameCloud:
         self.keys = torch.empty(0, dtype=torch.long)  # voxel key per point, sorted
         self.sums = torch.empty(0, 3, dtype=torch.float64)
         self.counts = torch.empty(0, dtype=torch.long)
+        self.views = torch.empty(0, 7, dtype=torch.float64)  # per voxel: sums of unit view dir, range, normal
         self._index: tuple[NearestPoints, torch.Tensor] | None = None
 
     @property
@@ -79,13 +82,17 @@ class FrameCloud:
 
     @property
     def nbytes(self) -> int:
-        return sum(t.numel() * t.element_size() for t in (self.keys, self.sums, self.counts))
+        return sum(t.numel() * t.element_size() for t in (self.keys, self.sums, self.counts, self.views))
 
     def add(self, frame: TrainFrame) -> None:
         """Draw the frame's points (seeded by the run's seed and the frame's index) into their voxels."""
         gen = torch.Generator(device=frame.depth.device)
         gen.manual_seed(self.seed * 1_000_003 + frame.index)
-        pts = pixel_points(frame, self.rays, sample_pixels(frame, self.per_frame, gen)).detach().cpu().double()
+        pix = sample_pixels(frame, self.per_frame, gen)
+        pts = pixel_points(frame, self.rays, pix).detach().cpu().double()
+        ray = pts - frame.pose[:3, 3].detach().cpu().double()
+        rng = ray.norm(dim=1, keepdim=True)
+        views = torch.cat([ray / rng, rng, frame.normals.reshape(-1, 3)[pix].detach().cpu().double()], dim=1)
         cell = torch.floor(pts / self.voxel).long() + 2**20  # non-negative within +-10 km at 1 cm
         keys = (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2]
         allk = torch.cat([self.keys, keys])
@@ -93,7 +100,26 @@ class FrameCloud:
         self.sums = torch.zeros(len(uniq), 3, dtype=torch.float64).index_add_(0, inv, torch.cat([self.sums, pts]))
         self.counts = torch.zeros(len(uniq), dtype=torch.long).index_add_(
             0, inv, torch.cat([self.counts, torch.ones(len(keys), dtype=torch.long)]))
+        self.views = torch.zeros(len(uniq), 7, dtype=torch.float64).index_add_(0, inv, torch.cat([self.views, views]))
         self.keys, self._index = uniq, None
+
+    def replay_rays(self, n: int, gen: torch.Generator, device) -> tuple[torch.Tensor, ...] | None:
+        """n voxels drawn uniformly (the observed surface, evenly, whenever it was seen), each as a
+        ray: (origins (n, 3), unit directions, ranges (n,), normals (n, 3); 0 where unknown).
+        A voxel's ray ends at its mean point and comes from its mean viewing direction and range.
+        None while the cloud is empty."""
+        if not self.points:
+            return None
+        pick = torch.randint(0, self.points, (n,), generator=gen, device=gen.device).cpu()
+        cnt = self.counts[pick, None].double()
+        pts, v = self.sums[pick] / cnt, self.views[pick] / cnt
+        dirs = v[:, :3] / v[:, :3].norm(dim=1, keepdim=True).clamp_min(1e-9)
+        rng = v[:, 3]
+        nrm = v[:, 4:]
+        nn = nrm.norm(dim=1, keepdim=True)
+        nrm = torch.where(nn > 0.5, nrm / nn.clamp_min(1e-9), 0.0)  # readings that disagree: no normal
+        out = (pts - dirs * rng[:, None], dirs, rng, nrm)
+        return tuple(t.float().to(device) for t in out)
 
     def nearest(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(distance (N,), nearest cloud point (N, 3)) for world points (N, 3), on pts' device."""
@@ -103,7 +129,8 @@ class FrameCloud:
         return _nearest(*self._index, pts)
 
     def state(self) -> dict:
-        return {"keys": self.keys, "sums": self.sums, "counts": self.counts}
+        return {"keys": self.keys, "sums": self.sums, "counts": self.counts, "views": self.views}
 
     def load_state(self, state: dict) -> None:
         self.keys, self.sums, self.counts, self._index = state["keys"], state["sums"], state["counts"], None
+        self.views = state["views"]

@@ -75,7 +75,7 @@ class LearnedField(OnlineMap):
         super().__init__(wall)
         self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
         # under the wall clock the controller holds a copy until an update lands; else the live model
-        self.published = copy.deepcopy(self.sdf.model).eval() if wall else self.sdf.model
+        self.published = copy.deepcopy(self.sdf.served).eval() if wall else self.sdf.served
         self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was
 
     def query(self, points):
@@ -87,12 +87,12 @@ class LearnedField(OnlineMap):
 
     def _step(self):
         self.sdf.step()
-        return copy.deepcopy(self.sdf.model).eval() if self.wall else self.sdf.model
+        return copy.deepcopy(self.sdf.served).eval() if self.wall else self.sdf.served
 
     def _after(self, t: float) -> None:
         if t + 1e-9 >= len(self.snapshots) * SNAPSHOT_EVERY_S:
             self.snapshots.append({"time": t, "update": self.updates,
-                                   "model": {k: v.detach().clone() for k, v in self.sdf.model.state_dict().items()}})
+                                   "model": {k: v.detach().clone() for k, v in self.sdf.served.state_dict().items()}})
 
 
 class FusedTsdf(OnlineMap):
