@@ -103,9 +103,9 @@ class OptimConfig:
     lr: float = spec(0.0004, gt=0)  # RNBF's value; iSDF used 0.0013
     weight_decay: float = spec(0.012, ge=0)
     grid_lr: float = spec(0.01, gt=0)  # the feature grid's table (no weight decay): it is local, like a map
-    # the output layer's learning rate over `lr`. Adam moves each of its weights by about lr a step
-    # whatever the gradient's size, so with 256 inputs the field's overall level moves ~1 cm a step
-    # and oscillates by centimetres (BENCHMARKS.md, "The field's level")
+    # the output layer's learning rate over `lr`: Adam moves each of its 256 weights by about lr a
+    # step whatever the gradient's size, so together they move the field's overall level the most.
+    # At 0.1 the level's update-to-update jumps stayed (BENCHMARKS.md, "The served average")
     out_lr_scale: float = spec(1.0, gt=0)
 
 
@@ -169,8 +169,8 @@ class TrainConfig:
     matmul_precision: str = spec("highest", choices=("highest", "high", "medium"))
     # >0: the field a run serves (queries, the probe, snapshots, model.pt) is an exponential average
     # of the trained weights, this much of the old average kept per update (0.9: about the last 10
-    # updates). The trained weights' level swings by centimetres from update to update (Adam's
-    # steps); the average smooths that, at the price of a lag. 0: the trained weights themselves
+    # updates). The trained weights' level jumps by centimetres from update to update; the average
+    # smooths that, lagging the trained weights by ~keep / (1 - keep) updates. 0: the trained weights
     served_average: float = spec(0.0, ge=0, le=0.999)
 
 

@@ -436,3 +436,27 @@ def test_a_run_written_before_the_up_axis_was_stored_still_resumes(tmp_path, fix
     s = train_run(fixture_dataset, run, Config.load(run / "config.yaml"), resume=True)
     assert s["updates"] == 8
     assert json.loads((run / "run.json").read_text())["up"] == up
+
+
+def test_a_checkpoint_of_an_older_trainer_layout_is_one_line_asking_for_a_fresh_run(cli, tmp_path, fixture_dataset):
+    """Checkpoints before the output layer had its own optimiser group held one group: resuming
+    one is refused in one line that names the run and says how to go on."""
+    import torch
+
+    from rnbf_cli.config import Config
+    from rnbf_cli.errors import Interrupted
+    from rnbf_cli.sdf.run import StopFlag, train_run
+    cfg = Config.from_dict({"model": {"hidden_layers": 2, "hidden_dim": 16, "concat_layer": 1},
+                            "sampling": {"rays_per_frame": 20}, "keyframes": {"test_rays": 20},
+                            "train": {"max_updates": 8}})
+    run = tmp_path / "old"
+    with pytest.raises(Interrupted):
+        train_run(fixture_dataset, run, cfg, stop=StopFlag(after_update=4))
+    ck = run / "checkpoints" / "latest.pt"
+    state = torch.load(ck, weights_only=False)
+    groups = state["optim"]["param_groups"]
+    groups[0]["params"] = groups[0]["params"] + groups[1]["params"]  # the older single group
+    del groups[1]
+    torch.save(state, ck)
+    line = error_line(cli("train", "--resume", run, expect=EXIT_INPUT))
+    assert str(run) in line and "--force" in line
