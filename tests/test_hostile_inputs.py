@@ -416,17 +416,24 @@ def test_sigterm_stops_export_mesh_with_130(trained_fixture_run, tmp_path):
     assert b"Traceback" not in err and not out.exists() and not list(tmp_path.glob(".fine*"))
 
 
-def test_a_run_written_before_the_up_axis_was_stored_still_resumes(tmp_path, fixture_dataset):
-    """Older runs kept the resolved axis in config.yaml only; resuming one must not need run.json's `up`."""
+def _interrupted_tiny_run(run: Path, dataset: Path) -> Path:
+    """A small run stopped after 4 of its 8 updates, with a checkpoint to resume."""
     from rnbf_cli.config import Config
     from rnbf_cli.errors import Interrupted
     from rnbf_cli.sdf.run import StopFlag, train_run
     cfg = Config.from_dict({"model": {"hidden_layers": 2, "hidden_dim": 16, "concat_layer": 1},
                             "sampling": {"rays_per_frame": 20}, "keyframes": {"test_rays": 20},
                             "train": {"max_updates": 8}})
-    run = tmp_path / "old"
     with pytest.raises(Interrupted):
-        train_run(fixture_dataset, run, cfg, stop=StopFlag(after_update=4))
+        train_run(dataset, run, cfg, stop=StopFlag(after_update=4))
+    return run
+
+
+def test_a_run_written_before_the_up_axis_was_stored_still_resumes(tmp_path, fixture_dataset):
+    """Older runs kept the resolved axis in config.yaml only; resuming one must not need run.json's `up`."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.sdf.run import train_run
+    run = _interrupted_tiny_run(tmp_path / "old", fixture_dataset)
     meta = json.loads((run / "run.json").read_text())
     up = meta.pop("up")
     (run / "run.json").write_text(json.dumps(meta))
@@ -442,16 +449,7 @@ def test_a_checkpoint_of_an_older_trainer_layout_is_one_line_asking_for_a_fresh_
     """Checkpoints before the output layer had its own optimiser group held one group: resuming
     one is refused in one line that names the run and says how to go on."""
     import torch
-
-    from rnbf_cli.config import Config
-    from rnbf_cli.errors import Interrupted
-    from rnbf_cli.sdf.run import StopFlag, train_run
-    cfg = Config.from_dict({"model": {"hidden_layers": 2, "hidden_dim": 16, "concat_layer": 1},
-                            "sampling": {"rays_per_frame": 20}, "keyframes": {"test_rays": 20},
-                            "train": {"max_updates": 8}})
-    run = tmp_path / "old"
-    with pytest.raises(Interrupted):
-        train_run(fixture_dataset, run, cfg, stop=StopFlag(after_update=4))
+    run = _interrupted_tiny_run(tmp_path / "old", fixture_dataset)
     ck = run / "checkpoints" / "latest.pt"
     state = torch.load(ck, weights_only=False)
     groups = state["optim"]["param_groups"]
