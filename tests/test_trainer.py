@@ -190,3 +190,6 @@ def test_the_served_field_is_the_average_of_the_trained_weights(fixture_dataset,
     assert not np.array_equal(query_model(online.model, pts)[0], served)
     field = load_neural_field(online.state() | {"config": online.cfg.to_dict()}, "final", None)
     np.testing.assert_allclose(field.query(pts)[0], served, atol=1e-6)
+    online.save(tmp_path / "sdf.pt", {"config": online.cfg.to_dict()})
+    loaded = OnlineSDF.load(tmp_path / "sdf.pt", ds.intrinsics)  # for queries only
+    assert np.array_equal(loaded.query(pts)[0], served)

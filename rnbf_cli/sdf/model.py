@@ -83,7 +83,7 @@ class SDFModel(torch.nn.Module):
 
     def values(self, x: torch.Tensor) -> torch.Tensor:
         """SDF values (N,) without a graph, through the fused value pass (sdf/fused.py): the same
-        function as `forward`, ~3x faster on a CPU (the keyframe test's render, mesh queries)."""
+        function as `forward`, ~1.8x faster on a CPU (the keyframe test's render, mesh queries)."""
         from rnbf_cli.sdf.fused import fused_values
         return fused_values(self, x)
 

@@ -282,8 +282,9 @@ class OnlineSDF:
         if device:
             cfg.train.device = device
         obj = cls(cfg, intrinsics)
-        if frame_source is None:  # queries only: the served weights
+        if frame_source is None:  # queries only: the served weights, served as they are
             obj.model.load_state_dict(state.get("served", state["model"]))
+            obj.average = None
         else:
             obj.restore(state, frame_source)
         return obj
