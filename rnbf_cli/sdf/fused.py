@@ -129,8 +129,9 @@ class FusedNet:
     def w_emb(self) -> torch.Tensor:
         return self.Ws[self.c][:, self.K:]
 
-    def forward(self, x: torch.Tensor, keep: bool):
-        """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
+    def _value(self, x: torch.Tensor, keep: bool):
+        """(s (n,), emb, ctx, last hidden h, each layer's input, each layer's sp'), the lists
+        empty unless `keep` (the value pass alone lets each layer's buffers go)."""
         emb, ctx = self.enc.embed(x - self.origin)
         ins, d1s = [], []
         h = emb
@@ -138,10 +139,17 @@ class FusedNet:
             z = torch.addmm(self.bs[l], h, self.w_in(l).T)
             if l == self.c:
                 z.addmm_(emb, self.w_emb().T)
-            ins.append(h)
+            if keep:
+                ins.append(h)
             h, d1 = _act(z, self.beta, self.relu)
-            d1s.append(d1)
+            if keep:
+                d1s.append(d1)
         s = torch.mv(h, self.w_out[0]).add_(self.b_out[0]).mul_(self.so)
+        return s, emb, ctx, h, ins, d1s
+
+    def forward(self, x: torch.Tensor, keep: bool):
+        """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
+        s, emb, ctx, h, ins, d1s = self._value(x, keep=True)
         # input gradient: walk back once; u_l = g_l * sp'(z_l)
         us = [None] * self.L
         g_emb = None
@@ -163,14 +171,7 @@ class FusedNet:
         chunk's activations in cache (render and mesh queries need no gradient)."""
         out = torch.empty(x.shape[0], dtype=x.dtype, device=x.device)
         for i in range(0, x.shape[0], chunk):
-            emb, _ = self.enc.embed(x[i:i + chunk] - self.origin)
-            h = emb
-            for l in range(self.L):
-                z = torch.addmm(self.bs[l], h, self.w_in(l).T)
-                if l == self.c:
-                    z.addmm_(emb, self.w_emb().T)
-                h, _ = _act(z, self.beta, self.relu)
-            out[i:i + chunk] = torch.mv(h, self.w_out[0]).add_(self.b_out[0]).mul_(self.so)
+            out[i:i + chunk] = self._value(x[i:i + chunk], keep=False)[0]
         return out
 
     def new_accumulators(self) -> list[torch.Tensor]:

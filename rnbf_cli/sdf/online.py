@@ -140,7 +140,9 @@ class OnlineSDF:
     def _set_origin(self, tf: TrainFrame) -> None:
         """Centre the embedding on the first frame's observed points (data, never ground truth)."""
         pts = pixel_points(tf, self.rays, tf.valid_idx)
-        self.model.origin.copy_(pts.mean(0))
+        for m in (self.model, self.average):  # the served average's too: the origin is set, not averaged
+            if m is not None:
+                m.origin.copy_(pts.mean(0))
         self.origin_set = True
 
     @property
@@ -189,8 +191,6 @@ class OnlineSDF:
             with torch.no_grad():
                 for a, p in zip(self.average.parameters(), self.model.parameters()):
                     a.lerp_(p, 1.0 - keep)
-                for a, b in zip(self.average.buffers(), self.model.buffers()):  # the origin: set, not averaged
-                    a.copy_(b)
         lap("optimiser")
         self._update_keyframe_losses(per.detach()[:batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
