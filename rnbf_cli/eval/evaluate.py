@@ -12,13 +12,19 @@ from rnbf_cli.eval.gt import MeshGT, gt_gradient, label_volume, run_ground_truth
 from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
 
 
+def visible_samples(gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0):
+    """The visible region's scored points, on the rays of every `every`-th of `frames`, in frame
+    order: (points (N, 3), signed distance to the surfaces `frames` observed, to the whole mesh,
+    the observed surfaces)."""
+    obs = gt.observed(ds.poses[frames], ds.intrinsics)
+    pts, whole = signed_along_rays(gt, ds, frames[::every], per_frame=per_frame, seed=seed)
+    return pts, np.sign(whole) * obs.unsigned_distance(pts), whole, obs
+
+
 def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0) -> dict:
     """SDF error on the visible region, against observed surfaces (main figure) and the whole mesh."""
-    use = frames[::every]
-    obs = gt.observed(ds.poses[frames], ds.intrinsics)
-    pts, whole = signed_along_rays(gt, ds, use, per_frame=per_frame, seed=seed)
+    pts, observed, whole, obs = visible_samples(gt, ds, frames, every, per_frame, seed)
     sign = np.sign(whole)
-    observed = sign * obs.unsigned_distance(pts)
     sdf, grad = field.query(pts)
     far = np.abs(observed) > 0.02  # central differences need room on both sides
     g_true = gt_gradient(obs, pts[far], sign[far])
