@@ -92,9 +92,6 @@ class LossConfig:
     huber_delta: float = spec(0.05, gt=0)
     trunc_distance: float = spec(0.28327, gt=0)  # bound below which the near-surface loss applies
     trunc_weight: float = spec(5.38344, ge=0)
-    # the near-surface loss's weight where the field lies above its bound (s > b), against 1 below:
-    # above, a robot would drive closer than it should (1: the paper's symmetric loss)
-    over_weight: float = spec(1.0, gt=0)
     free_space_factor: float = spec(5.0, ge=0)  # beta in exp(-beta * s) - 1
     grad_weight: float = spec(0.018, ge=0)
     eik_weight: float = spec(0.268, ge=0)

@@ -35,22 +35,6 @@ def test_near_surface_l1_and_huber():
     assert near_surface_loss(s, b, "huber", 0.05).tolist() == pytest.approx([0.00045, 0.05 * (0.2 - 0.025)])
 
 
-def test_the_unsafe_side_weighs_over_weight_times_more():
-    """`loss.over_weight`: above the bound (a barrier too high) the loss is that many times the
-    symmetric one, below it unchanged; in total_loss it reaches the near-surface samples only."""
-    s, b = T(0.13, 0.07, 0.9), T(0.1, 0.1, 0.5)
-    sym = near_surface_loss(s, b, "huber", 0.05)
-    assert near_surface_loss(s, b, "huber", 0.05, over_weight=4.0).tolist() == pytest.approx(
-        [4 * sym[0].item(), sym[1].item(), 4 * sym[2].item()])
-    assert near_surface_loss(s, b, "l1", 0.05, over_weight=3.0).tolist() == pytest.approx([0.09, 0.03, 1.2])
-    g, valid = T(0, 0, 1, 0, 0, 1, 0, 0, 1).reshape(3, 3), torch.tensor([False, False, False])
-    cfg = LossConfig(trunc_distance=0.3, over_weight=4.0)
-    per = total_loss(s, g, b, g, valid, cfg)[1]
-    base = total_loss(s, g, b, g, valid, LossConfig(trunc_distance=0.3))[1]
-    assert per[0].item() - base[0].item() == pytest.approx(3 * cfg.trunc_weight * sym[0].item())
-    assert per[1:].tolist() == pytest.approx(base[1:].tolist())  # below the bound; free space (b = 0.5)
-
-
 def test_gradient_cosine_loss():
     g = T(1, 0, 0, 1, 1, 0, 0, 2, 0).reshape(3, 3)
     t = T(0, 1, 0, 1, 0, 0, 0, 1, 0).reshape(3, 3)

@@ -270,7 +270,9 @@ def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fi
     cams = torch.stack([torch.as_tensor(ds[i].pose[:3, 3], dtype=torch.float32) for i in range(0, 32, 4)])
     once = cloud.counts[voxel] == 1
     assert once.sum() > 100
-    assert float(torch.cdist(origins[once], cams).min(dim=1).values.max()) < 1e-4
+    # exact distances: the matmul form loses ~1e-3 m to cancellation at a few metres from the origin
+    exact = "donot_use_mm_for_euclid_dist"
+    assert float(torch.cdist(origins[once], cams, compute_mode=exact).min(dim=1).values.max()) < 1e-4
     has = nrm.norm(dim=1) > 0
     assert has.float().mean() > 0.8 and bool(((nrm[has] * dirs[has]).sum(1) < 0).all())
     frames = online.latest

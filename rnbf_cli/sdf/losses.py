@@ -1,8 +1,7 @@
 """The RNBF loss terms, each a per-sample tensor, and their weighted sum (iSDF's weighting).
 
 free space    max(relu(s - b), exp(-beta s) - 1)          where b > trunc_distance
-near surface  huber(s - b, delta) or |s - b|, times trunc_weight (and over_weight where s > b),
-              where b <= trunc_distance
+near surface  huber(s - b, delta) or |s - b|, times trunc_weight, where b <= trunc_distance
 gradient      1 - cos(grad s, g)                          where a target direction exists
 Eikonal       | |grad s| - 1 |                            where b >= eik_apply_dist
 """
@@ -24,11 +23,9 @@ def huber(e: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(a <= delta, 0.5 * e * e, delta * (a - 0.5 * delta))
 
 
-def near_surface_loss(s: torch.Tensor, b: torch.Tensor, kind: str, delta: float, over_weight: float = 1.0) -> torch.Tensor:
-    """Huber or L1 of s - b; `over_weight` times that where s > b (the unsafe side)."""
+def near_surface_loss(s: torch.Tensor, b: torch.Tensor, kind: str, delta: float) -> torch.Tensor:
     e = s - b
-    loss = huber(e, delta) if kind == "huber" else e.abs()
-    return loss if over_weight == 1.0 else torch.where(e > 0, loss * over_weight, loss)
+    return huber(e, delta) if kind == "huber" else e.abs()
 
 
 def gradient_loss(grad: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -45,7 +42,7 @@ def total_loss(s, grad, b, grad_target, grad_valid, cfg: LossConfig) -> tuple[to
     """Returns (scalar loss, per-sample loss, {term: mean}) with each term logged separately."""
     free = b > cfg.trunc_distance
     fs = free_space_loss(s, b, cfg.free_space_factor)
-    ns = near_surface_loss(s, b, cfg.near_surface, cfg.huber_delta, cfg.over_weight) * cfg.trunc_weight
+    ns = near_surface_loss(s, b, cfg.near_surface, cfg.huber_delta) * cfg.trunc_weight
     sdf = torch.where(free, fs, ns)
     gl = gradient_loss(grad, grad_target, grad_valid)
     el = eikonal_loss(grad, b, cfg.eik_apply_dist)
