@@ -19,10 +19,11 @@ import numpy as np
 
 from rnbf_cli.eval.evaluate import visible_samples
 from rnbf_cli.eval.gt import run_ground_truth
+from rnbf_cli.eval.metrics import danger_band, overestimated_share
 from rnbf_cli.fields.run import Run
 from rnbf_cli.runfolder import load_torch_file
 
-EVERY, PER_FRAME, BAND, OVER = 5, 400, (0.2, 1.0), 0.05  # as `rnbf eval` scores
+EVERY, PER_FRAME = 5, 400  # as `rnbf eval` scores
 
 
 def cloud_distance(run: Run, pts: np.ndarray) -> np.ndarray | None:
@@ -38,10 +39,6 @@ def cloud_distance(run: Run, pts: np.ndarray) -> np.ndarray | None:
     return cloud.nearest(torch.from_numpy(pts.astype(np.float32)))[0].numpy()
 
 
-def over_share(pred: np.ndarray, true: np.ndarray, keep: np.ndarray) -> float:
-    return float((pred[keep] - true[keep] > OVER).mean()) if keep.any() else float("nan")
-
-
 def breakdown(path: Path, gt_path: Path, sections: int) -> dict:
     run = Run(path)
     ds = run.dataset()
@@ -50,17 +47,17 @@ def breakdown(path: Path, gt_path: Path, sections: int) -> dict:
     if len(pts) != len(frames[::EVERY]) * PER_FRAME:
         raise SystemExit(f"{path}: a scored frame has no valid depth; sections would be misaligned")
     source = np.repeat(frames[::EVERY], PER_FRAME)
-    band = (np.abs(true) >= BAND[0]) & (np.abs(true) < BAND[1])
+    band = danger_band(true)
     sdf = run.field().query(pts)[0]
     bound = cloud_distance(run, pts)
     edges = np.linspace(0, len(frames), sections + 1).astype(int)
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         k = band & (source >= lo) & (source < hi)
-        rows.append({"frames": f"{lo}-{hi - 1}", "field": over_share(sdf, true, k),
-                     "bound": None if bound is None else over_share(bound, true, k & (true > 0))})
-    return {"run": path.name, "field": over_share(sdf, true, band),
-            "bound": None if bound is None else over_share(bound, true, band & (true > 0)), "sections": rows}
+        rows.append({"frames": f"{lo}-{hi - 1}", "field": overestimated_share(sdf, true, k),
+                     "bound": None if bound is None else overestimated_share(bound, true, k & (true > 0))})
+    return {"run": path.name, "field": overestimated_share(sdf, true, band),
+            "bound": None if bound is None else overestimated_share(bound, true, band & (true > 0)), "sections": rows}
 
 
 def markdown(results: list[dict]) -> str:

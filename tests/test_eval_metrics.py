@@ -43,6 +43,13 @@ def test_offset_by_1cm_gives_1cm():
     assert e["overestimated"] == 1.0
 
 
+def test_danger_figure_counts_only_the_band_and_only_over_5cm():
+    gt = np.array([0.1, 0.3, 0.5, 0.9, 1.5, -0.4])
+    pred = gt + np.array([0.2, 0.06, 0.04, 0.08, 0.3, 0.1])  # in the band: 0.3 over, 0.5 under 5 cm, 0.9 over, -0.4 over
+    assert sdf_errors(pred, gt)["overestimated_5cm"] == pytest.approx(3 / 4)
+    assert np.isnan(sdf_errors(gt, np.full(6, 2.0))["overestimated_5cm"])  # no point in the band
+
+
 def test_tilted_plane_gives_the_known_cosine_distance():
     tilt = np.radians(10)
     pts = np.random.default_rng(2).uniform(-1, 1, (100, 3))

@@ -6,6 +6,20 @@ from __future__ import annotations
 import numpy as np
 
 BINS = (0.0, 0.1, 0.2, 0.5, 1.0, np.inf)
+# The barrier's danger figure: where a robot drives (0.2-1 m from surfaces), the share of points
+# whose field is over the truth by more than 5 cm. One rule for `rnbf eval` and the benchmarks.
+DANGER_BAND, DANGER_OVER = (0.2, 1.0), 0.05
+
+
+def danger_band(gt: np.ndarray) -> np.ndarray:
+    """The points where a robot drives: |true distance| in [0.2, 1) m."""
+    a = np.abs(gt)
+    return (a >= DANGER_BAND[0]) & (a < DANGER_BAND[1])
+
+
+def overestimated_share(pred: np.ndarray, gt: np.ndarray, keep: np.ndarray) -> float:
+    """The share of the kept points whose prediction is over the truth by more than 5 cm."""
+    return float((pred[keep] - gt[keep] > DANGER_OVER).mean()) if keep.any() else float("nan")
 
 
 def sdf_errors(pred: np.ndarray, gt: np.ndarray, bins=BINS) -> dict:
@@ -17,9 +31,7 @@ def sdf_errors(pred: np.ndarray, gt: np.ndarray, bins=BINS) -> dict:
            "signed": float(e.mean()) if len(e) else float("nan"),
            "overestimated": float((e > 0).mean()) if len(e) else float("nan"), "n": int(len(e)), "bins": []}
     a = np.abs(gt)
-    mid = (a >= 0.2) & (a < 1.0)
-    # the barrier's danger figure: where a robot drives (0.2-1 m out), the share over by > 5 cm
-    out["overestimated_5cm"] = float((e[mid] > 0.05).mean()) if mid.any() else float("nan")
+    out["overestimated_5cm"] = overestimated_share(pred, gt, danger_band(gt))
     for lo, hi in zip(bins[:-1], bins[1:]):
         k = (a >= lo) & (a < hi)
         out["bins"].append({"from": lo, "to": None if np.isinf(hi) else hi, "n": int(k.sum()),
