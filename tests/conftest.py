@@ -16,6 +16,12 @@ FIXTURES = ROOT / "fixtures"
 SHARED = ROOT.parent / "shared"
 DATA = SHARED / "data"
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Under `pytest -n K` (make test), K workers share the cores: one torch thread each, here and
+    # in the commands the tests start, so the workers do not oversubscribe the machine.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+
 
 def need(module: str):
     """An optional extra's module for its tests: skipped without the extra, except under
@@ -76,12 +82,24 @@ def error_line(result) -> str:
     return lines[0]
 
 
+def built_once(tmp_path_factory, name: str, build) -> Path:
+    """`build(path)` run once per test session, also across xdist workers: the first worker to ask
+    builds under a lock in the session's shared temp folder; the others wait and reuse it."""
+    from filelock import FileLock
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # popen-gwN's parent: this session's
+    path, done = root / name, root / f"{name}.done"
+    with FileLock(str(root / f"{name}.lock")):
+        if not done.exists():
+            build(path)
+            done.touch()
+    return path
+
+
 @pytest.fixture(scope="session")
 def fixture_dataset(tmp_path_factory, cli) -> Path:
     """The TUM fixture ingested once for the session."""
-    out = tmp_path_factory.mktemp("ds") / "fixture"
-    cli("ingest", FIXTURES / "tum", out)
-    return out
+    return built_once(tmp_path_factory, "fixture_ds", lambda out: cli("ingest", FIXTURES / "tum", out))
 
 
 # The small test config (rnbf_cli/fixtures/configs.py says why each value).
@@ -90,9 +108,24 @@ TEST_CONFIG = FIXTURE_CONFIG
 
 @pytest.fixture(scope="session")
 def trained_fixture_run(fixture_dataset, tmp_path_factory):
-    """The fixture trained once per session with TEST_CONFIG (about half a minute)."""
+    """The fixture trained once per session with TEST_CONFIG (half a minute on a Xeon, 4-6 minutes on
+    a 2-core AMD EPYC), across xdist workers too."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
-    out = tmp_path_factory.mktemp("quality") / "run"
-    train_run(fixture_dataset, out, Config.from_dict(TEST_CONFIG))
-    return out
+    return built_once(tmp_path_factory, "fixture_run",
+                      lambda out: train_run(fixture_dataset, out, Config.from_dict(TEST_CONFIG)))
+
+
+def pytest_collection_modifyitems(items):
+    """The slow tests first, longest first (their marker's minutes: under load on a 2-core AMD EPYC),
+    so that under xdist they start at once on separate workers and the short ones fill in around
+    them (a long test collected last would run alone at the end).
+    Before them, one test that needs the trained fixture run: its worker trains it while the others
+    run slow tests, instead of a worker waiting on the lock later."""
+    first = next((i for i in items if "trained_fixture_run" in i.fixturenames
+                  and i.get_closest_marker("xdist_group") is None), None)
+
+    def order(item):
+        slow = item.get_closest_marker("slow")
+        return (0, 0) if item is first else (1, -slow.kwargs.get("minutes", 1)) if slow else (2, 0)
+    items.sort(key=order)

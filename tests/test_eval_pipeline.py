@@ -11,6 +11,9 @@ from rnbf_cli.errors import EXIT_INPUT
 
 from conftest import FIXTURES, error_line
 
+# one xdist worker runs this whole module (make test's --dist loadgroup): noisy_dataset, a module fixture, is rendered once
+pytestmark = pytest.mark.xdist_group("test_eval_pipeline")
+
 
 @pytest.fixture(scope="module")
 def noisy_dataset(cli, tmp_path_factory, fixture_info):
@@ -86,6 +89,7 @@ def test_tsdf_baseline_is_a_distance_field(cli, noisy_dataset, tmp_path):
     assert rep["runs"][0]["method"] == "tsdf" and rep["runs"][0]["visible"]["observed"]["l1"] < 0.1
 
 
+@pytest.mark.slow(minutes=5)
 def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     tiny = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=32", "--set", "model.concat_layer=1",
             "--set", "sampling.rays_per_frame=40", "--set", "keyframes.test_rays=40", "--set", "train.rate=5"]

@@ -15,6 +15,9 @@ import pytest
 
 from conftest import ROOT, error_line
 
+# one xdist worker runs this whole module (make test's --dist loadgroup): box_sim, a module fixture of four trials, is built once
+pytestmark = pytest.mark.xdist_group("test_simulate")
+
 BOX = ROOT / "scenarios" / "box.yaml"
 # a small network and camera: the loop, not the accuracy, is under test
 SMALL = ["--set", "model.hidden_layers=3", "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1",
@@ -29,6 +32,7 @@ def box_sim(tmp_path_factory, cli):
     return out, json.loads(res.stdout[res.stdout.index("{"):])
 
 
+@pytest.mark.slow(minutes=5)
 def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     out, sim = box_sim
     by = {t["method"]: t for t in sim["trials"]}

@@ -20,6 +20,10 @@ from rnbf_cli.errors import EXIT_CELLS_FAILED, EXIT_USAGE
 
 from conftest import FIXTURES, error_line, need
 
+# one xdist worker runs this whole module (make test's --dist loadgroup): the Ray heads and the
+# sweeps' cells do not compete for ports and cores
+pytestmark = pytest.mark.xdist_group("test_sweep")
+
 TINY = {"model.hidden_layers": 2, "model.hidden_dim": 32, "model.concat_layer": 1, "sampling.rays_per_frame": 40,
         "keyframes.test_rays": 40, "train.rate": 5, "floor.method": "none"}
 RNBF = [sys.executable, "-m", "rnbf_cli.cli.main"]
@@ -66,7 +70,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=5)
 def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tmp_path):
     need("ray")
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset])
@@ -104,7 +108,7 @@ def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tm
     assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "gpus_per_task": 0.0}
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=1)
 def test_ray_started_here_runs_on_loopback_and_shuts_down(fixture_dataset, tmp_path):
     need("ray")
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False, seeds=(0,))
@@ -118,7 +122,7 @@ def test_ray_started_here_runs_on_loopback_and_shuts_down(fixture_dataset, tmp_p
     assert raylets() <= before, "a Ray started by rnbf must be shut down at the end"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=2)
 def test_a_killed_sweep_reruns_only_the_missing_cells(cli, fixture_dataset, tmp_path):
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False)
     work = tmp_path / "w"

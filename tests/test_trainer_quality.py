@@ -30,6 +30,7 @@ def test_sdf_error_in_observed_free_space_below_5cm(trained_fixture_run, fixture
     assert np.median(np.linalg.norm(grad, axis=1)) == pytest.approx(1.0, abs=0.15)
 
 
+@pytest.mark.slow(minutes=9)
 def test_huber_default_loss_also_below_5cm(fixture_dataset, tmp_path):
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
@@ -41,25 +42,35 @@ def test_huber_default_loss_also_below_5cm(fixture_dataset, tmp_path):
     assert err.mean() < 0.05, f"mean |error| {err.mean():.4f} m"
 
 
+# The fast-against-reference comparison trains 6 runs: a 2 x 32 network and 60 rays a step keep it
+# to a fifth of the fixture config's time (161 s for the test on the AMD EPYC of the fourteenth
+# session, against 612 s with it); the paths, not the accuracy, are under test.
+SMALL = {"model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4}, "sampling": {"rays_per_frame": 60}}
+
+
+@pytest.mark.slow(minutes=3)
 def test_fast_and_reference_training_reach_the_same_sdf_error(fixture_dataset, tmp_path):
     """The plain autograd reference and the fast path, 3 seeds each, 300 updates: the same mean
     SDF error within its noise. Training is chaotic (Adam turns float rounding into different
-    trajectories), so single runs differ by up to ~1.5 cm; the seed means must agree within
-    three standard errors of their difference."""
+    trajectories), so single runs differ; the seed means must agree within three standard errors
+    of their difference, and both must have learned: 44 cm after one update, 21-23 cm after 300."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
 
     from conftest import TEST_CONFIG
-    errs = {True: [], False: []}
-    for fast in (True, False):
-        for seed in (0, 1, 2):
-            cfg = Config.from_dict(TEST_CONFIG)
-            cfg.train.fast, cfg.train.seed, cfg.train.max_updates, cfg.train.snapshot_every_s = fast, seed, 300, 0.0
-            train_run(fixture_dataset, tmp_path / f"{fast}_{seed}", cfg)
-            errs[fast].append(float(_sdf_error(tmp_path / f"{fast}_{seed}", fixture_dataset)[0].mean()))
+
+    def trained(fast: bool, seed: int, updates: int) -> float:
+        cfg = Config.from_dict({k: TEST_CONFIG.get(k, {}) | SMALL.get(k, {}) for k in TEST_CONFIG | SMALL})
+        cfg.train.fast, cfg.train.seed, cfg.train.max_updates, cfg.train.snapshot_every_s = fast, seed, updates, 0.0
+        out = tmp_path / f"{fast}_{seed}_{updates}"
+        train_run(fixture_dataset, out, cfg)
+        return float(_sdf_error(out, fixture_dataset)[0].mean())
+
+    start = trained(True, 0, 1)
+    errs = {fast: [trained(fast, seed, 300) for seed in (0, 1, 2)] for fast in (True, False)}
     f, r = np.array(errs[True]), np.array(errs[False])
     se = np.sqrt(f.var(ddof=1) / len(f) + r.var(ddof=1) / len(r))
-    assert r.mean() < 0.10 and f.mean() < 0.10, errs  # both trained (7-8 cm after 300 updates here)
+    assert r.mean() < 0.65 * start and f.mean() < 0.65 * start, (start, errs)
     assert abs(f.mean() - r.mean()) < 3 * se + 1e-3, errs
 
 

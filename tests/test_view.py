@@ -15,6 +15,9 @@ from rnbf_cli.errors import EXIT_INPUT, EXIT_USAGE, Interrupted
 
 from conftest import FIXTURES, error_line, need
 
+# one xdist worker runs this whole module (make test's --dist loadgroup): checked_run, a module fixture, is built once
+pytestmark = pytest.mark.xdist_group("test_view")
+
 TINY = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=32", "--set", "model.concat_layer=1",
         "--set", "sampling.rays_per_frame=40", "--set", "keyframes.test_rays=40"]
 
