@@ -53,11 +53,13 @@ demo: setup
 # The linter first (ruff, configured in pyproject.toml), then the suite.
 # pytest exits 5 when it collects no tests: that is a failure here, never a silent pass.
 # The suite runs on one xdist worker per core (at most TEST_WORKERS), one torch thread each
-# (tests/conftest.py): 1.7x the throughput of one process with two threads on 2 cores.
-# Modules with a costly module fixture stay on one worker (--dist loadgroup). TEST_WORKERS=0: one process.
+# (tests/conftest.py): on 2 cores, two one-thread processes do 1.7x the training updates of one
+# two-thread process.
+# Modules with a costly module fixture stay on one worker (--dist loadgroup), in the order tests/conftest.py
+# sets (--no-loadscope-reorder: xdist would otherwise put the groups first). TEST_WORKERS=0: one process.
 TEST_WORKERS ?= 4
 test: setup lint $(VENV)/.test-extras
-	@RNBF_REQUIRE_EXTRAS=1 $(PY) -m pytest -q $(if $(filter 0,$(TEST_WORKERS)),,-n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup) tests; rc=$$?; \
+	@RNBF_REQUIRE_EXTRAS=1 $(PY) -m pytest -q $(if $(filter 0,$(TEST_WORKERS)),,-n auto --maxprocesses $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder) tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests"; fi; exit $$rc
 
 lint: setup
