@@ -1,5 +1,6 @@
-"""Fixture accuracy figures for BENCHMARKS.md: the test config trained with L1 and with Huber
-through the fast path, and with L1 through the plain autograd reference.
+"""Fixture accuracy figures for BENCHMARKS.md: the test config (L1) and its Huber variant (the
+default preset's delta, FIXTURE_HUBER) through the fast path, and the test config through the
+plain autograd reference.
 
   python scripts/fixture_accuracy.py [OUT.json]
 
@@ -23,7 +24,7 @@ from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset, write_dataset
 from rnbf_cli.eval.visible import points_along_rays
 from rnbf_cli.fields.run import Run
-from rnbf_cli.fixtures.configs import FIXTURE_CONFIG as TEST_CONFIG  # the exact config the tests use
+from rnbf_cli.fixtures.configs import FIXTURE_CONFIG, FIXTURE_HUBER  # the exact configs the tests use
 from rnbf_cli.geometry.nearest import NearestPoints
 from rnbf_cli.readers.base import ReadOptions
 from rnbf_cli.readers.registry import open_source
@@ -39,8 +40,9 @@ with tempfile.TemporaryDirectory() as tmp:
     write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
     ds = Dataset(tmp / "ds")
     gt = MeshRenderer(GT)
-    for name, loss, fast in (("l1", "l1", True), ("huber", "huber", True), ("l1_reference", "l1", False)):
-        cfg = Config.from_dict(TEST_CONFIG | {"loss": {"near_surface": loss, "huber_delta": 0.05}})
+    for name, config, fast in (("l1", FIXTURE_CONFIG, True), ("huber", FIXTURE_HUBER, True),
+                               ("l1_reference", FIXTURE_CONFIG, False)):
+        cfg = Config.from_dict(config)
         cfg.train.fast = fast
         t = time.perf_counter()
         train_run(tmp / "ds", tmp / name, cfg)

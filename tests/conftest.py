@@ -124,6 +124,15 @@ def pytest_collection_modifyitems(items):
     run slow tests, instead of a worker waiting on the lock later."""
     first = next((i for i in items if "trained_fixture_run" in i.fixturenames
                   and i.get_closest_marker("xdist_group") is None), None)
+    groups: dict[str, list] = {}
+    for item in items:
+        if (g := item.get_closest_marker("xdist_group")) is not None:
+            groups.setdefault(g.args[0], []).append(item)
+    for name, members in groups.items():  # a group is sent whole, at the place of its first test
+        if any(i.get_closest_marker("slow") for i in members) and any(
+                "trained_fixture_run" in i.fixturenames for i in members):
+            raise pytest.UsageError(f"xdist group {name}: a slow test sends it early, and its tests of the "
+                                    "trained fixture run would wait for another worker to train it")
 
     def order(item):
         slow = item.get_closest_marker("slow")

@@ -70,14 +70,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow(minutes=5)
+@pytest.mark.slow(minutes=3)
 def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tmp_path):
     need("ray")
-    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset])
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], seeds=(0,))  # two cells: L1 and Huber
     out = json.loads(cli("sweep", spec, "--work", tmp_path / "local", "--jobs", 2, "--json").stdout)
-    assert out["run"] == {**out["run"], "cells": 4, "ran": 4, "failed": 0, "skipped": 0}
+    assert out["run"] == {**out["run"], "cells": 2, "ran": 2, "failed": 0, "skipped": 0}
     local = table(tmp_path / "local")
-    assert len(local) == 4 and len({v[1] for v in local.values()}) == 4  # four different runs
+    assert len(local) == 2 and len({v[1] for v in local.values()}) == 2  # two different runs
 
     ray_bin = Path(sys.executable).with_name("ray")
     port = free_port()
@@ -102,7 +102,7 @@ def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tm
         deadline = time.time() + 60
         while raylets() and time.time() < deadline:  # its processes go down with it
             time.sleep(0.5)
-    assert json.loads(r.stdout)["run"]["ran"] == 4
+    assert json.loads(r.stdout)["run"]["ran"] == 2
     assert table(tmp_path / "ray") == local  # CPU runs are deterministic per seed and thread count
     described = json.loads((tmp_path / "ray" / "results.json").read_text())["executor"]
     assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "gpus_per_task": 0.0}

@@ -1,0 +1,38 @@
+"""`rnbf eval` on the trained fixture run: the report's figures and files, and a mesh in another frame."""
+
+from __future__ import annotations
+
+import json
+
+from rnbf_cli.errors import EXIT_INPUT
+
+from conftest import FIXTURES, error_line
+
+# Not in test_eval_pipeline.py's xdist group: a worker that runs that module whole would wait there
+# for the trained run another worker builds (92 s of a 10-minute suite on a 2-core AMD EPYC).
+
+
+def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
+    out = tmp_path / "report"
+    r = json.loads(cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
+                       "--over-time", "--json").stdout)
+    run = r["runs"][0]
+    assert run["visible"]["observed"]["l1"] < 0.05 and run["visible"]["whole_mesh"]["l1"] < 0.06
+    assert 0 <= run["visible"]["grad_cosine_distance"] < 0.3
+    assert run["mesh"]["f_score"] > 0.6
+    assert run["barrier"]["positions"] == 40 and run["barrier"]["value_l1"] < 0.1
+    assert len(run["over_time"]) >= 3
+    assert run["over_time"][-1]["l1"] <= run["over_time"][0]["l1"]  # it learns as frames arrive
+    for name in ("metrics.json", "report.md", "error_by_distance.png", "error_over_time.png"):
+        assert (out / name).exists(), name
+    assert "visible L1, observed" in (out / "report.md").read_text()
+
+
+def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path):
+    import open3d as o3d
+    m = o3d.io.read_triangle_mesh(str(FIXTURES / "scene_mesh.ply"))
+    m.translate((1.5, 0.0, 0.7))
+    o3d.io.write_triangle_mesh(str(tmp_path / "moved.ply"), m)
+    line = error_line(cli("eval", trained_fixture_run, "--gt", tmp_path / "moved.ply", "--out", tmp_path / "r",
+                          expect=EXIT_INPUT))
+    assert "another frame" in line
