@@ -404,6 +404,27 @@ def test_rnbf_sets_a_short_openmp_spin_unless_the_user_chose_one():
 
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_an_interrupt_inside_an_import_lands_after_it(sig, tmp_path):
+    """A signal in the middle of an import (torch's, as commands start) once left torch half-built
+    and the process aborted; rnbf's handler lets the import finish and interrupts after it."""
+    (tmp_path / "slow_module.py").write_text(
+        "import os, signal, time\n"
+        f"os.kill(os.getpid(), signal.{sig})\n"
+        "for _ in range(30):\n    time.sleep(0.01)  # the handler runs here, inside the import\n"
+        "COMPLETE = True\n")
+    script = ("import signal, sys, time\n"
+              "from rnbf_cli.cli.main import _interrupt\n"
+              "signal.signal(signal.SIGTERM, _interrupt); signal.signal(signal.SIGINT, _interrupt)\n"
+              f"sys.path.insert(0, {str(tmp_path)!r})\n"
+              "try:\n    import slow_module\n    print('imported', slow_module.COMPLETE, flush=True)\n"
+              "    time.sleep(5)\n    print('not interrupted')\n"
+              "except KeyboardInterrupt:\n    print('interrupted; module complete:', 'slow_module' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == ["imported True", "interrupted; module complete: True"], r.stdout
+
+
 def test_sigterm_stops_export_mesh_with_130(trained_fixture_run, tmp_path):
     out = tmp_path / "fine.ply"
     proc = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "export-mesh", str(trained_fixture_run),

@@ -29,13 +29,31 @@ for module in (ingest, train, export, render, evaluate, sweep, control, simulate
     module.register(app)
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt  # SIGTERM ends a command as Ctrl-C does: cleanly, with exit 130
+def _interrupt(signum, frame):
+    """SIGTERM and Ctrl-C end a command cleanly, with exit 130: a KeyboardInterrupt that the
+    command's error handling turns into its cleanup and exit code.
+
+    Not inside an import, though: commands import torch when they start, and an exception raised
+    in the middle of torch's import left it half-built, and the process aborted (exit -6) or died
+    of SIGINT (-2) instead of exiting 130. There the signal is sent again 50 ms later, until the
+    import is done."""
+    f = frame
+    while f is not None:
+        if f.f_code.co_filename.startswith("<frozen importlib"):
+            import os
+            import threading
+            again = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+            again.daemon = True  # a command that ends first ends as it would have
+            again.start()
+            return
+        f = f.f_back
+    raise KeyboardInterrupt
 
 
 def main() -> None:
     import signal
-    signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, _interrupt)
     app()
 
 
