@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import threading
+import traceback  # the handler below imports nothing: it may run in the middle of an import
+
 import typer
 
 from rnbf_cli import __version__
@@ -37,21 +42,14 @@ def _interrupt(signum, frame):
     in the middle of torch's import left it half-built, and the process aborted (exit -6) or died
     of SIGINT (-2) instead of exiting 130. There the signal is sent again 50 ms later, until the
     import is done."""
-    f = frame
-    while f is not None:
-        if f.f_code.co_filename.startswith("<frozen importlib"):
-            import os
-            import threading
-            again = threading.Timer(0.05, os.kill, (os.getpid(), signum))
-            again.daemon = True  # a command that ends first ends as it would have
-            again.start()
-            return
-        f = f.f_back
-    raise KeyboardInterrupt
+    if not any(f.f_code.co_filename.startswith("<frozen importlib") for f, _ in traceback.walk_stack(frame)):
+        raise KeyboardInterrupt
+    again = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+    again.daemon = True  # a command that ends first ends as it would have
+    again.start()
 
 
 def main() -> None:
-    import signal
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGINT, _interrupt)
     app()
