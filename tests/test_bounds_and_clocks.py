@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rnbf_cli.sdf.bounds import compute_bounds
+from rnbf_cli.sdf.bounds import compute_bounds, nearest_surface, nearest_surface_brute
 from rnbf_cli.sdf.sampling import RayBatch
 
 
@@ -44,6 +44,22 @@ def test_pc_bound_is_the_nearest_batch_surface_point():
     assert b[1, 1].item() == pytest.approx(math.sqrt(2), rel=1e-5)
     assert b[0, 2].item() < 0  # behind the surface
     assert torch.allclose(g[0, 1], torch.tensor([-1.0, 0, 0]))
+
+
+def test_the_k_d_tree_finds_the_points_the_brute_force_finds():
+    """The CPU's k-d tree and the GPU's brute force choose equally near surface points: points
+    around a sampled room's walls, as a step's batch has them."""
+    g = torch.Generator().manual_seed(3)
+    surf = torch.rand(3000, 3, generator=g) * torch.tensor([6.0, 4.0, 2.5])
+    surf[:, 0] = torch.where(surf[:, 0] < 3, 0.0, 6.0)  # two walls
+    pts = torch.rand(27000, 3, generator=g) * torch.tensor([6.0, 4.0, 2.5])
+    kd, brute = nearest_surface(pts, surf), nearest_surface_brute(pts, surf)
+    d_kd, d_brute = (pts - surf[kd]).norm(dim=1), (pts - surf[brute]).norm(dim=1)
+    assert kd.dtype == torch.long and kd.shape == (27000,)
+    assert (d_kd - d_brute).abs().max().item() < 1e-5
+    # and both are the nearest: no surface point is nearer to a few points checked in full
+    full = torch.cdist(pts[:500], surf, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values
+    assert (d_kd[:500] - full).abs().max().item() < 1e-5
 
 
 def test_wall_clock_trains_and_ends(fixture_dataset, tmp_path):

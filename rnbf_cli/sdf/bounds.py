@@ -14,7 +14,21 @@ from rnbf_cli.sdf.sampling import RayBatch
 
 
 def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
-    """Index of each point's nearest surface point, brute force.
+    """Index of each point's nearest surface point: a k-d tree on a CPU, brute force on a GPU.
+
+    On a CPU the brute force below is memory-bound (one min over a 27,000 x 3,000 matrix):
+    ~230 ms a step against ~20 ms for open3d's k-d tree, built anew each step, on a 2-core AMD
+    EPYC (BENCHMARKS.md, "Speed"). Both are exact; they may differ only where two surface
+    points are equally near."""
+    if pts.device.type == "cpu":
+        from rnbf_cli.geometry.nearest import NearestPoints
+        _, idx = NearestPoints(surf.detach().numpy()).query(pts.detach().numpy())
+        return torch.from_numpy(idx)
+    return nearest_surface_brute(pts, surf, chunk)
+
+
+def nearest_surface_brute(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
+    """Index of each point's nearest surface point, brute force (one matmul per chunk: fast on a GPU).
 
     |p - s|^2 - |p|^2 = -2 p.s + |s|^2, as one plain matmul per chunk of points of [p, 1] with
     [-2 s, |s|^2] (|p|^2 does not change the argmin). The chunk keeps the (chunk x surface)

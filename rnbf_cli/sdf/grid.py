@@ -75,10 +75,15 @@ class GridFused:
 
     The corner weights are separable: per axis k a pair a_k = (1 - s_k, s_k) of the smoothstep
     s_k, and w_c = a_0[c_0] a_1[c_1] a_2[c_2]; dw_c/dx_k replaces a_k by (-s'_k, s'_k) / cell.
-    So weights, their derivatives and the hashed rows are built from (n, L, 2) pieces by
-    broadcasting, never as (n, L, 8, 3) tensors. Then feature f_l = sum_c w_c T[row_c] and its
-    Jacobian J_l = sum_c T[row_c] dw_c^T. The loss reads s and grad = J^T g_emb[:LF] +
-    scale g_emb[LF:], so the table's gradient at row_c is w_c emb_bar_l + (dw_c . grad_bar) g_emb_l.
+    Then feature f_l = sum_c w_c T[row_c] and its Jacobian J_l = sum_c T[row_c] dw_c^T. The loss
+    reads s and grad = J^T g_emb[:LF] + scale g_emb[LF:], so the table's gradient at row_c is
+    w_c emb_bar_l + (dw_c . grad_bar) g_emb_l.
+
+    Every tensor is laid out point-last, (..., L, n), so that each elementwise pass runs along
+    the n points of the chunk: laid out (n, L, 8) the innermost dimensions hold 2-8 values, torch
+    cannot vectorise them, and the encoding of a 4,096-point chunk took 35-60 ms against 17 here
+    (2-core AMD EPYC; BENCHMARKS.md, "Speed"). The table is read and written one feature at a
+    time through 1-d index_select / index_add_ on its flat view, rows * F + f.
     """
 
     def __init__(self, enc: GridEncoding):
@@ -89,63 +94,86 @@ class GridFused:
         self.scale = enc.scale
 
     def _pieces(self, xr: torch.Tensor):
-        """rows (n, L, 8), w (n, L, 8), dw (3, n, L, 8)."""
+        """Flat table index of feature 0 per corner (8, L, n), w (8, L, n), dw (3, 8, L, n)."""
         enc = self.enc
         n, L = xr.shape[0], enc.levels
-        u = xr[:, None, :] * enc.inv_cell[None, :, None]  # (n, L, 3)
+        inv = enc.inv_cell[:, None, None]
+        u = xr.T[None, :, :] * inv  # (L, 3, n)
         i0 = torch.floor(u)
         t = u - i0
         s = t * t * (3 - 2 * t)
-        ds = (6 * t * (1 - t)) * enc.inv_cell[None, :, None]
-        a = torch.stack([1 - s, s], dim=-1)  # (n, L, 3, 2)
-        da = torch.stack([-ds, ds], dim=-1)
-        ax, ay, az = a[:, :, 0, :, None, None], a[:, :, 1, None, :, None], a[:, :, 2, None, None, :]
-        w = (ax * ay * az).reshape(n, L, 8)
-        dw = torch.stack([(da[:, :, 0, :, None, None] * ay * az).reshape(n, L, 8),
-                          (ax * da[:, :, 1, None, :, None] * az).reshape(n, L, 8),
-                          (ax * ay * da[:, :, 2, None, None, :]).reshape(n, L, 8)])
+        ds = (6 * t * (1 - t)) * inv
+        a, da = (1 - s, s), (-ds, ds)  # per corner bit: (L, 3, n)
         i = i0.long()
-        step = torch.arange(2, device=xr.device)
-        hx, hy, hz = ((i[..., k, None] + step) * _PRIMES[k] for k in range(3))  # (n, L, 2) each
-        h = hx[..., :, None, None] ^ hy[..., None, :, None] ^ hz[..., None, None, :]
-        rows = (h.reshape(n, L, 8) & (enc.rows - 1)) + torch.arange(L, device=xr.device)[None, :, None] * enc.rows
-        return rows, w, dw
+        hashed = [[(i[:, k] + b) * _PRIMES[k] for b in (0, 1)] for k in range(3)]  # [axis][bit] (L, n)
+        offset = (torch.arange(L, device=xr.device) * enc.rows)[:, None]
+        w = torch.empty(8, L, n, dtype=xr.dtype, device=xr.device)
+        dw = torch.empty(3, 8, L, n, dtype=xr.dtype, device=xr.device)
+        idx = torch.empty(8, L, n, dtype=torch.long, device=xr.device)
+        for c in range(8):
+            bx, by, bz = (c >> 2) & 1, (c >> 1) & 1, c & 1
+            ax, ay, az = a[bx][:, 0], a[by][:, 1], a[bz][:, 2]
+            ayz = ay * az
+            torch.mul(ax, ayz, out=w[c])
+            torch.mul(da[bx][:, 0], ayz, out=dw[0, c])
+            torch.mul(da[by][:, 1], ax * az, out=dw[1, c])
+            torch.mul(da[bz][:, 2], ax * ay, out=dw[2, c])
+            row = torch.bitwise_and(hashed[0][bx] ^ hashed[1][by] ^ hashed[2][bz], enc.rows - 1).add_(offset)
+            torch.mul(row, enc.features, out=idx[c])
+        return idx, w, dw
 
     def embed(self, xr: torch.Tensor):
-        """(emb (n, E), ctx for the other methods)."""
-        enc, n = self.enc, xr.shape[0]
-        rows, w, dw = self._pieces(xr)
-        f = enc.table.detach().reshape(-1, enc.features)[rows]  # (n, L, 8, F)
+        """(emb (n, E), ctx for the other methods: the Jacobian is made there, when first asked
+        for, so a value-only pass does without it)."""
+        enc, n, F = self.enc, xr.shape[0], self.enc.features
+        idx, w, dw = self._pieces(xr)
+        flat = enc.table.detach().reshape(-1)
+        f = torch.stack([flat.index_select(0, (idx + k).reshape(-1)).reshape(idx.shape) for k in range(F)])
+        feat = w[0] * f[:, 0]  # (F, L, n), summed over the corners in place (no (F, 8, L, n) products)
+        for c in range(1, 8):
+            feat.addcmul_(w[c], f[:, c])
         emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
-        emb[:, :self.LF] = (w[..., None] * f).sum(2).reshape(n, -1)
+        emb[:, :self.LF] = feat.permute(2, 1, 0).reshape(n, self.LF)
         emb[:, self.LF:] = xr * self.scale
-        J = torch.stack([(dw[k][..., None] * f).sum(2).reshape(n, -1) for k in range(3)], dim=-1)  # (n, LF, 3)
-        return emb, (rows, w, dw, J)
+        return emb, [idx, w, dw, f, None]
+
+    @staticmethod
+    def _jacobian(ctx) -> torch.Tensor:
+        """d(features)/dx, (n, LF, 3), kept in ctx."""
+        if ctx[4] is None:
+            dw, f = ctx[2], ctx[3]
+            J = dw[:, 0, None] * f[None, :, 0]  # (3, F, L, n)
+            for c in range(1, 8):
+                J.addcmul_(dw[:, c, None], f[None, :, c])
+            n = f.shape[-1]
+            ctx[4] = J.permute(3, 2, 1, 0).reshape(n, -1, 3)
+        return ctx[4]
 
     def input_grad(self, ctx, g_emb: torch.Tensor) -> torch.Tensor:
         """d(sdf)/dx from d(sdf)/d(emb)."""
-        J = ctx[3]
-        return (g_emb[:, :self.LF, None] * J).sum(1).add_(g_emb[:, self.LF:], alpha=self.scale)
+        J = self._jacobian(ctx)
+        return torch.bmm(g_emb[:, None, :self.LF], J)[:, 0].add_(g_emb[:, self.LF:], alpha=self.scale)
 
     def grad_adjoint(self, ctx, grad_bar: torch.Tensor) -> torch.Tensor:
         """d(grad . grad_bar)/d(g_emb): (n, E)."""
-        J = ctx[3]
+        J = self._jacobian(ctx)
         out = torch.empty(grad_bar.shape[0], self.E, dtype=grad_bar.dtype, device=grad_bar.device)
-        out[:, :self.LF] = (J * grad_bar[:, None, :]).sum(2)
+        out[:, :self.LF] = torch.bmm(J, grad_bar[:, :, None])[:, :, 0]
         torch.mul(grad_bar, self.scale, out=out[:, self.LF:])
         return out
 
     def param_backward(self, ctx, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor,
                        acc: list[torch.Tensor]) -> None:
         """Add the table's gradient to acc[0]."""
-        rows, w, dw = ctx[0], ctx[1], ctx[2]
-        n, L, F = rows.shape[0], self.enc.levels, self.enc.features
-        eb = emb_bar[:, :self.LF].reshape(n, L, 1, F)
-        ge = g_emb[:, :self.LF].reshape(n, L, 1, F)
-        gb = grad_bar.T[:, :, None, None]  # (3, n, 1, 1)
-        dwg = (dw * gb).sum(0)  # (n, L, 8)
-        coef = w[..., None] * eb + dwg[..., None] * ge  # (n, L, 8, F)
-        acc[0].view(-1, F).index_add_(0, rows.reshape(-1), coef.reshape(-1, F))
+        idx, w, dw = ctx[0], ctx[1], ctx[2]
+        n, L, F = idx.shape[2], self.enc.levels, self.enc.features
+        eb = emb_bar[:, :self.LF].T.reshape(L, F, n)
+        ge = g_emb[:, :self.LF].T.reshape(L, F, n)
+        dwg = (dw * grad_bar.T[:, None, None, :]).sum(0)  # (8, L, n)
+        flat = acc[0].view(-1)
+        for k in range(F):
+            coef = torch.addcmul(w * eb[:, k], dwg, ge[:, k])  # (8, L, n)
+            flat.index_add_(0, (idx + k).reshape(-1), coef.reshape(-1))
 
 
 def grid_memory_mb(levels: int, features: int, log2_table: int) -> float:
