@@ -101,15 +101,15 @@ eval: setup
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
 
 # The presets on Replica office0 (full resolution, D435 noise): paper at 100, 300 and 1000
-# updates with --floor none and at 300 with the default floor, fast at 100 and 300; the TSDF
-# beside them; the 7-Scenes surface residual on held-out frames (~50 min on 2 cores).
-# accuracy-full adds fast at 1000 updates and with the default floor (~70 min). Complete runs
+# updates with --floor none and at 300 with the default floor, fast at 100, 300 and 1000; the
+# TSDF beside them; the 7-Scenes surface residual on held-out frames (33 min on the 2-core Xeon
+# before fast's 1000-update run, which adds ~5). accuracy-full adds fast with the default floor. Complete runs
 # of the same recipe are kept (a rerun re-scores). Writes docs/accuracy and BENCHMARKS.md's table.
 accuracy: setup
 	$(PY) benchmarks/accuracy.py
 
 accuracy-full: setup
-	$(PY) benchmarks/accuracy.py --fast-rates "10 30 100" --floor-presets "paper fast"
+	$(PY) benchmarks/accuracy.py --floor-presets "paper fast"
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
 # parametric and nominal once, two trials at a time (~20 min on 2 cores). The learned methods

@@ -5,9 +5,9 @@ Repository tooling, not part of the installed package. Everything goes through t
    with D435-like noise.
 2. The paper preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s
    clip) with --floor none, and at --rate 30 with the default floor segmentation; the fast
-   preset at --rate 10 and 30 with --floor none. The TSDF baseline (all frames) with --floor
-   none. That set takes ~50 min on the 2-core machine; `make accuracy-full` adds the fast preset
-   at --rate 100 and with the default floor (~70 min).
+   preset at the same three rates with --floor none. The TSDF baseline (all frames) with --floor
+   none. That set took 33 min on the 2-core Xeon without fast's 1000-update run (~5 min more);
+   `make accuracy-full` adds the fast preset with the default floor.
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
@@ -165,7 +165,7 @@ def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str) -> 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
-    ap.add_argument("--fast-rates", default="10 30", help="the fast preset's rates ('10 30 100': the full grid)")
+    ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates")
     ap.add_argument("--floor-presets", default="paper", help="presets also run with the default floor ('paper fast')")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()

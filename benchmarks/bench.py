@@ -253,6 +253,7 @@ def preset(name: str) -> dict:
 
 
 PAPER = preset("paper")  # the paper's network as `rnbf train` runs it by default
+FAST = preset("fast")  # the feature grid (`--preset fast`)
 CPU_PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100}}
 
 
@@ -277,6 +278,10 @@ def main(argv=None) -> None:
         if args.device == "cpu":
             print("training update beside a busy process ...", flush=True)
             res["busy_neighbour"] = bench_busy_neighbour(ds, PAPER, args.reps)
+        print("training update, fast preset ...", flush=True)
+        res["train_fast_preset"] = bench_training(ds, "training update, fast preset (8-level hashed grid, 2x64), "
+                                                  "1000 rays x 27", FAST, args.device, args.reps)
+        res["train_fast_shares"] = bench_step_shares(ds, FAST, args.device)
         print("training update, CPU preset ...", flush=True)
         res["train_cpu_preset"] = bench_training(ds, "training update, CPU preset (3x64), 500 rays x 27",
                                                  CPU_PRESET, args.device, args.reps)
@@ -305,7 +310,7 @@ def markdown(res: dict) -> str:
              f"device {res['device']}{' (' + m['cuda'] + ')' if m.get('cuda') and res['device'] == 'cuda' else ''}. "
              f"Command: `{res['command']}`, {res['date']}.", "",
              "| what | reference (median) | fast (median) | ratio | notes |", "|---|---|---|---|---|"]
-    for key in ("train_paper", "train_cpu_preset"):
+    for key in ("train_paper", "train_fast_preset", "train_cpu_preset"):
         r = res.get(key)
         if not r:
             continue
@@ -317,10 +322,11 @@ def markdown(res: dict) -> str:
         if "reference_flushed" in r:
             lines.append(f"| same, reference with flushed denormals | {r['reference_flushed']['median_s']:.3f} s | "
                          f"{f:.3f} s | {r['ratio_vs_reference_flushed']:.2f}x | |")
-    if res.get("train_paper_shares"):
-        sh = res["train_paper_shares"]
-        lines.append("| share of a fast paper-size update | | " + ", ".join(
-            f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
+    for key, what in (("train_paper_shares", "paper-size"), ("train_fast_shares", "fast-preset")):
+        sh = res.get(key)
+        if sh:
+            lines.append(f"| share of a fast {what} update | | " + ", ".join(
+                f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
     b = res.get("busy_neighbour")
     if b:
         lines.append(f"| {b['name']} | {b['idle_mean_s']:.3f} s idle (mean) | {b['busy_mean_s']:.3f} s beside it (mean) "

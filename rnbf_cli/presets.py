@@ -32,12 +32,22 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2,
               "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0, "train.served_average": 0.8},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
-    # 2 features each, 2^19 rows per level (32 MB). The grid has no smooth prior to keep the field
-    # growing away from surfaces, so: a stronger gradient term, 400 more depth points per window
-    # frame tightening the pc bound, and the near-surface loss out to 0.6 m of that tighter bound.
+    # 2 features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
+    # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
+    # frame's points in the bound with the two-sided band to 1 m, the served average, 100 warm-up
+    # updates (the grid needs fewer). Its own: the Huber at the paper's delta 0.05 with the
+    # near-surface weight over delta (5.38 / 0.05), so that past delta it pulls with L1's slope
+    # (the Huber's is delta: at weight 5.38 the surface fitted slowly, 2.8 cm on office0 at 300
+    # updates against 2.2), a 1 cm margin on the cloud's distances (the nearest of many averaged
+    # points lies a little close: at 5 mm office0 at 1000 updates scored 2.06 cm against 1.92, at
+    # the price of 4.7 % of the band over by 5 cm at 100 updates against 4.1), and learning rates
+    # 0.002 (MLP) and 0.005 (table).
+    # BENCHMARKS.md, "The fast preset".
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
-             "model.scale_output": 1.0, "model.grid_log2_table": 19, "optim.lr": 0.001, "loss.grad_weight": 0.5,
-             "sampling.bound_points": 400, "loss.trunc_distance": 0.6, "train.matmul_precision": "medium"},
+             "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
+             "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.trunc_weight": 107.6688,
+             "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 200, "sampling.bound_margin": 0.01,
+             "train.served_average": 0.8, "train.warmup_iters": 100, "train.matmul_precision": "medium"},
 }
 DEFAULT_PRESET = "paper"  # what a command uses without --preset
 
