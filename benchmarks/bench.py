@@ -325,7 +325,7 @@ def markdown(res: dict) -> str:
     for key, what in (("train_paper_shares", "paper-size"), ("train_fast_shares", "fast-preset")):
         sh = res.get(key)
         if sh:
-            lines.append(f"| share of a fast {what} update | | " + ", ".join(
+            lines.append(f"| share of a {what} update (fast path) | | " + ", ".join(
                 f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
     b = res.get("busy_neighbour")
     if b:
