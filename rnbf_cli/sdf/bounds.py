@@ -16,10 +16,10 @@ from rnbf_cli.sdf.sampling import RayBatch
 def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
     """Index of each point's nearest surface point: a k-d tree on a CPU, brute force on a GPU.
 
-    On a CPU the brute force below is memory-bound (one min over a 27,000 x 3,000 matrix):
-    ~230 ms a step against ~20 ms for open3d's k-d tree, built anew each step, on a 2-core AMD
-    EPYC (BENCHMARKS.md, "Speed"). Both are exact; they may differ only where two surface
-    points are equally near."""
+    On a CPU the brute force below is memory-bound (one min over a 27,000 x 1,000-3,000 matrix):
+    80-300 ms against 12-16 ms for open3d's k-d tree, built anew each step, on one thread of a
+    2-core AMD EPYC (BENCHMARKS.md, "The fast preset"). Both are exact; they may differ only
+    where two surface points are equally near."""
     if pts.device.type == "cpu":
         from rnbf_cli.geometry.nearest import NearestPoints
         _, idx = NearestPoints(surf.detach().numpy()).query(pts.detach().numpy())

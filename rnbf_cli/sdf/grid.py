@@ -81,9 +81,10 @@ class GridFused:
 
     Every tensor is laid out point-last, (..., L, n), so that each elementwise pass runs along
     the n points of the chunk: laid out (n, L, 8) the innermost dimensions hold 2-8 values, torch
-    cannot vectorise them, and the encoding of a 4,096-point chunk took 35-60 ms against 17 here
-    (2-core AMD EPYC; BENCHMARKS.md, "Speed"). The table is read and written one feature at a
-    time through 1-d index_select / index_add_ on its flat view, rows * F + f.
+    cannot vectorise them, and the encoding of a 4,096-point chunk with its Jacobian took 35-53 ms
+    against 17 here (one thread of a 2-core AMD EPYC; BENCHMARKS.md, "The fast preset"). The
+    table is read and written one feature at a time through 1-d index_select / index_add_ on its
+    flat view, rows * F + f.
     """
 
     def __init__(self, enc: GridEncoding):
