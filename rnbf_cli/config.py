@@ -90,6 +90,9 @@ class SamplingConfig:
 class LossConfig:
     near_surface: str = spec("huber", choices=("huber", "l1"))
     huber_delta: float = spec(0.05, gt=0)
+    # true: the Huber over delta (torch's smooth L1), whose slope past delta is L1's 1, so
+    # trunc_weight weighs huber and l1 alike; false: the paper's Huber, whose slope there is delta
+    huber_per_delta: bool = False
     trunc_distance: float = spec(0.28327, gt=0)  # bound below which the near-surface loss applies
     trunc_weight: float = spec(5.38344, ge=0)
     free_space_factor: float = spec(5.0, ge=0)  # beta in exp(-beta * s) - 1

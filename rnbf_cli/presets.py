@@ -1,8 +1,12 @@
-"""Named starting configs: `--preset paper` (the paper's network and losses) and `--preset fast`
-(a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a set of config
-keys laid over the defaults, under any --config file, --set and flag (config.build_config).
-The bare defaults (`Config()`) stay the paper's exact settings: sweeps, `compare-losses` and
-`make eval` use them, so their figures measure the paper's claim.
+"""Named starting configs: `--preset paper` (the default: the paper's network and losses) and
+`--preset fast` (a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a
+set of config keys laid over the defaults, under any --config file, --set and flag
+(config.build_config). `fast` scores better on every accuracy figure of `make accuracy` at a
+fifth of the time per update, but it is not the default: on the shipped fixture its causal
+`cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
+passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`) stay the
+paper's exact settings: sweeps, `compare-losses` and `make eval` use them, and the closed-loop
+trials take the paper preset, so their figures measure the paper's claim.
 
 The measurements behind each choice are in BENCHMARKS.md ("Accuracy").
 """
@@ -35,21 +39,25 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 2 features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
     # frame's points in the bound with the two-sided band to 1 m, the served average, 100 warm-up
-    # updates (the grid needs fewer). Its own: the Huber at the paper's delta 0.05 with the
-    # near-surface weight over delta (5.38 / 0.05), so that past delta it pulls with L1's slope
+    # updates (the grid needs fewer). Its own: the Huber at the paper's delta 0.05 divided by
+    # delta (`loss.huber_per_delta`, the weight 5.38 over delta), so that past delta it pulls with L1's slope
     # (the Huber's is delta: at weight 5.38 the surface fitted slowly, 2.8 cm on office0 at 300
     # updates against 2.2), a 1 cm margin on the cloud's distances (the nearest of many averaged
     # points lies a little close: at 5 mm office0 at 1000 updates scored 2.06 cm against 1.92, at
     # the price of 4.7 % of the band over by 5 cm at 100 updates against 4.1), and learning rates
-    # 0.002 (MLP) and 0.005 (table).
+    # 0.002 (MLP) and 0.005 (table). For real time on a 2-core CPU: 150 rays a frame (the window's
+    # 750; office0 scored the same as with 200, 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates,
+    # 120 put 5.4 % of the band over at 100) and 32 samples per keyframe-test ray (iSDF's 400 rays
+    # at half the cost; the same keyframes on 7-Scenes).
     # BENCHMARKS.md, "The fast preset".
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
              "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
-             "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.trunc_weight": 107.6688,
+             "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,
              "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 200, "sampling.bound_margin": 0.01,
-             "train.served_average": 0.8, "train.warmup_iters": 100, "train.matmul_precision": "medium"},
+             "sampling.rays_per_frame": 150, "train.served_average": 0.8, "train.warmup_iters": 100,
+             "train.matmul_precision": "medium", "keyframes.render_samples": 32},
 }
-DEFAULT_PRESET = "paper"  # what a command uses without --preset
+DEFAULT_PRESET = "paper"  # what `rnbf train` uses without --preset
 
 
 def preset_values(name: str | None) -> dict[str, Any]:

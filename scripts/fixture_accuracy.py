@@ -1,5 +1,5 @@
 """Fixture accuracy figures for BENCHMARKS.md: the test config (L1) and its Huber variant (the
-default preset's delta, FIXTURE_HUBER) through the fast path, and the test config through the
+paper preset's delta, FIXTURE_HUBER) through the fast path, and the test config through the
 plain autograd reference.
 
   python scripts/fixture_accuracy.py [OUT.json]

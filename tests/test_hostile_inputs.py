@@ -227,7 +227,7 @@ def test_an_8uc1_depth_topic_is_an_unsupported_encoding(cli, tmp_path, rendered_
 # -- tampered files --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("tamper", ["no_intrinsics", "no_depth_scale", "version_word", "fx_text", "list",
-                                    "garbage_poses", "bad_fx"])
+                                    "garbage_poses", "unclosed_pose_header", "bad_fx"])
 def test_tampered_dataset(cli, tmp_path, fixture_dataset, tamper):
     ds = tmp_path / "ds"
     shutil.copytree(fixture_dataset, ds)
@@ -246,6 +246,9 @@ def test_tampered_dataset(cli, tmp_path, fixture_dataset, tamper):
         m = [m]
     elif tamper == "garbage_poses":
         (ds / "poses.npy").write_bytes(b"\x93NUMPY garbage" * 10)
+    elif tamper == "unclosed_pose_header":  # numpy's header parser raises tokenize's TokenError (found by the fuzz test)
+        raw = (ds / "poses.npy").read_bytes()
+        (ds / "poses.npy").write_bytes(raw.replace(b")", b" ", 1))
     (ds / "manifest.json").write_text(json.dumps(m))
     for cmd in (("info", ds), ("train", ds, "--out", tmp_path / "r", *TINY)):
         line = error_line(cli(*cmd, expect=EXIT_INPUT))

@@ -64,3 +64,25 @@ def test_total_loss_weights_and_split():
     assert terms["free_space"].item() == pytest.approx(0.1)
     assert terms["gradient"].item() == pytest.approx(0.1 * 0.5)
     assert terms["near_surface"].item() == 0.0 and terms["eikonal"].item() == 0.0
+
+
+def test_the_huber_per_delta_pulls_with_l1s_slope_past_delta():
+    """loss.huber_per_delta: torch's smooth L1 (the Huber over delta) times trunc_weight, so that
+    past delta the near-surface pull is trunc_weight, as L1's; the paper's Huber pulls with delta."""
+    e = torch.tensor([-0.4, -0.02, 0.0, 0.03, 0.25], requires_grad=True)
+    b = torch.zeros(5)
+    g, valid = torch.zeros(5, 3), torch.zeros(5, dtype=torch.bool)
+    slopes = {}
+    for per_delta in (False, True):
+        cfg = LossConfig(near_surface="huber", huber_delta=0.05, trunc_weight=5.0, eik_weight=0.0,
+                         grad_weight=0.0, huber_per_delta=per_delta)
+        _, per, _ = total_loss(e, g, b, g, valid, cfg)
+        if per_delta:
+            ref = torch.nn.functional.smooth_l1_loss(e, b, beta=0.05, reduction="none") * 5.0
+            assert torch.allclose(per, ref, atol=1e-7)
+        slopes[per_delta] = torch.autograd.grad(per.sum(), e)[0]
+    assert slopes[True][[0, 4]].tolist() == pytest.approx([-5.0, 5.0])  # L1's slope, times the weight
+    assert slopes[False][[0, 4]].tolist() == pytest.approx([-0.25, 0.25])  # delta times the weight
+    assert slopes[True][1].item() == pytest.approx(slopes[False][1].item() / 0.05)  # inside: the same shape
+    l1 = LossConfig(near_surface="l1", huber_delta=0.05, trunc_weight=5.0, huber_per_delta=True)
+    assert total_loss(e, g, b, g, valid, l1)[1].tolist() == pytest.approx((e.abs() * 5.0).tolist())  # L1 untouched

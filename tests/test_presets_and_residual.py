@@ -15,6 +15,8 @@ from rnbf_cli.sdf.clock import SimulatedClock
 
 from conftest import error_line, shared_data
 
+# a small network on the paper's positional embedding: the mechanism tests below build it on the
+# paper preset (their exact-distance checks assume its zero cloud margin)
 SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1"]
 
 
@@ -53,7 +55,7 @@ def test_bound_points_only_tighten_the_pc_bound(fixture_dataset):
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
     ds = Dataset(fixture_dataset)
-    cfg = build_config(None, ["train.device=cpu", "sampling.bound_points=300"], {})
+    cfg = build_config(None, ["train.device=cpu", "sampling.bound_points=300"], {}, "paper")
     online = OnlineSDF(cfg, ds.intrinsics)
     for i in (0, 15, 30):
         online.add_frame(ds[i])
@@ -77,7 +79,7 @@ def test_keyframe_surface_points_tighten_the_pc_bound_by_their_margin_and_come_b
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_keyframe_points=200",
             "keyframes.force_every_s=0.01"]  # every frame a keyframe
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in (0, 8, 16, 24, 32):
         online.add_frame(ds[i])
     online.cloud.sync(online.keyframes.frames)
@@ -100,7 +102,7 @@ def test_keyframe_surface_points_tighten_the_pc_bound_by_their_margin_and_come_b
     theirs = torch.cdist(pts, kept, compute_mode=exact).min(dim=1).values + 0.03
     assert torch.allclose(padded.abs(), torch.minimum(own, theirs).reshape(tight.shape), atol=1e-4)
     assert bool((padded.abs() >= tight.abs() - 1e-6).all()) and bool((padded.abs() <= loose.abs() + 1e-6).all())
-    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     again.restore(online.state(), lambda i: ds[i])
     again.cloud.sync(again.keyframes.frames)
     assert all(torch.equal(again.cloud.points[i], online.cloud.points[i]) for i in online.cloud.points)
@@ -113,7 +115,7 @@ def test_the_isdf_window_always_holds_the_newest_keyframe(fixture_dataset):
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "keyframes.force_every_s=0.01",
             "sampling.window_latest=1", "sampling.window_recent_keyframe=true", "sampling.window_keyframes=1"]
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in range(0, 40, 4):
         online.add_frame(ds[i])  # every one a keyframe: the newest keyframe besides the latest is frame 32
     for _ in range(10):
@@ -131,7 +133,7 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     sets = [*SMALL, "keyframes.test_rays=50",
             "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",  # keyframe 0 only
             "keyframes.test_model=frozen"]
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     assert online.add_frame(ds[0])["keyframe"]
     for _ in range(3):
         online.step()
@@ -144,10 +146,10 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     online.add_frame(ds[2])
     assert all(torch.equal(v, trained[k]) for k, v in online.frozen.state_dict().items())  # kept
     assert not all(torch.equal(v, trained[k]) for k, v in online.model.state_dict().items())  # trained on
-    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     again.restore(online.state(), lambda i: ds[i])
     assert all(torch.equal(v, trained[k]) for k, v in again.frozen.state_dict().items())
-    current = OnlineSDF(build_config(None, sets[:-1], {}), ds.intrinsics)  # the default: the training model
+    current = OnlineSDF(build_config(None, sets[:-1], {}, "paper"), ds.intrinsics)  # the default: the training model
     assert current._test_model() is current.model
 
 
@@ -157,7 +159,7 @@ def test_with_freeze_after_the_training_model_tests_until_the_keyframe_has_its_u
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "keyframes.test_rays=50", "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",
             "keyframes.test_model=frozen", "keyframes.freeze_after=5"]
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     online.add_frame(ds[0])
     for _ in range(3):
         online.step()
@@ -176,13 +178,14 @@ def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
     """Train on the even frames of a slice of the real 7-Scenes recording, score the odd ones:
     the TSDF (a good surface) sits within a few centimetres of the held-out depth, a network
     trained for a handful of updates is farther, and each held-out frame is one the run never
-    trained on."""
+    trained on. The network is the paper preset's: the fast preset's grid starts near zero
+    everywhere, and a field of zeros scores well here (this score sees only the surface)."""
     src = shared_data("7scenes-redkitchen")
     full, even = tmp_path / "all", tmp_path / "even"
     cli("ingest", src, full, "--max-frames", "20")
     cli("ingest", src, even, "--max-frames", "20", "--every", "2")
     cli("train", even, "--out", tmp_path / "tsdf", "--method", "tsdf", "--floor", "none")
-    cli("train", even, "--out", tmp_path / "nn", "--floor", "none", "--max-updates", "3", "--set",
+    cli("train", even, "--out", tmp_path / "nn", "--floor", "none", "--max-updates", "3", "--preset", "paper", "--set",
         "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1")
     rep = json.loads(cli("eval", tmp_path / "tsdf", tmp_path / "nn", "--holdout", full, "--out", tmp_path / "rep",
                          "--json").stdout)
@@ -221,7 +224,7 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
     from rnbf_cli.sdf.sampling import sample_rays
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05"]
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in range(0, 32, 4):
         online.add_frame(ds[i])
     cloud = online.frame_cloud
@@ -241,7 +244,7 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
     brute = torch.cdist(pts, every, compute_mode=exact).min(dim=1).values.reshape(tight.shape)
     assert torch.allclose(tight.abs(), brute, atol=1e-4) and float((loose.abs() - tight.abs()).max()) > 0.05
     state = copy.deepcopy(online.state())
-    again = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    again = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     again.restore(state, lambda i: ds[i])
     assert torch.equal(again.frame_cloud.keys, cloud.keys) and torch.equal(again.frame_cloud.sums, cloud.sums)
     assert torch.equal(again.frame_cloud.views, cloud.views)
@@ -257,7 +260,7 @@ def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fi
     from rnbf_cli.sdf.sampling import sample_rays
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05", "sampling.cloud_rays=64"]
-    online = OnlineSDF(build_config(None, sets, {}), ds.intrinsics)
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in range(0, 32, 4):
         online.add_frame(ds[i])
     cloud = online.frame_cloud

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+import tokenize
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -131,10 +132,13 @@ def _check_manifest(m, mpath: Path) -> tuple[Intrinsics, float]:
 
 
 def _load_array(path: Path, shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 array of `shape` from a .npy file; a damaged one is one InputError naming it.
+    numpy parses the header with Python's tokenizer, so a flipped header byte can also raise
+    SyntaxError or tokenize.TokenError (found by tests/test_fuzz.py)."""
     try:
         a = np.load(path, allow_pickle=False)
         return np.asarray(a, dtype=np.float64).reshape(shape)
-    except (OSError, ValueError, TypeError, EOFError) as err:
+    except (OSError, ValueError, TypeError, EOFError, SyntaxError, tokenize.TokenError) as err:
         raise InputError(f"{path}: unreadable or malformed array ({type(err).__name__})") from None
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -59,6 +60,14 @@ def pixel_directions(intr: Intrinsics) -> np.ndarray:
     u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64),
                        np.arange(intr.height, dtype=np.float64))
     return np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+
+
+@functools.lru_cache(maxsize=8)
+def cached_directions(intr: Intrinsics) -> np.ndarray:
+    """pixel_directions, made once per camera (read-only): per-frame work reuses it."""
+    d = pixel_directions(intr)
+    d.setflags(write=False)
+    return d
 
 
 def backproject(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = None) -> np.ndarray:

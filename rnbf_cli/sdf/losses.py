@@ -2,6 +2,7 @@
 
 free space    max(relu(s - b), exp(-beta s) - 1)          where b > trunc_distance
 near surface  huber(s - b, delta) or |s - b|, times trunc_weight, where b <= trunc_distance
+              (with huber_per_delta the Huber is divided by delta: L1's slope past delta)
 gradient      1 - cos(grad s, g)                          where a target direction exists
 Eikonal       | |grad s| - 1 |                            where b >= eik_apply_dist
 """
@@ -42,7 +43,9 @@ def total_loss(s, grad, b, grad_target, grad_valid, cfg: LossConfig) -> tuple[to
     """Returns (scalar loss, per-sample loss, {term: mean}) with each term logged separately."""
     free = b > cfg.trunc_distance
     fs = free_space_loss(s, b, cfg.free_space_factor)
-    ns = near_surface_loss(s, b, cfg.near_surface, cfg.huber_delta) * cfg.trunc_weight
+    weight = cfg.trunc_weight / cfg.huber_delta if cfg.near_surface == "huber" and cfg.huber_per_delta \
+        else cfg.trunc_weight
+    ns = near_surface_loss(s, b, cfg.near_surface, cfg.huber_delta) * weight
     sdf = torch.where(free, fs, ns)
     gl = gradient_loss(grad, grad_target, grad_valid)
     el = eikonal_loss(grad, b, cfg.eik_apply_dist)

@@ -292,14 +292,19 @@ class OnlineSDF:
 
 def make_optimizer(model: SDFModel, cfg: Config) -> torch.optim.Optimizer:
     """AdamW on the MLP; a feature grid's table gets its own learning rate and no weight decay
-    (decay would pull unvisited cells, which hold the map, towards zero)."""
+    (decay would pull unvisited cells, which hold the map, towards zero).
+
+    torch's fused kernel (one pass per tensor, CPU and CUDA): the default multi-tensor step makes
+    about ten passes over each parameter, and over the fast preset's 8 MB table that was 15 ms an
+    update against 1 ms fused (2-core AMD EPYC). The same update to float rounding."""
     o = cfg.optim
     grid = [p for n, p in model.named_parameters() if n.startswith("embed.")]
     out = [p for n, p in model.named_parameters() if n.startswith("out.")]
     mlp = [p for n, p in model.named_parameters() if not n.startswith(("embed.", "out."))]
     groups = [{"params": mlp}, {"params": out, "lr": o.lr * o.out_lr_scale}]
     groups += [{"params": grid, "lr": o.grid_lr, "weight_decay": 0.0}] if grid else []
-    return torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
+    fused = all(p.dtype == torch.float32 and p.device.type in ("cpu", "cuda") for p in model.parameters())
+    return torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, fused=fused)
 
 
 class Stopwatch:

@@ -60,14 +60,15 @@ class TrialOptions:
 
 def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     """The paper's method (Huber, floor segmented), the iSDF baseline (L1, no floor) or the TSDF
-    baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top."""
+    baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top.
+    The learned methods start from the paper preset: the trials replicate the paper's Table I."""
     from rnbf_cli.config import build_config
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
             f"floor.up={up}"]
     base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
         ["loss.near_surface=huber", "floor.method=geometric"]
-    return build_config(None, base + list(opts.sets), {})
+    return build_config(None, base + list(opts.sets), {}, "paper")
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
