@@ -1,8 +1,9 @@
 """Named starting configs: `--preset paper` (the default: the paper's network and losses) and
 `--preset fast` (a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a
 set of config keys laid over the defaults, under any --config file, --set and flag
-(config.build_config). `fast` scores better on every accuracy figure of `make accuracy` at a
-fifth of the time per update, but it is not the default: on the shipped fixture its causal
+(config.build_config). `fast` has the lower error at every rate on office0 and 7-Scenes at a
+fifth of the time per update (the paper preset overestimates less at 300 and 1000 updates),
+but it is not the default: on the shipped fixture its causal
 `cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
 passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`) stay the
 paper's exact settings: sweeps, `compare-losses` and `make eval` use them, and the closed-loop
@@ -20,10 +21,13 @@ from rnbf_cli.errors import ConfigError
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's 4 x 256 network on the 297-d positional embedding (config.py's defaults), with
     # iSDF's 200 iterations on the first frame, bfloat16 products in float32 matmuls (AMX /
-    # AVX512-BF16 CPUs, tensor cores), and a Huber delta of 0.2 m: past delta the Huber's slope is
-    # delta, so at the paper's 0.05 the surface pulls 20x weaker than L1 beside the Eikonal term
-    # and a field 5-10 cm too low converges slowly (office0 at 300 updates 7.3 -> 4.2 cm). And
-    # every frame's depth points (200 each, averaged per 2 cm voxel) in the `pc` bound, with the
+    # AVX512-BF16 CPUs, tensor cores), and the Huber at the paper's delta 0.05 m divided by delta
+    # (`loss.huber_per_delta`): past delta the paper's Huber has slope delta, so the surface pulled
+    # 20x weaker than L1 beside the Eikonal term and a field 5-10 cm too low converged slowly. A
+    # delta of 0.2 m (the preset's earlier choice) eased that; over delta, office0 at 100 / 300 /
+    # 1000 updates went from 4.11 / 3.36 / 2.59 cm (8.6 / 6.4 / 2.6 % of the 0.2-1 m band over by
+    # 5 cm) to 3.31 / 2.43 / 2.04 cm (4.8 / 1.0 / 0.8 %): BENCHMARKS.md, "The paper preset's Huber
+    # over delta". And every frame's depth points (200 each, averaged per 2 cm voxel) in the `pc` bound, with the
     # near-surface loss out to 1 m of that bound: keyframes are few (two on office0), so surfaces
     # seen between them bounded no later step, and the field rose to the loose bound there
     # (10 % of the 0.2-1 m band over by 5 cm); a tight bound alone only caps the field from above
@@ -33,23 +37,22 @@ PRESETS: dict[str, dict[str, Any]] = {
     # trained field's level jumps by centimetres from one update to the next, so the barrier at the
     # robot jittered 3.4 cm per update (0.6 averaged) and a run's final score was a lottery
     # (office0 at 300 updates: 14.0 -> 6.3 % over 5 cm). BENCHMARKS.md, "The served average".
-    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.2,
-              "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0, "train.served_average": 0.8},
-    # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells,
-    # 2 features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
+    "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.05,
+              "loss.huber_per_delta": True, "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0,
+              "train.served_average": 0.8},
+    # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 2
+    # features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
     # frame's points in the bound with the two-sided band to 1 m, the served average, 100 warm-up
-    # updates (the grid needs fewer). Its own: the Huber at the paper's delta 0.05 divided by
-    # delta (`loss.huber_per_delta`, the weight 5.38 over delta), so that past delta it pulls with L1's slope
-    # (the Huber's is delta: at weight 5.38 the surface fitted slowly, 2.8 cm on office0 at 300
-    # updates against 2.2), a 1 cm margin on the cloud's distances (the nearest of many averaged
-    # points lies a little close: at 5 mm office0 at 1000 updates scored 2.06 cm against 1.92, at
-    # the price of 4.7 % of the band over by 5 cm at 100 updates against 4.1), and learning rates
-    # 0.002 (MLP) and 0.005 (table). For real time on a 2-core CPU: 150 rays a frame (the window's
-    # 750; office0 scored the same as with 200, 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates,
-    # 120 put 5.4 % of the band over at 100) and 32 samples per keyframe-test ray (iSDF's 400 rays
-    # at half the cost; the same keyframes on 7-Scenes).
-    # BENCHMARKS.md, "The fast preset".
+    # updates (the grid needs fewer), the Huber over delta (here first: at the paper's Huber the
+    # grid's surface fitted slowly, 2.8 cm on office0 at 300 updates against 2.2). Its own: a 1 cm
+    # margin on the cloud's distances (the nearest of many averaged points lies a little close: at 5
+    # mm office0 at 1000 updates scored 2.06 cm against 1.92, at the price of 4.7 % of the band over
+    # by 5 cm at 100 updates against 4.1), and learning rates 0.002 (MLP) and 0.005 (table). For
+    # real time on a 2-core CPU: 150 rays a frame (the window's 750; office0 scored the same as with
+    # 200, 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates, 120 put 5.4 % of the band over at 100)
+    # and 32 samples per keyframe-test ray (iSDF's 400 rays at half the cost; the same keyframes on
+    # 7-Scenes). BENCHMARKS.md, "The fast preset".
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
              "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
              "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,

@@ -32,13 +32,15 @@ def test_sdf_error_in_observed_free_space_below_5cm(trained_fixture_run, fixture
 
 @pytest.mark.slow(minutes=4)
 def test_the_paper_presets_huber_also_below_5cm(fixture_dataset, tmp_path):
-    """The paper preset's Huber (delta 0.2 m), which noisy depth needs, also fits clean depth."""
+    """The paper preset's Huber (delta 0.05 m, over delta), made for noisy depth, also fits clean depth."""
     from rnbf_cli.config import Config
     from rnbf_cli.fixtures.configs import FIXTURE_HUBER
     from rnbf_cli.presets import preset_values
     from rnbf_cli.sdf.run import train_run
 
-    assert FIXTURE_HUBER["loss"]["huber_delta"] == preset_values("paper")["loss.huber_delta"]
+    paper = preset_values("paper")
+    assert FIXTURE_HUBER["loss"]["huber_delta"] == paper["loss.huber_delta"]
+    assert FIXTURE_HUBER["loss"]["huber_per_delta"] == paper["loss.huber_per_delta"]
     train_run(fixture_dataset, tmp_path / "huber", Config.from_dict(FIXTURE_HUBER))
     err, _ = _sdf_error(tmp_path / "huber", fixture_dataset)
     assert err.mean() < 0.05, f"mean |error| {err.mean():.4f} m"
