@@ -6,8 +6,11 @@ Repository tooling, not part of the installed package. Everything goes through t
 2. The paper preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s
    clip) with --floor none, and at --rate 30 with the default floor segmentation; the fast
    preset at the same three rates with --floor none. The TSDF baseline (all frames) with --floor
-   none. That set took 33 min on the 2-core Xeon without fast's 1000-update run (~5 min more);
-   `make accuracy-full` adds the fast preset with the default floor.
+   none. `make accuracy-full` adds the fast preset with the default floor. The trainings (these
+   and step 4's) run two at a time on one thread each (`--jobs`, longest first): on 2 cores that
+   does ~1.2-1.35x the work of one run on both threads. One at a time, the set took 32.7 min on
+   the 2-core Xeon without fast's 1000-update run; on a 2-core AMD EPYC without AMX the paper
+   preset's update is 2-3x slower.
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
@@ -23,9 +26,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from results import update_section, when, write_result
@@ -81,21 +86,57 @@ def complete(run: Path) -> bool:
         return False
 
 
-def train(dataset: Path, run: Path, *args: str) -> Path:
+def train(dataset: Path, run: Path, *args: str, threads: int | None = None) -> Path:
     """Train unless complete with the same recipe; an interrupted run of the same recipe (Ctrl-C,
-    a killed make) is resumed."""
+    a killed make) is resumed. With `threads`, the run gets that many OpenMP threads and its output
+    goes to RUN.log beside the folder (several runs share the terminal)."""
     same = same_recipe(run, args)
     if same and complete(run):
         return run
     if same and (run / "checkpoints" / "latest.pt").exists() and "--method" not in args:
-        rnbf("train", "--resume", run)
+        cmd = ("train", "--resume", run)
     else:
         recipe_path(run).write_text(json.dumps(recipe(args)))
-        rnbf("train", dataset, "--out", run, "--seed", "0", "--force", *args)
+        cmd = ("train", dataset, "--out", run, "--seed", "0", "--force", *args)
+    if threads is None:
+        rnbf(*cmd)
+        return run
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    log = run.with_name(run.name + ".log")
+    print(f"$ rnbf {' '.join(map(str, cmd))}  > {log}", flush=True)
+    t0 = time.perf_counter()
+    with log.open("w") as f:
+        r = subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, cmd)], stdout=f, stderr=f, env=env)
+    if r.returncode:
+        raise SystemExit(f"{run}: rnbf train exited {r.returncode}; see {log}")
+    print(f"  done in {time.perf_counter() - t0:.0f} s: {run.name}", flush=True)
     return run
 
 
-def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[str, Path]:
+# The order the pool takes the runs in: the longest first, so that two workers finish together
+# (the paper preset's 1000-update run alone is a third of the work).
+COST = {"paper_r100_none": 0, "paper_r30_none": 1, "paper_r30_default": 2, "kitchen_paper": 3, "paper_r10_none": 4,
+        "kitchen_previous_default": 5, "fast_r100_none": 6, "fast_r30_default": 7, "fast_r30_none": 8}
+
+
+def train_all(jobs: list[tuple], workers: int) -> None:
+    """Run (dataset, run, *args) trainings: in turn with every thread (workers 1), or on `workers`
+    processes of cores / workers threads each, longest first. On a 2-core machine two one-thread
+    runs do ~1.2-1.35x the updates of one two-thread run, so the whole set finishes sooner; each
+    run's seconds per update are then those of a run beside another."""
+    if workers <= 1:
+        for dataset, run, *args in jobs:
+            train(dataset, run, *args)
+        return
+    threads = max(1, (os.cpu_count() or 2) // workers)
+    ordered = sorted(jobs, key=lambda j: COST.get(j[1].name, len(COST)))
+    with ThreadPoolExecutor(workers) as pool:
+        for f in [pool.submit(train, dataset, run, *args, threads=threads) for dataset, run, *args in ordered]:
+            f.result()
+
+
+def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[str, tuple]:
+    """What to train on office0, by table row: (dataset, run folder, *train args)."""
     data = work / "office0_d435"
     if not (data / "manifest.json").exists():
         rnbf("render", REPLICA / "mesh.ply", data, "--poses", REPLICA / "traj.txt", "--first", "300",
@@ -103,17 +144,18 @@ def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[s
     runs = {}
     for preset in presets:
         for rate in rates.get(preset, RATES):
-            runs[f"{preset} r{rate} floor-none"] = train(data, work / f"{preset}_r{rate}_none", "--preset", preset,
-                                                         "--rate", str(rate), "--floor", "none")
+            runs[f"{preset} r{rate} floor-none"] = (data, work / f"{preset}_r{rate}_none", "--preset", preset,
+                                                    "--rate", str(rate), "--floor", "none")
         if preset in floors:
-            runs[f"{preset} r30 floor-default"] = train(data, work / f"{preset}_r30_default", "--preset", preset,
-                                                        "--rate", "30")
-    runs["tsdf floor-none"] = train(data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
+            runs[f"{preset} r30 floor-default"] = (data, work / f"{preset}_r30_default", "--preset", preset,
+                                                   "--rate", "30")
+    runs["tsdf floor-none"] = (data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
     return runs
 
 
-def score_office(work: Path, runs: dict[str, Path]) -> list[dict]:
+def score_office(work: Path, jobs: dict[str, tuple]) -> list[dict]:
     out = work / "office_eval"
+    runs = {name: job[1] for name, job in jobs.items()}
     report = json.loads(rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force",
                              "--json", capture=True))
     rows = []
@@ -128,22 +170,29 @@ def score_office(work: Path, runs: dict[str, Path]) -> list[dict]:
     return rows
 
 
-def kitchen_runs(work: Path) -> list[dict]:
+def kitchen_jobs(work: Path) -> list[tuple]:
+    """What to train on 7-Scenes: (dataset, run folder, *train args), in the table's order."""
     full, even = work / "kitchen_all", work / "kitchen_even"
     if not (full / "manifest.json").exists():
         rnbf("ingest", KITCHEN, full, "--force")
     if not (even / "manifest.json").exists():
         rnbf("ingest", KITCHEN, even, "--every", "2", "--force")
-    runs = [train(even, work / f"kitchen_{p}", "--preset", p) for p in PRESETS]
-    runs.append(train(even, work / "kitchen_previous_default", *PREVIOUS_DEFAULT))
-    runs.append(train(even, work / "kitchen_tsdf", "--method", "tsdf"))
-    report = json.loads(rnbf("eval", *runs, "--holdout", full, "--out", work / "kitchen_eval", "--force", "--json",
-                             capture=True))
+    jobs = [(even, work / f"kitchen_{p}", "--preset", p) for p in PRESETS]
+    jobs.append((even, work / "kitchen_previous_default", *PREVIOUS_DEFAULT))
+    jobs.append((even, work / "kitchen_tsdf", "--method", "tsdf"))
+    return jobs
+
+
+def score_kitchen(work: Path, jobs: list[tuple]) -> list[dict]:
+    report = json.loads(rnbf("eval", *(j[1] for j in jobs), "--holdout", work / "kitchen_all", "--out",
+                             work / "kitchen_eval", "--force", "--json", capture=True))
     return report["runs"]
 
 
-def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str) -> str:
-    lines = [f"Command: `{cmd}`, {when()}, {wall / 60:.1f} min. Replica office0 poses 0-299, 1200x680, "
+def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str, jobs: int) -> str:
+    pace = ("one training at a time" if jobs <= 1 else
+            f"{jobs} trainings at a time, so s / update and the real-time factors are of a run beside another")
+    lines = [f"Command: `{cmd}`, {when()}, {wall / 60:.1f} min, {pace}. Replica office0 poses 0-299, 1200x680, "
              "D435 noise; scored on the observed surfaces (points along the rays of every 5th frame).", "",
              "| run | updates | L1 (cm) | signed (cm) | over by >5 cm, 0.2-1 m (%) | grad cos dist | F-score | "
              "s / update | memory (MB) |", "|---|---|---|---|---|---|---|---|---|"]
@@ -167,17 +216,20 @@ def main(argv=None) -> None:
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
     ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates")
     ap.add_argument("--floor-presets", default="paper", help="presets also run with the default floor ('paper fast')")
+    ap.add_argument("--jobs", type=int, default=2, help="trainings at a time, cores / jobs threads each (1: in turn)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     args.work.mkdir(parents=True, exist_ok=True)
     rates = {"paper": RATES, "fast": tuple(int(r) for r in args.fast_rates.split())}
-    office = score_office(args.work, office_runs(args.work, PRESETS, rates, args.floor_presets.split()))
-    kitchen = kitchen_runs(args.work)
+    office = office_runs(args.work, PRESETS, rates, args.floor_presets.split())
+    kitchen = kitchen_jobs(args.work)
+    train_all(list(office.values()) + kitchen, args.jobs)
+    office, kitchen = score_office(args.work, office), score_kitchen(args.work, kitchen)
     wall = time.perf_counter() - t0
     write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
                                                                  "kitchen": kitchen})
     cmd = "python benchmarks/accuracy.py " + " ".join(argv) if argv else "make accuracy"
-    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall, cmd))
+    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall, cmd, args.jobs))
 
 
 if __name__ == "__main__":
