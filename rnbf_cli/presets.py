@@ -6,8 +6,8 @@ fifth of the time per update (the paper preset overestimates less at 300 and 100
 but it is not the default: on the shipped fixture its causal
 `cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
 passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`) stay the
-paper's exact settings: sweeps, `compare-losses` and `make eval` use them, and the closed-loop
-trials take the paper preset, so their figures measure the paper's claim.
+paper's exact settings: sweeps, `compare-losses`, `make eval` and the closed-loop trials use
+them, so their figures measure the paper's claim.
 
 The measurements behind each choice are in BENCHMARKS.md ("Accuracy").
 """

@@ -213,3 +213,20 @@ def test_range_tolerance_widens_the_floor_band_with_depth():
         seg = GeometricFloor(FloorConfig(range_tolerance=k), np.array([0.0, 0.0, 1.0]))
         seg.plane = plane
         assert seg.mask(None, depth, pose, intr, normals).ravel().tolist() == want
+
+
+def test_the_trials_learn_with_the_papers_settings_and_the_users_overrides():
+    """The closed-loop trials replicate Table I: the paper's settings (the bare defaults), not a
+    preset tuned on recorded data, whose frame cloud timed out or collided in hospital-1-column;
+    the method's loss and floor, then the user's --set, on top."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.trial import TrialOptions, learned_config
+    sc = load_scenario(BOX)
+    bare = Config()
+    rnbf = learned_config("rnbf", sc, TrialOptions(seed=3, sets=["optim.lr=0.0013"]))
+    isdf = learned_config("isdf", sc, TrialOptions())
+    assert rnbf.sampling.bound_frame_points == bare.sampling.bound_frame_points == 0
+    assert rnbf.loss.trunc_distance == bare.loss.trunc_distance and rnbf.train.warmup_iters == bare.train.warmup_iters
+    assert (rnbf.loss.near_surface, rnbf.floor.method, rnbf.train.seed, rnbf.optim.lr) == ("huber", "geometric", 3, 0.0013)
+    assert (isdf.loss.near_surface, isdf.floor.method) == ("l1", "none")

@@ -61,14 +61,21 @@ class TrialOptions:
 def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     """The paper's method (Huber, floor segmented), the iSDF baseline (L1, no floor) or the TSDF
     baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top.
-    The learned methods start from the paper preset: the trials replicate the paper's Table I."""
-    from rnbf_cli.config import build_config
+    The learned methods start from the paper's own settings (the bare defaults, as compare-losses
+    and make eval): the trials replicate the paper's Table I. Not from the paper preset: its
+    every-frame cloud in the bound, tuned on office0's recorded pan, timed out or collided in
+    hospital-1-column's closed loop (BENCHMARKS.md, "The closed loop and the paper preset")."""
+    from rnbf_cli.config import Config, parse_set
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
             f"floor.up={up}"]
     base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
         ["loss.near_surface=huber", "floor.method=geometric"]
-    return build_config(None, base + list(opts.sets), {}, "paper")
+    cfg = Config()
+    for item in base + list(opts.sets):
+        cfg.set(*parse_set(item))
+    cfg.validate()
+    return cfg
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
