@@ -10,7 +10,7 @@ Repository tooling, not part of the installed package. Everything goes through t
    and step 4's) run two at a time on one thread each (`--jobs`, longest first): on 2 cores that
    does ~1.2-1.35x the work of one run on both threads. One at a time, the set took 32.7 min on
    the 2-core Xeon without fast's 1000-update run; on a 2-core AMD EPYC without AMX the paper
-   preset's update is 2-3x slower.
+   preset's update is 1-2x slower (its host's speed drifts).
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
