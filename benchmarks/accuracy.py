@@ -48,14 +48,22 @@ RECIPE = "recipe.json"  # beside each run folder: what it was trained from
 PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
     "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
     "keyframes.test_model=current", "sampling.window_latest=2", "sampling.window_recent_keyframe=false",
-    "sampling.bound_keyframe_points=0", "loss.huber_delta=0.05", "sampling.bound_frame_points=0",
+    "sampling.bound_keyframe_points=0", "loss.huber_delta=0.05", "loss.huber_per_delta=false",
+    "sampling.bound_frame_points=0",
     "loss.trunc_distance=0.28327", "train.served_average=0")]
 
 
-def rnbf(*args: str, capture: bool = False) -> str:
+def rnbf(*args: str, capture: bool = False, threads: int | None = None, log: Path | None = None) -> str:
+    """Run the CLI; with `threads`, as many OpenMP threads; with `log`, its output into that file."""
     cmd = [sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)]
-    print("$ rnbf " + " ".join(map(str, args)), flush=True)
-    r = subprocess.run(cmd, check=True, capture_output=capture, text=True)
+    print("$ rnbf " + " ".join(map(str, args)) + (f"  > {log}" if log else ""), flush=True)
+    env = None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    if log is not None:
+        with log.open("w") as f:
+            if subprocess.run(cmd, stdout=f, stderr=f, env=env).returncode:
+                raise SystemExit(f"rnbf {args[0]} failed; see {log}")
+        return ""
+    r = subprocess.run(cmd, check=True, capture_output=capture, text=True, env=env)
     return r.stdout if capture else ""
 
 
@@ -98,18 +106,7 @@ def train(dataset: Path, run: Path, *args: str, threads: int | None = None) -> P
     else:
         recipe_path(run).write_text(json.dumps(recipe(args)))
         cmd = ("train", dataset, "--out", run, "--seed", "0", "--force", *args)
-    if threads is None:
-        rnbf(*cmd)
-        return run
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    log = run.with_name(run.name + ".log")
-    print(f"$ rnbf {' '.join(map(str, cmd))}  > {log}", flush=True)
-    t0 = time.perf_counter()
-    with log.open("w") as f:
-        r = subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, cmd)], stdout=f, stderr=f, env=env)
-    if r.returncode:
-        raise SystemExit(f"{run}: rnbf train exited {r.returncode}; see {log}")
-    print(f"  done in {time.perf_counter() - t0:.0f} s: {run.name}", flush=True)
+    rnbf(*cmd, threads=threads, log=None if threads is None else run.with_name(run.name + ".log"))
     return run
 
 

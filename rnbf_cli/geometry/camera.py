@@ -72,7 +72,7 @@ def cached_directions(intr: Intrinsics) -> np.ndarray:
 
 def backproject(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = None) -> np.ndarray:
     """Valid depth pixels to (N, 3) points, in the world frame when a c2w `pose` is given."""
-    dirs = pixel_directions(intr)
+    dirs = cached_directions(intr)
     valid = depth > 0
     pts = dirs[valid] * depth[valid, None]
     if pose is not None:

@@ -65,17 +65,13 @@ def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     and make eval): the trials replicate the paper's Table I. Not from the paper preset: its
     every-frame cloud in the bound, tuned on office0's recorded pan, timed out or collided in
     hospital-1-column's closed loop (BENCHMARKS.md, "The closed loop and the paper preset")."""
-    from rnbf_cli.config import Config, parse_set
+    from rnbf_cli.config import build_config
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
             f"floor.up={up}"]
     base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
         ["loss.near_surface=huber", "floor.method=geometric"]
-    cfg = Config()
-    for item in base + list(opts.sets):
-        cfg.set(*parse_set(item))
-    cfg.validate()
-    return cfg
+    return build_config(None, base + list(opts.sets), {}, bare=True)
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
