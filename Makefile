@@ -103,8 +103,8 @@ eval: setup
 # The presets on Replica office0 (full resolution, D435 noise): paper at 100, 300 and 1000
 # updates with --floor none and at 300 with the default floor, fast at 100, 300 and 1000; the
 # TSDF beside them; the 7-Scenes surface residual on held-out frames. Two trainings at a time on
-# one thread each (benchmarks/accuracy.py --jobs; 33 min one at a time on the 2-core Xeon before
-# fast's 1000-update run). accuracy-full adds fast with the default floor. Complete runs of the
+# one thread each (benchmarks/accuracy.py --jobs): 52 min on a 2-core AMD EPYC, 41.5 of it the
+# trainings. accuracy-full adds fast with the default floor. Complete runs of the
 # same recipe are kept (a rerun re-scores). Writes docs/accuracy and BENCHMARKS.md's table.
 accuracy: setup
 	$(PY) benchmarks/accuracy.py

@@ -8,9 +8,10 @@ Repository tooling, not part of the installed package. Everything goes through t
    preset at the same three rates with --floor none. The TSDF baseline (all frames) with --floor
    none. `make accuracy-full` adds the fast preset with the default floor. The trainings (these
    and step 4's) run two at a time on one thread each (`--jobs`, longest first): on 2 cores that
-   does ~1.2-1.35x the work of one run on both threads. One at a time, the set took 32.7 min on
-   the 2-core Xeon without fast's 1000-update run; on a 2-core AMD EPYC without AMX the paper
-   preset's update is 1-2x slower (its host's speed drifts).
+   does ~1.2-1.35x the work of one run on both threads. The whole command took 52 min on a
+   2-core AMD EPYC without AMX: render and ingest 2 min, the trainings 41.5 (80 min of the two
+   workers' time, 62 of it the paper preset's), scoring 8.5. One at a time, the set took 32.7
+   min on the 2-core Xeon without fast's 1000-update run.
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
