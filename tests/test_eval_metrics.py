@@ -113,3 +113,27 @@ def test_noise_from_a_yaml_file(tmp_path):
     assert m.name == "mine" and m.sigma(2.0) == pytest.approx(0.04)
     with pytest.raises(ConfigError):
         load_noise("hdr-sensor")
+
+
+def test_barrier_at_the_robot_against_the_observed_surfaces_and_the_whole_mesh(tmp_path):
+    """A wall 2 m ahead that the camera sees and one 0.5 m behind it that it never faces: a field
+    exact for the seen wall is exact against the observed surfaces, and 1.5 m over with the
+    gradient reversed against the whole mesh."""
+    from types import SimpleNamespace
+
+    from rnbf_cli.eval.evaluate import barrier_at_robot
+    from rnbf_cli.eval.gt import MeshGT
+    from rnbf_cli.geometry.camera import Intrinsics
+    front = trimesh.creation.box((20.0, 20.0, 0.01), trimesh.transformations.translation_matrix((0, 0, 2.005)))
+    back = trimesh.creation.box((20.0, 20.0, 0.01), trimesh.transformations.translation_matrix((0, 0, -0.505)))
+    path = tmp_path / "walls.ply"
+    trimesh.util.concatenate([front, back]).export(path)
+    poses = np.repeat(np.eye(4)[None], 3, axis=0)
+    poses[:, 0, 3] = [-0.2, 0.0, 0.2]  # cameras look along +z (OpenCV), at the front wall
+    ds = SimpleNamespace(poses=poses, intrinsics=Intrinsics(32, 24, 20.0, 20.0, 15.5, 11.5))
+    b = barrier_at_robot(PlaneField((0.0, 0.0, -1.0), 2.0), MeshGT(path), ds, (0.0, 0.0, 0.0), np.arange(3))
+    assert b["positions"] == 3
+    assert b["observed"]["value_l1"] == pytest.approx(0.0, abs=1e-3)
+    assert b["observed"]["gradient_angle_deg"] < 1.0
+    assert b["value_signed"] == pytest.approx(1.5, abs=1e-3) and b["value_l1"] == pytest.approx(1.5, abs=1e-3)
+    assert b["gradient_angle_deg"] > 179.0

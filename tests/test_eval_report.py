@@ -20,12 +20,16 @@ def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     assert run["visible"]["observed"]["l1"] < 0.05 and run["visible"]["whole_mesh"]["l1"] < 0.06
     assert 0 <= run["visible"]["grad_cosine_distance"] < 0.3
     assert run["mesh"]["f_score"] > 0.6
-    assert run["barrier"]["positions"] == 40 and run["barrier"]["value_l1"] < 0.1
+    barrier = run["barrier"]
+    assert barrier["positions"] == 40 and barrier["value_l1"] < 0.1
+    # against the surfaces the frames saw: the field's own error where the robot is
+    assert barrier["observed"]["value_l1"] < 0.1 and barrier["observed"]["gradient_angle_deg"] < 45
     assert len(run["over_time"]) >= 3
     assert run["over_time"][-1]["l1"] <= run["over_time"][0]["l1"]  # it learns as frames arrive
     for name in ("metrics.json", "report.md", "error_by_distance.png", "error_over_time.png"):
         assert (out / name).exists(), name
-    assert "visible L1, observed" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "visible L1, observed" in report and "barrier L1 at robot, observed / whole mesh" in report
 
 
 def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path):

@@ -49,17 +49,24 @@ def observed_volume(field, gt: MeshGT, ds, frames, voxel: float = 0.1, max_point
     return sdf_errors(field.query(pts)[0], true) | {"voxel": voxel}
 
 
-def barrier_at_robot(field, gt: MeshGT, ds, offset) -> dict:
+def barrier_at_robot(field, gt: MeshGT, ds, offset, frames) -> dict:
     """What the controller sees: the barrier value and gradient direction at the robot positions
-    (each frame's camera position plus the run's probe offset), against the whole mesh."""
+    (each frame's camera position plus the run's probe offset). Against the whole mesh, the
+    figure a robot lives with; against the surfaces `frames` observed, the field's own error (the
+    nearest surface of the whole mesh is often one the camera never faced, such as a wall behind)."""
     pts = ds.poses[:, :3, 3] + np.asarray(offset, float)
-    true = gt.full.unsigned_distance(pts)
     sdf, grad = field.query(pts)
-    g_true = gt_gradient(gt.full, pts, np.ones(len(pts)))
-    cos = np.clip((grad * g_true).sum(1) / np.maximum(np.linalg.norm(grad, axis=1) * np.linalg.norm(g_true, axis=1),
-                                                     1e-12), -1, 1)
-    return {"positions": int(len(pts)), "value_l1": float(np.abs(sdf - true).mean()),
-            "value_signed": float((sdf - true).mean()), "gradient_angle_deg": float(np.degrees(np.arccos(cos)).mean())}
+
+    def against(renderer) -> dict:
+        true = renderer.unsigned_distance(pts)
+        g_true = gt_gradient(renderer, pts, np.ones(len(pts)))
+        norms = np.maximum(np.linalg.norm(grad, axis=1) * np.linalg.norm(g_true, axis=1), 1e-12)
+        cos = np.clip((grad * g_true).sum(1) / norms, -1, 1)
+        return {"value_l1": float(np.abs(sdf - true).mean()), "value_signed": float((sdf - true).mean()),
+                "gradient_angle_deg": float(np.degrees(np.arccos(cos)).mean())}
+
+    return {"positions": int(len(pts)), **against(gt.full),
+            "observed": against(gt.observed(ds.poses[frames], ds.intrinsics))}
 
 
 def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 100_000) -> dict:
@@ -130,7 +137,7 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
            int(sum(p.numel() * p.element_size() for p in field.model.parameters())),
            "visible": visible_region(field, gt, ds, frames, every, per_frame),
            "volume": observed_volume(field, gt, ds, frames),
-           "barrier": barrier_at_robot(field, gt, ds, cfg.train.probe_offset)}
+           "barrier": barrier_at_robot(field, gt, ds, cfg.train.probe_offset, frames)}
     if with_mesh:
         out["mesh"] = mesh_quality(field, gt, ds, frames)
     if error_map_png is not None:

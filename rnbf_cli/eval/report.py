@@ -16,7 +16,7 @@ def _cm(v):
 def markdown(results: list[dict]) -> str:
     head = ("| run | loss | floor | seed | visible L1, observed (cm) | visible L1, whole mesh (cm) | signed (cm) "
             "| over-estimated | grad cos dist | volume L1 (cm) | mesh acc / comp (cm) | F-score @5 cm "
-            "| barrier L1 at robot (cm) | train s | memory (MB) |")
+            "| barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
     for r in results:
         v, m, b = r["visible"], r.get("mesh") or {}, r.get("barrier") or {}
@@ -24,7 +24,8 @@ def markdown(results: list[dict]) -> str:
                      f"| {_cm(v['whole_mesh']['l1'])} | {_cm(v['observed']['signed'])} "
                      f"| {100 * v['observed']['overestimated']:.0f} % | {v['grad_cosine_distance']:.3f} "
                      f"| {_cm(r['volume']['l1'])} | {_cm(m.get('accuracy'))} / {_cm(m.get('completion'))} "
-                     f"| {m.get('f_score', float('nan')):.3f} | {_cm(b.get('value_l1'))} "
+                     f"| {m.get('f_score', float('nan')):.3f} | {_cm((b.get('observed') or {}).get('value_l1'))} / "
+                     f"{_cm(b.get('value_l1'))} "
                      f"| {r['wall_s'] if r['wall_s'] is not None else '-'} "
                      f"| {'-' if not r.get('memory_bytes') else format(r['memory_bytes'] / 1e6, '.1f')} |")
     bins = ["", "Visible-region L1 (observed surfaces) by true distance, cm:", "",
