@@ -16,7 +16,7 @@ space := $(empty) $(empty)
 comma := ,
 extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval accuracy accuracy-full sim fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval accuracy sim fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -100,17 +100,14 @@ eval: setup
 	  --work $(EVAL_WORK)/sweep --report docs/eval --deltas 0.05 --floor on --seeds "0 1 2" --tsdf \
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
 
-# The presets on Replica office0 (full resolution, D435 noise): paper at 100, 300 and 1000
-# updates with --floor none and at 300 with the default floor, fast at 100, 300 and 1000; the
+# The presets on Replica office0 (full resolution, D435 noise): each at 100, 300 and 1000
+# updates with --floor none and at 300 with the default floor; the
 # TSDF beside them; the 7-Scenes surface residual on held-out frames. Two trainings at a time on
 # one thread each (benchmarks/accuracy.py --jobs): 52 min on a 2-core AMD EPYC, 41.5 of it the
-# trainings. accuracy-full adds fast with the default floor. Complete runs of the
-# same recipe are kept (a rerun re-scores). Writes docs/accuracy and BENCHMARKS.md's table.
+# trainings. Complete runs of the same recipe are kept (a rerun re-scores). Writes docs/accuracy
+# and BENCHMARKS.md's table.
 accuracy: setup
 	$(PY) benchmarks/accuracy.py
-
-accuracy-full: setup
-	$(PY) benchmarks/accuracy.py --floor-presets "paper fast"
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
 # parametric and nominal once, two trials at a time (~20 min on 2 cores). The learned methods

@@ -5,13 +5,13 @@ Repository tooling, not part of the installed package. Everything goes through t
    with D435-like noise.
 2. The paper preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s
    clip) with --floor none, and at --rate 30 with the default floor segmentation; the fast
-   preset at the same three rates with --floor none. The TSDF baseline (all frames) with --floor
-   none. `make accuracy-full` adds the fast preset with the default floor. The trainings (these
+   preset the same. The TSDF baseline (all frames) with --floor none. The trainings (these
    and step 4's) run two at a time on one thread each (`--jobs`, longest first): on 2 cores that
    does ~1.2-1.35x the work of one run on both threads. The whole command took 52 min on a
    2-core AMD EPYC without AMX: render and ingest 2 min, the trainings 41.5 (80 min of the two
    workers' time, 62 of it the paper preset's), scoring 8.5. One at a time, the set took 32.7
-   min on the 2-core Xeon without fast's 1000-update run.
+   min on the 2-core Xeon without fast's 1000-update run. (The fast preset's floor row, 1.5 min
+   of one worker, was added after the 52-minute run.)
 3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
    0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
@@ -213,7 +213,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
     ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates")
-    ap.add_argument("--floor-presets", default="paper", help="presets also run with the default floor ('paper fast')")
+    ap.add_argument("--floor-presets", default="paper fast", help="presets also run with the default floor ('paper fast')")
     ap.add_argument("--jobs", type=int, default=2, help="trainings at a time, cores / jobs threads each (1: in turn)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
