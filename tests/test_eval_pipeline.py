@@ -73,6 +73,7 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     text = (work / "report" / "report.md").read_text()
     assert "| d435 | none | l1 | 2 |" in text and "| d435 | none | huber 0.05 | 2 |" in text
     assert "Which wins where" in text and "lowest visible-region error" in text
+    assert "barrier L1 at robot, observed / whole mesh" in text
     assert (work / "report" / "huber_vs_l1.png").exists()
     lines = (work / "cell_cmds.txt").read_text().splitlines()
     assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100

@@ -89,6 +89,7 @@ def aggregate(jobs: list[Job], planned: list[Cell]) -> list[dict]:
                      "grad_cos": stat(lambda m: m["visible"]["grad_cosine_distance"]),
                      "f_score": stat(lambda m: (m.get("mesh") or {}).get("f_score", np.nan)),
                      "barrier_l1": stat(lambda m: m["barrier"]["value_l1"]),
+                     "barrier_l1_observed": stat(lambda m: (m["barrier"].get("observed") or {}).get("value_l1", np.nan)),
                      "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan),
                      "memory_mb": stat(lambda m: (m.get("memory_bytes") or np.nan) / 1e6)})
     return rows
@@ -118,12 +119,13 @@ def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> P
              "Means ± standard deviation over seeds. Visible-region L1 is against the observed surfaces (the main "
              "figure; see docs/ARCHITECTURE.md), also against the whole mesh. Lower is better except F-score.", "",
              "| noise | floor | near-surface loss | seeds | visible L1 (cm) | whole-mesh L1 (cm) | signed (cm) "
-             "| grad cos dist | F-score @5 cm | barrier L1 (cm) | train s | memory (MB) |",
+             "| grad cos dist | F-score @5 cm | barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"])):
         lines.append(f"| {r['noise']} | {r['floor']} | {r['loss']} | {r['seeds']} | {ms(r['visible_l1'])} "
                      f"| {ms(r['visible_l1_whole'])} | {ms(r['signed'])} | {ms(r['grad_cos'], 1, '.3f')} "
-                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1'])} | {ms(r['wall_s'], 1, '.0f')} "
+                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1_observed'])} / {ms(r['barrier_l1'])} "
+                     f"| {ms(r['wall_s'], 1, '.0f')} "
                      f"| {ms(r['memory_mb'], 1, '.1f')} |")
     lines += ["", "## Which wins where", ""]
     for key in sorted({(r["noise"], r["floor"]) for r in rows}):
