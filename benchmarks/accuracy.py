@@ -164,7 +164,8 @@ def score_office(work: Path, jobs: dict[str, tuple]) -> list[dict]:
                      "overestimated_5cm": obs["overestimated_5cm"], "grad_cosine_distance": r["visible"][
                          "grad_cosine_distance"], "f_score": r.get("mesh", {}).get("f_score"),
                      "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
-                     "wall_s": meta["wall_s"], "memory_mb": (r["memory_bytes"] or 0) / 2**20})
+                     "wall_s": meta["wall_s"], "memory_mb": (r["memory_bytes"] or 0) / 2**20,
+                     "cloud_mb": meta.get("bound_cloud_mb")})
     return rows
 
 
@@ -193,12 +194,13 @@ def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str, job
     lines = [f"Command: `{cmd}`, {when()}, {wall / 60:.1f} min, {pace}. Replica office0 poses 0-299, 1200x680, "
              "D435 noise; scored on the observed surfaces (points along the rays of every 5th frame).", "",
              "| run | updates | L1 (cm) | signed (cm) | over by >5 cm, 0.2-1 m (%) | grad cos dist | F-score | "
-             "s / update | memory (MB) |", "|---|---|---|---|---|---|---|---|---|"]
+             "s / update | memory (MB) | frame cloud (MB) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in office:
         f = "" if r["f_score"] is None else f"{r['f_score']:.3f}"
+        cloud = "" if r.get("cloud_mb") is None else f"{r['cloud_mb']:.1f}"
         lines.append(f"| {r['name']} | {r['updates'] or ''} | {100 * r['l1']:.2f} | {100 * r['signed']:+.2f} | "
                      f"{100 * r['overestimated_5cm']:.1f} | {r['grad_cosine_distance']:.3f} | {f} | "
-                     f"{r['s_per_update']:.3f} | {r['memory_mb']:.1f} |")
+                     f"{r['s_per_update']:.3f} | {r['memory_mb']:.1f} | {cloud} |")
     lines += ["", "7-Scenes redkitchen: trained on even frames, scored on the odd ones (`rnbf eval --holdout`).", "",
               "| run | updates | mean abs SDF at held-out depth (cm) | signed (cm) | real-time factor |",
               "|---|---|---|---|---|"]

@@ -1,9 +1,9 @@
 """Named starting configs: `--preset paper` (the default: the paper's network and losses) and
 `--preset fast` (a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a
 set of config keys laid over the defaults, under any --config file, --set and flag
-(config.build_config). `fast` has the lower error at every rate on office0 and 7-Scenes at a
-fifth of the time per update (the paper preset overestimates less at 300 and 1000 updates),
-but it is not the default: on the shipped fixture its causal
+(config.build_config). `fast` has the lower error at every rate on office0 at a fifth of the
+time per update, but it is not the default: the paper preset overestimates less at every rate,
+has the lower 7-Scenes residual, and on the shipped fixture its causal
 `cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
 passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`) stay the
 paper's exact settings: sweeps, `compare-losses`, `make eval` and the closed-loop trials use
@@ -26,37 +26,44 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 20x weaker than L1 beside the Eikonal term and a field 5-10 cm too low converged slowly. A
     # delta of 0.2 m (the preset's earlier choice) eased that; over delta, office0 at 100 / 300 /
     # 1000 updates went from 4.11 / 3.36 / 2.59 cm (8.6 / 6.4 / 2.6 % of the 0.2-1 m band over by
-    # 5 cm) to 3.31 / 2.43 / 2.04 cm (4.8 / 1.0 / 0.8 %): BENCHMARKS.md, "The paper preset's Huber
-    # over delta". And every frame's depth points (200 each, averaged per 2 cm voxel) in the `pc` bound, with the
+    # 5 cm) to 3.31 / 2.43 / 2.04 cm (4.8 / 1.0 / 0.8 %, with 200 cloud points): BENCHMARKS.md, "The paper preset's Huber
+    # over delta". And every frame's depth points (800 each, averaged per 2 cm voxel) in the `pc` bound, with the
     # near-surface loss out to 1 m of that bound: keyframes are few (two on office0), so surfaces
     # seen between them bounded no later step, and the field rose to the loose bound there
     # (10 % of the 0.2-1 m band over by 5 cm); a tight bound alone only caps the field from above
     # and it sags (-8.5 cm), so it is also the two-sided target within 1 m (office0 4.2 -> 3.4 cm,
-    # 10 -> 4.3 % over). BENCHMARKS.md, "Every frame's points in the bound". And the field it
+    # 10 -> 4.3 % over). BENCHMARKS.md, "Every frame's points in the bound". 800 points, not 200:
+    # early on a sparse cloud leaves loose bounds that the band pulls the field up to (office0 at
+    # 100 updates, seeds 1 and 3: 5.4 and 6.9 % of the 0.2-1 m band over by 5 cm with 200, 3.5
+    # and 3.8 with 800, at 0.3-0.5 cm more L1); BENCHMARKS.md, "Denser frame clouds". And the field it
     # serves is an average of the trained weights (0.8 kept per update, a lag of ~4 updates): the
     # trained field's level jumps by centimetres from one update to the next, so the barrier at the
     # robot jittered 3.4 cm per update (0.6 averaged) and a run's final score was a lottery
     # (office0 at 300 updates: 14.0 -> 6.3 % over 5 cm). BENCHMARKS.md, "The served average".
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.05,
-              "loss.huber_per_delta": True, "sampling.bound_frame_points": 200, "loss.trunc_distance": 1.0,
+              "loss.huber_per_delta": True, "sampling.bound_frame_points": 800, "loss.trunc_distance": 1.0,
               "train.served_average": 0.8},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 2
     # features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
     # frame's points in the bound with the two-sided band to 1 m, the served average, 100 warm-up
     # updates (the grid needs fewer), the Huber over delta (here first: at the paper's Huber the
-    # grid's surface fitted slowly, 2.8 cm on office0 at 300 updates against 2.2). Its own: a 1 cm
-    # margin on the cloud's distances (the nearest of many averaged points lies a little close: at 5
-    # mm office0 at 1000 updates scored 2.06 cm against 1.92, at the price of 4.7 % of the band over
-    # by 5 cm at 100 updates against 4.1), and learning rates 0.002 (MLP) and 0.005 (table). For
-    # real time on a 2-core CPU: 150 rays a frame (the window's 750; office0 scored the same as with
-    # 200, 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates, 120 put 5.4 % of the band over at 100)
+    # grid's surface fitted slowly, 2.8 cm on office0 at 300 updates against 2.2). Its own: 400
+    # points a frame into the cloud, not 200 (a sparse early cloud leaves loose bounds that the
+    # band pulls the field up to: office0 at 100 updates, 4.7-6.4 % of the 0.2-1 m band over by 5
+    # cm over four seeds, 3.9-4.6 % with 400; BENCHMARKS.md, "Denser frame clouds") with a 1.25
+    # cm margin on the cloud's distances (the nearest of many averaged points lies a little close,
+    # and the nearer the denser the cloud: at 1 cm with 400 points office0 at 1000 updates scored
+    # 2.01 cm, at 1.25 cm 1.98), and learning rates 0.002 (MLP) and 0.005 (table). For real time
+    # on a 2-core CPU: 150 rays a frame (the window's 750; office0 scored the same as with 200,
+    # 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates with the 200-point cloud, 120 put 5.4 % of
+    # the band over at 100)
     # and 32 samples per keyframe-test ray (iSDF's 400 rays at half the cost; the same keyframes on
     # 7-Scenes). BENCHMARKS.md, "The fast preset".
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
              "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
              "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,
-             "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 200, "sampling.bound_margin": 0.01,
+             "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0125,
              "sampling.rays_per_frame": 150, "train.served_average": 0.8, "train.warmup_iters": 100,
              "train.matmul_precision": "medium", "keyframes.render_samples": 32},
 }

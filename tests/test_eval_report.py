@@ -31,6 +31,17 @@ def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     report = (out / "report.md").read_text()
     assert "visible L1, observed" in report and "barrier L1 at robot, observed / whole mesh" in report
 
+    # --force over it with another set of runs: the earlier report's own files do not outlive it
+    assert (out / f"error_map_0_{trained_fixture_run.name}.png").exists()
+    (out / "notes.txt").write_text("mine")
+    cli("eval", trained_fixture_run, trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
+        "--no-mesh", "--force")
+    assert not (out / "error_over_time.png").exists()  # this one was not asked --over-time
+    assert sorted(p.name for p in out.glob("error_map_*.png")) == [
+        f"error_map_{k}_{trained_fixture_run.name}.png" for k in (0, 1)]
+    assert (out / "notes.txt").read_text() == "mine"
+    assert len(json.loads((out / "metrics.json").read_text())["runs"]) == 2
+
 
 def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path):
     import open3d as o3d

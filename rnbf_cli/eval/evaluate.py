@@ -166,12 +166,14 @@ def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bo
                   per_frame: int = 400, with_mesh: bool = True, force: bool = False,
                   on_run: Callable[[], None] | None = None) -> dict:
     """Evaluate runs side by side and write the report folder (metrics.json, report.md, plots)."""
-    from rnbf_cli.eval.report import METRICS_JSON, write_report
+    from rnbf_cli.eval.report import METRICS_JSON, clear_report, write_report
     from rnbf_cli.io import check_not_an_input, check_output_free
     if every < 1 or per_frame < 1:
         raise ConfigError(f"--every and --per-frame must be >= 1 (got {every} and {per_frame})")
     check_not_an_input(out, runs)
     check_output_free(out / METRICS_JSON, force)
+    if (out / METRICS_JSON).exists():
+        clear_report(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for k, r in enumerate(runs):

@@ -7,6 +7,16 @@ from pathlib import Path
 from rnbf_cli.io import atomic_path, atomic_write_json, atomic_write_text
 
 METRICS_JSON = "metrics.json"
+REPORT_FILES = (METRICS_JSON, "report.md", "error_by_distance.png", "error_over_time.png", "error_map_*.png")
+
+
+def clear_report(out: Path) -> None:
+    """Remove an earlier report's own files (--force), so that none of them outlives it: an
+    error map of a run that this evaluation does not score, a plot it does not make. Anything
+    else in the folder is left alone."""
+    for pattern in REPORT_FILES:
+        for p in Path(out).glob(pattern):
+            p.unlink()
 
 
 def _cm(v):
