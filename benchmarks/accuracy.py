@@ -68,11 +68,22 @@ def rnbf(*args: str, capture: bool = False, threads: int | None = None, log: Pat
     return r.stdout if capture else ""
 
 
+def _set_keys(args: tuple[str, ...]) -> set[str]:
+    """The config keys a run's `--set KEY=VALUE` / `--set=KEY=VALUE` arguments give."""
+    vals = [a.removeprefix("--set=") for a in args if a.startswith("--set=")]
+    vals += [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--set"]
+    return {v.split("=", 1)[0] for v in vals}
+
+
 def recipe(args: tuple[str, ...]) -> dict:
     """What a run folder was made from: its arguments and its preset's keys as the code has them
-    now, so that a kept run whose preset has changed since is trained again."""
+    now, so that a kept run whose preset has changed since is trained again. Keys that the run's
+    own --set overrides are left out: a change to them does not change the run."""
+    if "--method" in args:
+        return {"args": list(args), "preset": None}
     preset = args[args.index("--preset") + 1] if "--preset" in args else None
-    return {"args": list(args), "preset": preset_values(preset) if "--method" not in args else None}
+    given = _set_keys(args)
+    return {"args": list(args), "preset": {k: v for k, v in preset_values(preset).items() if k not in given}}
 
 
 def recipe_path(run: Path) -> Path:
