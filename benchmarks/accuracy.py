@@ -36,6 +36,7 @@ from pathlib import Path
 
 from results import update_section, when, write_result
 
+from rnbf_cli.config import parse_set
 from rnbf_cli.presets import preset_values
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +73,7 @@ def _set_keys(args: tuple[str, ...]) -> set[str]:
     """The config keys a run's `--set KEY=VALUE` / `--set=KEY=VALUE` arguments give."""
     vals = [a.removeprefix("--set=") for a in args if a.startswith("--set=")]
     vals += [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--set"]
-    return {v.split("=", 1)[0] for v in vals}
+    return {parse_set(v)[0] for v in vals}
 
 
 def recipe(args: tuple[str, ...]) -> dict:

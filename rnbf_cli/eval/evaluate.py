@@ -166,7 +166,7 @@ def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bo
                   per_frame: int = 400, with_mesh: bool = True, force: bool = False,
                   on_run: Callable[[], None] | None = None) -> dict:
     """Evaluate runs side by side and write the report folder (metrics.json, report.md, plots)."""
-    from rnbf_cli.eval.report import METRICS_JSON, clear_report, write_report
+    from rnbf_cli.eval.report import METRICS_JSON, clear_report, error_map_name, write_report
     from rnbf_cli.io import check_not_an_input, check_output_free
     if every < 1 or per_frame < 1:
         raise ConfigError(f"--every and --per-frame must be >= 1 (got {every} and {per_frame})")
@@ -178,7 +178,7 @@ def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bo
     results = []
     for k, r in enumerate(runs):
         results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame, with_mesh=with_mesh,
-                                    error_map_png=out / f"error_map_{k}_{Path(r).name}.png"))
+                                    error_map_png=out / error_map_name(k, r)))
         if on_run:
             on_run()
     return {"runs": results, **write_report(results, out)}

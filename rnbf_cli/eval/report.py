@@ -7,7 +7,15 @@ from pathlib import Path
 from rnbf_cli.io import atomic_path, atomic_write_json, atomic_write_text
 
 METRICS_JSON = "metrics.json"
-REPORT_FILES = (METRICS_JSON, "report.md", "error_by_distance.png", "error_over_time.png", "error_map_*.png")
+REPORT_MD = "report.md"
+BY_DISTANCE_PNG = "error_by_distance.png"
+OVER_TIME_PNG = "error_over_time.png"
+REPORT_FILES = (METRICS_JSON, REPORT_MD, BY_DISTANCE_PNG, OVER_TIME_PNG, "error_map_*.png")
+
+
+def error_map_name(k: int, run: Path) -> str:
+    """The k-th run's error map in the report folder (REPORT_FILES' error_map_*.png)."""
+    return f"error_map_{k}_{Path(run).name}.png"
 
 
 def clear_report(out: Path) -> None:
@@ -75,7 +83,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     ax.set_ylabel("mean |SDF error| (cm)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    made.append(save_figure(fig, out / "error_by_distance.png"))
+    made.append(save_figure(fig, out / BY_DISTANCE_PNG))
     if any(r.get("over_time") for r in results):
         fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
         for r in results:
@@ -85,7 +93,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
         ax.set_ylabel("visible-region L1, observed (cm)")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        made.append(save_figure(fig, out / "error_over_time.png"))
+        made.append(save_figure(fig, out / OVER_TIME_PNG))
     return made
 
 
@@ -96,5 +104,5 @@ def write_report(results: list[dict], out: Path) -> dict:
     md = "# Evaluation\n\n" + markdown(results)
     made = plots(results, out) + [Path(r["error_map"]) for r in results if r.get("error_map")]
     md += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in made) + "\n"
-    atomic_write_text(out / "report.md", md)
-    return {"metrics": str(out / "metrics.json"), "report": str(out / "report.md"), "plots": [str(p) for p in made]}
+    atomic_write_text(out / REPORT_MD, md)
+    return {"metrics": str(out / METRICS_JSON), "report": str(out / REPORT_MD), "plots": [str(p) for p in made]}
