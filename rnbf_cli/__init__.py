@@ -11,3 +11,8 @@ __version__ = "0.1.0"
 # cost nothing idle and keep the slowdown near 2x (BENCHMARKS.md). It must be set before torch
 # loads libgomp, so here, at the package's first import; a value the user set is kept.
 _os.environ.setdefault("GOMP_SPINCOUNT", "1000")
+
+# Reuse freed blocks instead of page-faulting new ones in (rnbf_cli/allocator.py).
+from rnbf_cli.allocator import keep_freed_memory as _keep_freed_memory  # noqa: E402
+
+KEEPS_FREED_MEMORY = _keep_freed_memory()

@@ -93,9 +93,19 @@ class GridFused:
         self.LF = enc.levels * enc.features
         self.E = enc.out_dim
         self.scale = enc.scale
+        # the hash's primes as int32, wrapped (2654435761 - 2**32): see _pieces
+        self.primes = torch.tensor([p - 2**32 if p >= 2**31 else p for p in _PRIMES], dtype=torch.int32)[None, :, None]
 
     def _pieces(self, xr: torch.Tensor):
-        """Flat table index of feature 0 per corner (8, L, n), w (8, L, n), dw (3, 8, L, n)."""
+        """Per corner c = 4 bx + 2 by + bz: the flat table index of its feature 0 (8, L, n, int32),
+        its weight w (8, L, n), and per axis the weight pairs a and their derivatives da
+        (2 bits, L, 3, n) from which `_dw` makes the weights' gradient when it is asked for.
+
+        Each product runs over all eight corners at once, broadcast over the corner bits (so a
+        chunk takes ~20 tensor ops, not 8 times a dozen), and the hash runs in int32: the table
+        reads only its low log2_table bits, and those of a product wrapped to 32 bits are those
+        of the exact one. The same indices and weights, bit for bit, as one corner at a time in
+        int64, at a third of the time (BENCHMARKS.md, "Page faults and the grid's corner pieces")."""
         enc = self.enc
         n, L = xr.shape[0], enc.levels
         inv = enc.inv_cell[:, None, None]
@@ -104,45 +114,53 @@ class GridFused:
         t = u - i0
         s = t * t * (3 - 2 * t)
         ds = (6 * t * (1 - t)) * inv
-        a, da = (1 - s, s), (-ds, ds)  # per corner bit: (L, 3, n)
-        i = i0.long()
-        hashed = [[(i[:, k] + b) * _PRIMES[k] for b in (0, 1)] for k in range(3)]  # [axis][bit] (L, n)
-        offset = (torch.arange(L, device=xr.device) * enc.rows)[:, None]
-        w = torch.empty(8, L, n, dtype=xr.dtype, device=xr.device)
-        dw = torch.empty(3, 8, L, n, dtype=xr.dtype, device=xr.device)
-        idx = torch.empty(8, L, n, dtype=torch.long, device=xr.device)
-        for c in range(8):
-            bx, by, bz = (c >> 2) & 1, (c >> 1) & 1, c & 1
-            ax, ay, az = a[bx][:, 0], a[by][:, 1], a[bz][:, 2]
-            ayz = ay * az
-            torch.mul(ax, ayz, out=w[c])
-            torch.mul(da[bx][:, 0], ayz, out=dw[0, c])
-            torch.mul(da[by][:, 1], ax * az, out=dw[1, c])
-            torch.mul(da[bz][:, 2], ax * ay, out=dw[2, c])
-            row = torch.bitwise_and(hashed[0][bx] ^ hashed[1][by] ^ hashed[2][bz], enc.rows - 1).add_(offset)
-            torch.mul(row, enc.features, out=idx[c])
-        return idx, w, dw
+        a, da = torch.stack((1 - s, s)), torch.stack((-ds, ds))  # [bit] (2, L, 3, n)
+        primes = self.primes.to(xr.device)
+        h0 = i0.int() * primes
+        h = torch.stack((h0, h0 + primes))  # [bit] (2, L, 3, n), wrapped to 32 bits
+        ayz = a[:, None, :, 1] * a[None, :, :, 2]  # [by, bz] (2, 2, L, n)
+        w = torch.mul(a[:, None, None, :, 0], ayz[None]).view(8, L, n)
+        hc = (h[:, None, :, 0] ^ h[None, :, :, 1])[:, :, None] ^ h[None, None, :, :, 2]  # (2, 2, 2, L, n)
+        offset = (torch.arange(L, dtype=torch.int32, device=xr.device) * (enc.rows * enc.features))[:, None]
+        idx = hc.bitwise_and_(enc.rows - 1).mul_(enc.features).add_(offset).view(8, L, n)
+        return idx, w, (a, da)
+
+    @staticmethod
+    def _dw(ctx) -> torch.Tensor:
+        """dw_c/dx (3, 8, L, n), made once, when the Jacobian or the table's gradient needs it
+        (a value-only pass, such as the keyframe test's render, does without)."""
+        if ctx[2] is None:
+            a, da = ctx[5]
+            L, n = a.shape[1], a.shape[3]
+            ax, ay, az = a[:, :, 0], a[:, :, 1], a[:, :, 2]
+            dw = torch.empty(3, 2, 2, 2, L, n, dtype=a.dtype, device=a.device)
+            torch.mul(da[:, None, None, :, 0], (ay[:, None] * az[None, :])[None], out=dw[0])
+            torch.mul(da[None, :, None, :, 1], (ax[:, None] * az[None, :])[:, None], out=dw[1])
+            torch.mul(da[None, None, :, :, 2], (ax[:, None] * ay[None, :])[:, :, None], out=dw[2])
+            ctx[2] = dw.view(3, 8, L, n)
+        return ctx[2]
 
     def embed(self, xr: torch.Tensor):
         """(emb (n, E), ctx for the other methods: the Jacobian is made there, when first asked
         for, so a value-only pass does without it)."""
         enc, n, F = self.enc, xr.shape[0], self.enc.features
-        idx, w, dw = self._pieces(xr)
+        idx, w, parts = self._pieces(xr)
         flat = enc.table.detach().reshape(-1)
-        f = torch.stack([flat.index_select(0, (idx + k).reshape(-1)).reshape(idx.shape) for k in range(F)])
+        f = torch.empty((F,) + idx.shape, dtype=flat.dtype, device=flat.device)
+        for k in range(F):
+            torch.index_select(flat, 0, (idx + k if k else idx).view(-1), out=f[k].view(-1))
         feat = w[0] * f[:, 0]  # (F, L, n), summed over the corners in place (no (F, 8, L, n) products)
         for c in range(1, 8):
             feat.addcmul_(w[c], f[:, c])
         emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
         emb[:, :self.LF] = feat.permute(2, 1, 0).reshape(n, self.LF)
         emb[:, self.LF:] = xr * self.scale
-        return emb, [idx, w, dw, f, None]
+        return emb, [idx, w, None, f, None, parts]
 
-    @staticmethod
-    def _jacobian(ctx) -> torch.Tensor:
+    def _jacobian(self, ctx) -> torch.Tensor:
         """d(features)/dx, (n, LF, 3), kept in ctx."""
         if ctx[4] is None:
-            dw, f = ctx[2], ctx[3]
+            dw, f = self._dw(ctx), ctx[3]
             J = dw[:, 0, None] * f[None, :, 0]  # (3, F, L, n)
             for c in range(1, 8):
                 J.addcmul_(dw[:, c, None], f[None, :, c])
@@ -166,7 +184,7 @@ class GridFused:
     def param_backward(self, ctx, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor,
                        acc: list[torch.Tensor]) -> None:
         """Add the table's gradient to acc[0]."""
-        idx, w, dw = ctx[0], ctx[1], ctx[2]
+        idx, w, dw = ctx[0], ctx[1], self._dw(ctx)
         n, L, F = idx.shape[2], self.enc.levels, self.enc.features
         eb = emb_bar[:, :self.LF].T.reshape(L, F, n)
         ge = g_emb[:, :self.LF].T.reshape(L, F, n)
@@ -174,7 +192,7 @@ class GridFused:
         flat = acc[0].view(-1)
         for k in range(F):
             coef = torch.addcmul(w * eb[:, k], dwg, ge[:, k])  # (8, L, n)
-            flat.index_add_(0, (idx + k).reshape(-1), coef.reshape(-1))
+            flat.index_add_(0, (idx + k if k else idx).view(-1), coef.view(-1))
 
 
 def grid_memory_mb(levels: int, features: int, log2_table: int) -> float:
