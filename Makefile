@@ -103,7 +103,7 @@ eval: setup
 # The presets on Replica office0 (full resolution, D435 noise): each at 100, 300 and 1000
 # updates with --floor none and at 300 with the default floor; the
 # TSDF beside them; the 7-Scenes surface residual on held-out frames. Two trainings at a time on
-# one thread each (benchmarks/accuracy.py --jobs): 58 min on a 2-core AMD EPYC, 45.5 of it the
+# one thread each (benchmarks/accuracy.py --jobs): 50 min on a 2-core AMD EPYC, 40.7 of it the
 # trainings. Complete runs of the same recipe are kept (a rerun re-scores). Writes docs/accuracy
 # and BENCHMARKS.md's table.
 accuracy: setup

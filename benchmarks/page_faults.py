@@ -23,15 +23,10 @@ import json, resource, statistics, sys, tempfile, time
 from pathlib import Path
 sys.path.insert(0, {bench!r})
 import bench
-from rnbf_cli.config import Config
-from rnbf_cli.presets import preset_values
+from rnbf_cli.config import build_config
 import rnbf_cli
 ds = bench._fixture_dataset(Path(tempfile.mkdtemp()))
-over = {{}}
-for key, value in preset_values({preset!r}).items():
-    section, name = key.split(".")
-    over.setdefault(section, {{}})[name] = value
-sdf = bench._trainer(ds, over, True, "cpu")
+sdf = bench._trainer(ds, build_config(None, [], {{}}, {preset!r}).to_dict(), True, "cpu")
 for _ in range(3):
     sdf.step()
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
