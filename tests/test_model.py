@@ -175,18 +175,21 @@ def test_grid_gradient_is_continuous_across_cell_faces():
     assert float(g.norm(dim=1).max()) > 1e-3  # not trivially flat
 
 
-def test_grid_fused_corners_are_the_references_bit_for_bit():
+@pytest.mark.parametrize("wide", [False, True])
+def test_grid_fused_corners_are_the_references_bit_for_bit(wide):
     """The fused pass hashes in int32 (a product wrapped to 32 bits keeps the low bits the table
     reads) and forms all eight corners at once: the same rows and weights as the reference's
     int64 hash and per-corner products, here on points up to 3 km out on every side, where the
-    products wrap many times."""
+    products wrap many times. A table past int32's range (`wide`, forced here) indexes in int64."""
     from rnbf_cli.sdf.grid import _CORNERS, GridEncoding, GridFused
     enc = GridEncoding(levels=6, features=2, log2_table=14, coarse=0.5, fine=0.01, scale_input=1.0)
     gen = torch.Generator().manual_seed(5)
     x = torch.cat([torch.rand(3000, 3, generator=gen) * 20 - 10, torch.rand(1000, 3, generator=gen) * 6000 - 3000])
     rows, t = enc.corners(x)  # (N, L, 8), (N, L, 3)
-    idx, w, _ = GridFused(enc)._pieces(x)  # (8, L, N)
-    assert idx.dtype == torch.int32
+    fused = GridFused(enc)
+    fused.wide = wide
+    idx, w, _ = fused._pieces(x)  # (8, L, N)
+    assert idx.dtype == (torch.int64 if wide else torch.int32)
     assert torch.equal(idx.long().permute(2, 1, 0), rows * enc.features)
     s = t * t * (3 - 2 * t)
     a = torch.stack((1 - s, s))  # [bit] (2, N, L, 3)

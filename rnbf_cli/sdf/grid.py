@@ -87,6 +87,8 @@ class GridFused:
     flat view, rows * F + f.
     """
 
+    INT32_INDEX_MAX = 2**31 - 1  # flat table indices up to this stay int32
+
     def __init__(self, enc: GridEncoding):
         self.enc = enc
         self.params = [enc.table]
@@ -95,11 +97,13 @@ class GridFused:
         self.scale = enc.scale
         # the hash's primes as int32, wrapped (2654435761 - 2**32): see _pieces
         self.primes = torch.tensor([p - 2**32 if p >= 2**31 else p for p in _PRIMES], dtype=torch.int32)[None, :, None]
+        self.wide = enc.table.numel() > self.INT32_INDEX_MAX
 
     def _pieces(self, xr: torch.Tensor):
-        """Per corner c = 4 bx + 2 by + bz: the flat table index of its feature 0 (8, L, n, int32),
-        its weight w (8, L, n), and per axis the weight pairs a and their derivatives da
-        (2 bits, L, 3, n) from which `_dw` makes the weights' gradient when it is asked for.
+        """Per corner c = 4 bx + 2 by + bz: the flat table index of its feature 0 (8, L, n; int32,
+        or int64 for a table past int32's range), its weight w (8, L, n), and per axis the weight
+        pairs a and their derivatives da (2 bits, L, 3, n), from which `_dw` makes the weights'
+        gradient when it is asked for.
 
         Each product runs over all eight corners at once, broadcast over the corner bits (so a
         chunk takes ~20 tensor ops, not 8 times a dozen), and the hash runs in int32: the table
@@ -121,8 +125,11 @@ class GridFused:
         ayz = a[:, None, :, 1] * a[None, :, :, 2]  # [by, bz] (2, 2, L, n)
         w = torch.mul(a[:, None, None, :, 0], ayz[None]).view(8, L, n)
         hc = (h[:, None, :, 0] ^ h[None, :, :, 1])[:, :, None] ^ h[None, None, :, :, 2]  # (2, 2, 2, L, n)
-        offset = (torch.arange(L, dtype=torch.int32, device=xr.device) * (enc.rows * enc.features))[:, None]
-        idx = hc.bitwise_and_(enc.rows - 1).mul_(enc.features).add_(offset).view(8, L, n)
+        rows = hc.bitwise_and_(enc.rows - 1)
+        if self.wide:  # flat indices past int32 (a table of 2**31 floats or more): int64 from here
+            rows = rows.long()
+        offset = (torch.arange(L, dtype=rows.dtype, device=xr.device) * (enc.rows * enc.features))[:, None]
+        idx = rows.mul_(enc.features).add_(offset).view(8, L, n)
         return idx, w, (a, da)
 
     @staticmethod
