@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 _CHILD = """
-import json, resource, statistics, sys, tempfile, time
+import json, resource, statistics, sys, tempfile
 from pathlib import Path
 sys.path.insert(0, {bench!r})
 import bench
@@ -30,11 +30,8 @@ sdf = bench._trainer(ds, build_config(None, [], {{}}, {preset!r}).to_dict(), Tru
 for _ in range(3):
     sdf.step()
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-f0, times = faults(), []
-for _ in range({steps}):
-    t = time.perf_counter()
-    sdf.step()
-    times.append(time.perf_counter() - t)
+f0 = faults()
+times = bench.timed(sdf.step, {steps}, warm=0)
 print(json.dumps({{"kept": rnbf_cli.KEEPS_FREED_MEMORY, "median_s": statistics.median(times),
                   "faults_per_update": (faults() - f0) / {steps}}}))
 """

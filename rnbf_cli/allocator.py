@@ -20,7 +20,6 @@ is kept, and RNBF_KEEP_FREED_MEMORY=0 leaves glibc's defaults. Elsewhere than gl
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import sys
 
@@ -37,8 +36,9 @@ def keep_freed_memory() -> bool:
     if any(name in os.environ for name in _USER_SETTINGS):
         return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        # the process's own symbols, the loaded libc's among them: ctypes.util.find_library would
+        # run ldconfig, 30 ms on every import (and `rnbf --help` is meant to be instant)
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):  # not glibc (musl has no mallopt)
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int

@@ -102,8 +102,8 @@ class GridFused:
     def _pieces(self, xr: torch.Tensor):
         """Per corner c = 4 bx + 2 by + bz: the flat table index of its feature 0 (8, L, n; int32,
         or int64 for a table past int32's range), its weight w (8, L, n), and per axis the weight
-        pairs a and their derivatives da (2 bits, L, 3, n), from which `_dw` makes the weights'
-        gradient when it is asked for.
+        pairs a, their derivatives da (2 bits, L, 3, n) and the y-z weight products (2, 2, L, n),
+        from which `_dw` makes the weights' gradient when it is asked for.
 
         Each product runs over all eight corners at once, broadcast over the corner bits (so a
         chunk takes ~20 tensor ops, not 8 times a dozen), and the hash runs in int32: the table
@@ -130,18 +130,18 @@ class GridFused:
             rows = rows.long()
         offset = (torch.arange(L, dtype=rows.dtype, device=xr.device) * (enc.rows * enc.features))[:, None]
         idx = rows.mul_(enc.features).add_(offset).view(8, L, n)
-        return idx, w, (a, da)
+        return idx, w, (a, da, ayz)
 
     @staticmethod
     def _dw(ctx) -> torch.Tensor:
         """dw_c/dx (3, 8, L, n), made once, when the Jacobian or the table's gradient needs it
         (a value-only pass, such as the keyframe test's render, does without)."""
         if ctx[2] is None:
-            a, da = ctx[5]
+            a, da, ayz = ctx[5]
             L, n = a.shape[1], a.shape[3]
             ax, ay, az = a[:, :, 0], a[:, :, 1], a[:, :, 2]
             dw = torch.empty(3, 2, 2, 2, L, n, dtype=a.dtype, device=a.device)
-            torch.mul(da[:, None, None, :, 0], (ay[:, None] * az[None, :])[None], out=dw[0])
+            torch.mul(da[:, None, None, :, 0], ayz[None], out=dw[0])
             torch.mul(da[None, :, None, :, 1], (ax[:, None] * az[None, :])[:, None], out=dw[1])
             torch.mul(da[None, None, :, :, 2], (ax[:, None] * ay[None, :])[:, :, None], out=dw[2])
             ctx[2] = dw.view(3, 8, L, n)
