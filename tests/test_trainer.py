@@ -72,6 +72,29 @@ def test_same_seed_gives_identical_weights(fixture_dataset, tmp_path):
     assert c["updates"] == 12
 
 
+def test_gpu_runs_use_deterministic_algorithms_and_restore_the_process_settings(monkeypatch):
+    """A CUDA run turns torch's deterministic algorithms on (the grid's table gradient adds with
+    atomics otherwise) and fixes cuBLAS's workspace, keeping a user's own; both are undone after."""
+    from rnbf_cli.sdf.online import compute_settings, resolve_device
+    assert resolve_device("cpu").type == "cpu"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
+    assert resolve_device("cuda").type == "cuda" and os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":4096:8"
+    monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":16:8")
+    resolve_device("auto")
+    assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":16:8"
+    precision = torch.get_float32_matmul_precision()
+    assert not torch.are_deterministic_algorithms_enabled()
+    with compute_settings("medium", torch.device("cuda")):
+        assert torch.are_deterministic_algorithms_enabled()
+        assert torch.is_deterministic_algorithms_warn_only_enabled()
+        assert torch.get_float32_matmul_precision() == "medium"
+    assert not torch.are_deterministic_algorithms_enabled()
+    assert torch.get_float32_matmul_precision() == precision
+    with compute_settings("medium", torch.device("cpu")):
+        assert not torch.are_deterministic_algorithms_enabled()  # a CPU run keeps its kernels
+
+
 CLOUD = {"sampling__bound_frame_points": 100, "sampling__cloud_rays": 30, "optim__out_lr_scale": 0.3,
          "train__served_average": 0.8}
 

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
@@ -36,22 +37,39 @@ from rnbf_cli.sdf.surface_cloud import FrameCloud, SurfaceCloud
 
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        name = "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"--device {name}: no CUDA device is available to torch here")
-    return torch.device(name)
+    device = torch.device(name)
+    if device.type == "cuda":
+        # cuBLAS picks its reduction order per workspace; a fixed workspace makes its products
+        # repeatable. It must be set before the process's first cuBLAS call (a user's is kept).
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    return device
 
 
 @contextmanager
-def matmul_precision(name: str):
-    """torch's float32 matmul precision set to `name` while the block runs, then restored: the
-    setting is process-wide in torch, and a run's choice must not leak into other code."""
+def compute_settings(precision: str, device: torch.device):
+    """torch's float32 matmul precision set to `precision` while the block runs, and on a GPU its
+    deterministic algorithms on, then both restored: the settings are process-wide in torch, and
+    a run's choice must not leak into other code.
+
+    Why deterministic on a GPU: the grid's table gradient (index_add_) and the reference path's
+    indexed backward add with atomics on CUDA, in an order that changes from run to run, so the
+    same seed would train a different field. torch's deterministic mode sorts the indices first;
+    where an op has no deterministic form it warns (warn_only) rather than stopping the run. A
+    CPU run is deterministic already and keeps its faster kernels."""
     old = torch.get_float32_matmul_precision()
-    torch.set_float32_matmul_precision(name)
+    old_det, old_warn = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.set_float32_matmul_precision(precision)
+    if device.type == "cuda":
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
         torch.set_float32_matmul_precision(old)
+        if device.type == "cuda":
+            torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
 
 
 def configure_cpu() -> None:
@@ -97,7 +115,7 @@ class OnlineSDF:
     # -- frames ------------------------------------------------------------------------------
     def add_frame(self, frame: Frame, floor_mask: np.ndarray | None = None) -> dict:
         """Mask the floor, decide keyframe or not, and make the frame the newest in the window."""
-        with matmul_precision(self.cfg.train.matmul_precision):
+        with compute_settings(self.cfg.train.matmul_precision, self.device):
             return self._add_frame(frame, floor_mask)
 
     def _add_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> dict:
@@ -155,7 +173,7 @@ class OnlineSDF:
         With `timings`, each stage's seconds are appended to it (for profiling; syncs a GPU)."""
         if not self.latest:
             raise InputError("no frame with valid depth has been added yet; nothing to train on")
-        with matmul_precision(self.cfg.train.matmul_precision):
+        with compute_settings(self.cfg.train.matmul_precision, self.device):
             return self._step(timings)
 
     def _step(self, timings: dict[str, list[float]] | None) -> dict[str, torch.Tensor]:
@@ -217,7 +235,7 @@ class OnlineSDF:
 
     def query(self, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
         """SDF (N,) and gradient (N, 3) of the served field at world points, as numpy, without any graph."""
-        with matmul_precision(self.cfg.train.matmul_precision):
+        with compute_settings(self.cfg.train.matmul_precision, self.device):
             return query_model(self.served, points, chunk)
 
     # -- persistence -------------------------------------------------------------------------
