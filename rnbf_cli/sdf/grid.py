@@ -70,6 +70,18 @@ class GridEncoding(torch.nn.Module):
         return torch.cat([feat, xr * self.scale], dim=-1)
 
 
+class _Pieces:
+    """One chunk's encoding state, shared by GridFused's methods: the corners' flat indices and
+    weights, the features read at them, the axis pieces (a, da, ayz) of `_pieces`, and the
+    weights' gradient and the Jacobian, each made when first asked for."""
+
+    __slots__ = ("idx", "w", "f", "axes", "dw", "J")
+
+    def __init__(self, idx, w, f, axes):
+        self.idx, self.w, self.f, self.axes = idx, w, f, axes
+        self.dw = self.J = None
+
+
 class GridFused:
     """The grid for the fused pass: encoding, its Jacobian, and the hand-derived backward.
 
@@ -133,19 +145,19 @@ class GridFused:
         return idx, w, (a, da, ayz)
 
     @staticmethod
-    def _dw(ctx) -> torch.Tensor:
+    def _dw(ctx: _Pieces) -> torch.Tensor:
         """dw_c/dx (3, 8, L, n), made once, when the Jacobian or the table's gradient needs it
         (a value-only pass, such as the keyframe test's render, does without)."""
-        if ctx[2] is None:
-            a, da, ayz = ctx[5]
+        if ctx.dw is None:
+            a, da, ayz = ctx.axes
             L, n = a.shape[1], a.shape[3]
             ax, ay, az = a[:, :, 0], a[:, :, 1], a[:, :, 2]
             dw = torch.empty(3, 2, 2, 2, L, n, dtype=a.dtype, device=a.device)
             torch.mul(da[:, None, None, :, 0], ayz[None], out=dw[0])
             torch.mul(da[None, :, None, :, 1], (ax[:, None] * az[None, :])[:, None], out=dw[1])
             torch.mul(da[None, None, :, :, 2], (ax[:, None] * ay[None, :])[:, :, None], out=dw[2])
-            ctx[2] = dw.view(3, 8, L, n)
-        return ctx[2]
+            ctx.dw = dw.view(3, 8, L, n)
+        return ctx.dw
 
     def embed(self, xr: torch.Tensor):
         """(emb (n, E), ctx for the other methods: the Jacobian is made there, when first asked
@@ -162,25 +174,25 @@ class GridFused:
         emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
         emb[:, :self.LF] = feat.permute(2, 1, 0).reshape(n, self.LF)
         emb[:, self.LF:] = xr * self.scale
-        return emb, [idx, w, None, f, None, parts]
+        return emb, _Pieces(idx, w, f, parts)
 
-    def _jacobian(self, ctx) -> torch.Tensor:
+    def _jacobian(self, ctx: _Pieces) -> torch.Tensor:
         """d(features)/dx, (n, LF, 3), kept in ctx."""
-        if ctx[4] is None:
-            dw, f = self._dw(ctx), ctx[3]
+        if ctx.J is None:
+            dw, f = self._dw(ctx), ctx.f
             J = dw[:, 0, None] * f[None, :, 0]  # (3, F, L, n)
             for c in range(1, 8):
                 J.addcmul_(dw[:, c, None], f[None, :, c])
             n = f.shape[-1]
-            ctx[4] = J.permute(3, 2, 1, 0).reshape(n, -1, 3)
-        return ctx[4]
+            ctx.J = J.permute(3, 2, 1, 0).reshape(n, -1, 3)
+        return ctx.J
 
-    def input_grad(self, ctx, g_emb: torch.Tensor) -> torch.Tensor:
+    def input_grad(self, ctx: _Pieces, g_emb: torch.Tensor) -> torch.Tensor:
         """d(sdf)/dx from d(sdf)/d(emb)."""
         J = self._jacobian(ctx)
         return torch.bmm(g_emb[:, None, :self.LF], J)[:, 0].add_(g_emb[:, self.LF:], alpha=self.scale)
 
-    def grad_adjoint(self, ctx, grad_bar: torch.Tensor) -> torch.Tensor:
+    def grad_adjoint(self, ctx: _Pieces, grad_bar: torch.Tensor) -> torch.Tensor:
         """d(grad . grad_bar)/d(g_emb): (n, E)."""
         J = self._jacobian(ctx)
         out = torch.empty(grad_bar.shape[0], self.E, dtype=grad_bar.dtype, device=grad_bar.device)
@@ -188,10 +200,10 @@ class GridFused:
         torch.mul(grad_bar, self.scale, out=out[:, self.LF:])
         return out
 
-    def param_backward(self, ctx, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor,
+    def param_backward(self, ctx: _Pieces, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor,
                        acc: list[torch.Tensor]) -> None:
         """Add the table's gradient to acc[0]."""
-        idx, w, dw = ctx[0], ctx[1], self._dw(ctx)
+        idx, w, dw = ctx.idx, ctx.w, self._dw(ctx)
         n, L, F = idx.shape[2], self.enc.levels, self.enc.features
         eb = emb_bar[:, :self.LF].T.reshape(L, F, n)
         ge = g_emb[:, :self.LF].T.reshape(L, F, n)
