@@ -348,13 +348,13 @@ def parse_set(item: str) -> tuple[str, Any]:
 
 
 def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any],
-                 preset: str | None = None, *, bare: bool = False) -> Config:
-    """Defaults, then the preset (rnbf_cli/presets.py; None: the default one; none at all with
-    `bare`, which keeps the paper's exact settings), then a --config YAML, then --set
+                 preset: str | None = None) -> Config:
+    """Defaults, then the preset (rnbf_cli/presets.py; None: the default one; "bare" lays
+    nothing over the defaults, the paper's exact settings), then a --config YAML, then --set
     key=value, then the explicit flags (None: unset)."""
     from rnbf_cli.presets import preset_values
     cfg = Config()
-    for dotted, value in ({} if bare else preset_values(preset)).items():
+    for dotted, value in preset_values(preset).items():
         cfg.set(dotted, value)
     if config_file:
         for dotted, value in Config.file_values(config_file).items():

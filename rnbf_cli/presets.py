@@ -1,13 +1,14 @@
-"""Named starting configs: `--preset paper` (the default: the paper's network and losses) and
-`--preset fast` (a multi-resolution feature grid with a small MLP, sdf/grid.py). A preset is a
+"""Named starting configs: `--preset paper` (the default: the paper's network and losses),
+`--preset fast` (a multi-resolution feature grid with a small MLP, sdf/grid.py) and `--preset
+bare` (nothing laid over the defaults: the paper's exact settings). A preset is a
 set of config keys laid over the defaults, under any --config file, --set and flag
 (config.build_config). `fast` has the lower error at every rate on office0 at a fifth of the
 time per update, but it is not the default: the paper preset overestimates less at every rate,
 has the lower 7-Scenes residual, and on the shipped fixture its causal
 `cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
-passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`) stay the
-paper's exact settings: sweeps, `compare-losses`, `make eval` and the closed-loop trials use
-them, so their figures measure the paper's claim.
+passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`, `--preset
+bare`) stay the paper's exact settings: `compare-losses`, `make eval` and the closed-loop trials
+use them, so their figures measure the paper's claim.
 
 The measurements behind each choice are in BENCHMARKS.md ("Accuracy").
 """
@@ -66,6 +67,9 @@ PRESETS: dict[str, dict[str, Any]] = {
              "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0125,
              "sampling.rays_per_frame": 150, "train.served_average": 0.8, "train.warmup_iters": 100,
              "train.matmul_precision": "medium", "keyframes.render_samples": 32},
+    # The paper's exact settings, config.py's defaults alone: what compare-losses (`make eval`)
+    # and the closed-loop trials train with, so that they measure the paper's own method.
+    "bare": {},
 }
 DEFAULT_PRESET = "paper"  # what `rnbf train` uses without --preset
 

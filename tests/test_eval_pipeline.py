@@ -77,6 +77,16 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert (work / "report" / "huber_vs_l1.png").exists()
     lines = (work / "cell_cmds.txt").read_text().splitlines()
     assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100
+    # every run trained from the paper's exact settings, not `rnbf train`'s default preset
+    import yaml
+
+    from rnbf_cli.config import Config
+    bare = Config().to_dict()
+    for cell in (work / "cells").iterdir():
+        cfg = yaml.safe_load((cell / cell.name / "config.yaml").read_text())
+        assert cfg["train"]["warmup_iters"] == bare["train"]["warmup_iters"]
+        assert cfg["loss"]["huber_per_delta"] is bare["loss"]["huber_per_delta"] is False
+        assert cfg["sampling"]["bound_frame_points"] == bare["sampling"]["bound_frame_points"]
     assert "--report-only" in (work / "sweep.sh").read_text().splitlines()[-1]
     rows = json.loads((work / "results.json").read_text())
     assert rows["executor"] == {"executor": "local", "jobs": 2, "threads_per_cell": 1}

@@ -25,6 +25,8 @@ def test_presets_lay_under_config_files_and_sets(tmp_path):
     assert fast.model.encoding == "grid" and fast.model.hidden_dim < Config().model.hidden_dim
     assert build_config(None, [], {}, "paper").to_dict() == build_config(None, [], {}).to_dict()  # the default
     assert build_config(None, [], {}, "paper").model == Config().model  # the paper's network
+    assert build_config(None, [], {}, "bare").to_dict() == Config().to_dict()  # the paper's exact settings
+    assert build_config(None, [], {}, "bare").to_dict() != build_config(None, [], {}).to_dict()
     # a config file's keys (even one at its default value) and --set win over the preset
     (tmp_path / "c.yaml").write_text("model:\n  hidden_dim: 256\n")
     cfg = build_config(tmp_path / "c.yaml", ["model.grid_levels=4"], {}, "fast")

@@ -61,6 +61,8 @@ def compare_losses(
     cpus_per_task: int = typer.Option(1, "--cpus-per-task", help="ray: CPUs (and torch threads) per run."),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="ray: join this cluster."),
     sets: Optional[List[str]] = typer.Option(None, "--set", help="Config overrides for every neural run."),
+    preset: str = typer.Option("bare", "--preset", help="Starting config of every neural run: bare (the paper's "
+                               "exact settings, the default) | paper | fast."),
     script_only: bool = typer.Option(False, "--script-only", help="Only write WORK/sweep.sh and its lines."),
     report_only: bool = typer.Option(False, "--report-only", help="Only aggregate the evaluations already in WORK."),
     over_time: bool = typer.Option(False, "--over-time", help="Evaluate every snapshot too (needs --set "
@@ -75,7 +77,8 @@ def compare_losses(
     sw = LossSweep(datasets=datasets, gt=gt, work=work, report_dir=report_dir,
                    deltas=parse_floats(deltas, tuple(range(0, 20)), "--deltas") if deltas.strip() else [],
                    seeds=[int(s) for s in (parse_floats(seeds, tuple(range(1, 50)), "--seeds") or [])],
-                   floor=floor, tsdf=tsdf, sets=list(sets or []), over_time=over_time)
+                   floor=floor, tsdf=tsdf, sets=list(sets or []), over_time=over_time,
+                   preset=preset)
     ex = _executor(executor, jobs, cpus_per_task, ray_address, None)
     again = [sys.executable, "-m", "rnbf_cli.cli.main"] + sys.argv[1:] + ["--report-only"]
     report_cmd = " ".join(shlex.quote(a) for a in again if a != "--script-only")

@@ -50,7 +50,8 @@ def plan(datasets, deltas, floors, seeds, tsdf: bool) -> list[Job]:
 
 def cells(jobs: list[Job], work: Path, gt: Path, extra: list[str], over_time: bool = False) -> list[Cell]:
     """Each job as one cell: `rnbf train` into WORK/cells/NAME/NAME (the run named as the cell, so
-    its reports and error maps are too), then `rnbf eval` into WORK/cells/NAME/eval."""
+    its reports and error maps are too), then `rnbf eval` into WORK/cells/NAME/eval. `extra`
+    (the preset and --set overrides) goes to every neural run."""
     out = []
     for j in jobs:
         folder = work / "cells" / j.name
@@ -187,9 +188,14 @@ class LossSweep:
     tsdf: bool = False
     sets: list[str] = field(default_factory=list)  # config overrides for every neural run
     over_time: bool = False
+    # the starting config of every neural run: the paper's exact settings, since the sweep tests
+    # the paper's claim (`rnbf train`'s default preset changes its losses: the Huber over delta)
+    preset: str = "bare"
 
     def validate(self) -> None:
         from rnbf_cli.dataset.store import MANIFEST
+        from rnbf_cli.presets import preset_values
+        preset_values(self.preset)  # an unknown one: one line naming the known
         if self.floor not in FLOOR_CHOICES:
             raise ConfigError(f"--floor must be on, off or both (got '{self.floor}')")
         if any(not d > 0 for d in self.deltas):
@@ -206,7 +212,7 @@ class LossSweep:
 
     def plan(self) -> tuple[list[Job], list[Cell]]:
         js = plan(self.datasets, self.deltas, FLOOR_CHOICES[self.floor], self.seeds, self.tsdf)
-        extra = [a for s in self.sets for a in ("--set", s)]
+        extra = ["--preset", self.preset] + [a for s in self.sets for a in ("--set", s)]
         return js, cells(js, self.work.resolve(), Path(self.gt).resolve(), extra, self.over_time)
 
 

@@ -71,7 +71,7 @@ def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
             f"floor.up={up}"]
     base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
         ["loss.near_surface=huber", "floor.method=geometric"]
-    return build_config(None, base + list(opts.sets), {}, bare=True)
+    return build_config(None, base + list(opts.sets), {}, "bare")
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
