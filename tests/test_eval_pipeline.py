@@ -63,6 +63,13 @@ def test_tsdf_baseline_is_a_distance_field(cli, noisy_dataset, tmp_path):
     assert rep["runs"][0]["method"] == "tsdf" and rep["runs"][0]["visible"]["observed"]["l1"] < 0.1
 
 
+def test_compare_losses_with_an_unknown_preset_is_one_line_and_exit_2(cli, fixture_dataset, tmp_path):
+    line = error_line(cli("compare-losses", fixture_dataset, "--gt", FIXTURES / "scene_mesh.ply", "--work",
+                          tmp_path / "w", "--preset", "turbo", expect=2))
+    assert "--preset turbo" in line and "bare" in line
+    assert not (tmp_path / "w").exists()
+
+
 @pytest.mark.slow(minutes=5)
 def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     tiny = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=32", "--set", "model.concat_layer=1",
