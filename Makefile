@@ -90,7 +90,8 @@ bench-rerun: setup
 	$(PY) benchmarks/rerun_overhead.py --repeat 5
 
 # Replica office0 along its first 300 poses with D435-like noise (half resolution, 600x340):
-# Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF.
+# Huber (delta 0.05) and L1 with floor segmentation, 3 seeds each, simulated 10 Hz, plus TSDF;
+# every neural run from the paper's exact settings (compare-losses' default --preset bare).
 REPLICA ?= ../shared/data/replica-office0
 EVAL_WORK ?= eval-work
 eval: setup
@@ -110,7 +111,7 @@ accuracy: setup
 	$(PY) benchmarks/accuracy.py
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
-# parametric and nominal once, two trials at a time (~20 min on 2 cores). The learned methods
+# parametric and nominal once, two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core AMD EPYC). The learned methods
 # run the tests' small preset (3 x 64 network, 100 rays, iSDF's learning rate): the paper's
 # 4 x 256 at 10 Hz would take hours here. tsdf is left out (an update at 2 cm grows to 0.5 s
 # here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
