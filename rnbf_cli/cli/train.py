@@ -17,8 +17,7 @@ def register(app: typer.Typer) -> None:
         dataset: Optional[Path] = typer.Argument(None, help="An rnbf dataset (from `rnbf ingest`)."),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run folder to write."),
         resume: Optional[Path] = typer.Option(None, "--resume", help="Continue an interrupted run folder."),
-        preset: Optional[str] = typer.Option(None, "--preset", help="paper (default) | fast | bare (the paper's "
-                                             "exact settings): the starting config."),
+        preset: Optional[str] = typer.Option(None, "--preset", help="paper (default) | fast | bare (the paper's exact settings)"),
         config: Optional[Path] = typer.Option(None, "--config", help="A YAML config (see `rnbf dump-config`)."),
         sets: Optional[List[str]] = typer.Option(None, "--set", help="Override any config key: section.key=value."),
         clock: Optional[str] = typer.Option(None, help="simulated | wall | every-frame."),
