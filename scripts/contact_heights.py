@@ -34,7 +34,7 @@ def contacts(work: Path, scenarios: Path = Path("scenarios")) -> list[dict]:
         w.at(float(ticks["t"][k]))
         xi = (ticks["x"][k], ticks["y"][k], ticks["theta"][k])
         along = w.truth.unsigned_distance(w.axis_points(xi))
-        at_camera = w.truth.unsigned_distance(w.base(xi)[None] + w.scenario.camera.height * w.frame.up[None])[0]
+        at_camera = w.truth.unsigned_distance(w.camera_pose(xi)[None, :3, 3])[0]
         out.append({"scenario": d["scenario"], "trial": f"{d['method']}-s{d['seed']}",
                     "clearance_m": float(ticks["clearance"][k]), "contact_height_m": float(w.axis[int(np.argmin(along))]),
                     "camera_height_distance_m": float(at_camera)})
