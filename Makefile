@@ -113,8 +113,8 @@ accuracy: setup
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
 # parametric and nominal once, two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core
 # AMD EPYC). The learned methods run the tests' small preset (3 x 64 network, 100 rays, iSDF's
-# learning rate): the paper's 4 x 256 at 10 Hz would take hours here. tsdf is left out (an update at 2 cm grows to 0.5 s
-# here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
+# learning rate): the paper's 4 x 256 at 10 Hz would take hours here. tsdf is left out (an
+# update at 2 cm grows to 0.5 s here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
 SIM_WORK ?= sim-work
 SIM_PRESET ?= --set model.hidden_layers=3 --set model.hidden_dim=64 --set model.concat_layer=1 \
   --set sampling.rays_per_frame=100 --set optim.lr=0.0013
