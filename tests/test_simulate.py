@@ -79,6 +79,47 @@ def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim
     assert Run(Path(tsdf["files"]["run"])).is_tsdf and got
 
 
+def test_a_trial_records_where_it_came_nearest_and_where_a_collision_touched(box_sim):
+    """The nominal robot drives into the box's vertical edge (1.5 m high, above the robot's 1.2 m):
+    it touches over the whole axis, and the camera on that axis is as near as the contact. The
+    filtered robots never let the box inside their cylinder."""
+    out, sim = box_sim
+    by = {t["method"]: t for t in sim["trials"]}
+    c = by["nominal"]["closest"]
+    assert c["contact_heights_m"] == pytest.approx([0.05, 1.2]) and c["clearance_m"] < 0
+    assert c["true_at_camera_m"] == pytest.approx(c["clearance_m"] + 0.3, abs=2e-3) and c["camera_height_m"] == 1.1
+    for m in ("parametric", "rnbf"):
+        assert by[m]["closest"]["contact_heights_m"] is None and by[m]["closest"]["clearance_m"] > 0
+    z = np.load(by["rnbf"]["files"]["ticks"])  # every tick's profile by height; its minimum is the clearance's
+    assert z["axis_true"].shape == (len(z["t"]), len(z["axis_heights"]))
+    np.testing.assert_allclose(z["axis_true"].min(1), z["true"])
+    assert "- box, nominal (1 collided): the obstacle entered the robot between 0.05 and 1.20 m" in \
+        (out / "report.md").read_text()
+
+
+def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height():
+    """Beside a 0.6 m hospital bed, 0.2 m from its edge: the axis is 0.2 m from the bed up to its
+    top and sqrt(0.2^2 + (h - 0.6)^2) above, so a 0.3 m robot overlaps it up to 0.82 m, and at the
+    camera's 1.1 m the bed is 0.54 m away, beyond the radius a camera-height barrier keeps."""
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.trial import closest_approach
+    from rnbf_cli.sim.world import World
+    sc = load_scenario(ROOT / "scenarios" / "hospital-2-cart.yaml")
+    world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
+    state = (3.2, 2.2, np.pi / 2)  # the bed at x 2.75..3.65 spans y 2.4..3.4
+    prof, at_camera = world.axis_profile(state)
+    expect = np.where(world.axis <= 0.6, 0.2, np.hypot(0.2, world.axis - 0.6))
+    np.testing.assert_allclose(prof, expect, atol=1e-4)
+    assert at_camera == pytest.approx(np.hypot(0.2, 0.5), abs=1e-4)
+    assert prof.min() == pytest.approx(world.axis_distance(state))
+    ticks = {"t": np.array([0.0]), "clearance": np.array([prof.min() - 0.3]), "axis_true": prof[None],
+             "axis_heights": world.axis, "true_camera": np.array([at_camera])}
+    c = closest_approach(ticks, sc)
+    assert c["contact_heights_m"] == pytest.approx([0.05, 0.8]) and c["nearest_height_m"] == pytest.approx(0.05)
+    assert c["true_at_camera_m"] > sc.robot.radius
+
+
 def test_rerun_skips_complete_trials(box_sim, cli):
     out, sim = box_sim
     res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL,

@@ -51,6 +51,23 @@ def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[
     return rows
 
 
+def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
+    """Where the collided trials touched (trial.json's `closest`): the heights above the floor at
+    which the obstacle entered the robot's cylinder, and its true distance at the camera's height,
+    where the `point` barrier reads the field. Per scenario and method, over its collided trials."""
+    out = []
+    for r in rows:
+        hit = [t["closest"] for t in trials if t["scenario"] == r["scenario"] and t["method"] == r["method"]
+               and t["outcome"] == "collided" and t.get("closest", {}).get("contact_heights_m")]
+        if hit:
+            lo, hi = min(c["contact_heights_m"][0] for c in hit), max(c["contact_heights_m"][1] for c in hit)
+            cam = [c["true_at_camera_m"] for c in hit]
+            out.append(f"- {r['scenario']}, {r['method']} ({len(hit)} collided): the obstacle entered the robot "
+                       f"between {lo:.2f} and {hi:.2f} m above the floor; at the camera's height "
+                       f"({hit[0]['camera_height_m']:g} m) it was {min(cam):.2f}-{max(cam):.2f} m from the axis.")
+    return ["Where the collisions touched:", *out, ""] if out else []
+
+
 def _fmt(v, spec="{:.1f}", none="–"):
     return none if v is None else spec.format(v)
 
@@ -86,6 +103,7 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
               "of moving ticks where the filter changed the nominal input. SDF error: mean |learned - true| "
               "distance from the robot's axis along its path, where the true distance is under 2 m. A trial "
               "that leaves the scene's bounds ends there (not reached).", ""]
+    lines += contact_lines(sim["trials"], rows)
     for sc in scenarios.values():
         png = out / f"paths_{sc.name}.png"
         plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])

@@ -83,7 +83,9 @@ def online_map(method: str, scenario: Scenario, opts: TrialOptions):
 
 
 TICK_KEYS = ("t", "x", "y", "theta", "v_nom", "w_nom", "v", "w", "h", "active", "feasible", "clearance", "est",
-             "true", "updates", "filter_ms")
+             "true", "true_camera", "updates", "filter_ms")
+# beside them in ticks.npz: "axis_true" (ticks, heights), the true distance at each height of the
+# robot's axis ("axis_heights", World.axis), from which the summary's `closest` is read
 
 
 def cbf_config(opts: TrialOptions, scenario: Scenario):
@@ -114,6 +116,7 @@ class Trial:
         self.newest = None
         self.next_cam = self.next_sdf = 0.0
         self.rec = {k: [] for k in TICK_KEYS}
+        self.profiles: list[np.ndarray] = []  # per tick, World.axis_profile's distances by height
         self.observer = observer  # e.g. viz/sim_live.SimRecorder: told of every frame and tick
 
     def run(self, progress=None) -> tuple[dict, dict]:
@@ -142,6 +145,7 @@ class Trial:
                 break
             self.state = step(self.state, u, dt, self.sc.robot.a)
         ticks = {k: np.asarray(v) for k, v in self.rec.items()}
+        ticks |= {"axis_true": np.asarray(self.profiles), "axis_heights": self.world.axis}
         return summarise(ticks, self.sc, self.opts, outcome, t_end, self.learned, self.cfg), ticks
 
     def _camera(self, t: float) -> None:
@@ -181,10 +185,12 @@ class Trial:
         else:
             u, h, active, feasible = u_nom, math.nan, False, True
         fms = (time.perf_counter() - t0) * 1e3
-        true = self.world.axis_distance(self.state)
+        profile, true_camera = self.world.axis_profile(self.state)
+        true = float(profile.min())
+        self.profiles.append(profile)
         est = _learned_distance(self.learned, self.world, self.state)
         vals = (t, *self.state, *u_nom, *u, h, active, feasible, true - self.sc.robot.radius, est, true,
-                self.learned.updates if self.learned else 0, fms)
+                true_camera, self.learned.updates if self.learned else 0, fms)
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
         if self.observer is not None:
@@ -224,6 +230,21 @@ def _learned_distance(learned, world: World, state) -> float:
     return float(np.min(s))
 
 
+def closest_approach(ticks: dict, scenario: Scenario) -> dict:
+    """Where the robot came nearest an obstacle (its contact, when it collided): the tick, the
+    clearance, the heights above the floor at which the obstacle lay inside the robot's cylinder
+    (None when it never did), the height of the nearest point (the lowest, on a tie) and the true
+    distance at the camera's height, where the `point` barrier reads the field: a contact far below
+    the camera shows there as a larger distance."""
+    k = int(np.argmin(ticks["clearance"]))
+    prof, heights = ticks["axis_true"][k], ticks["axis_heights"]
+    inside = heights[prof < scenario.robot.radius]
+    return {"t_s": float(ticks["t"][k]), "clearance_m": float(ticks["clearance"][k]),
+            "contact_heights_m": [float(inside.min()), float(inside.max())] if inside.size else None,
+            "nearest_height_m": float(heights[int(np.argmin(prof))]),
+            "camera_height_m": scenario.camera.height, "true_at_camera_m": float(ticks["true_camera"][k])}
+
+
 def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str, t_end, learned, cfg) -> dict:
     xy = np.stack([ticks["x"], ticks["y"]], 1)
     moving = ticks["t"] + 1e-9 >= scenario.wait_s
@@ -238,7 +259,7 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
            "interventions": float(ticks["active"][moving].mean()) if moving.any() else 0.0,
            "infeasible_ticks": int((ticks["feasible"] == 0).sum()),
            "final_goal_distance_m": float(np.hypot(*(np.asarray(scenario.goal) - xy[-1]))),
-           "ticks": int(len(ticks["t"])),
+           "ticks": int(len(ticks["t"])), "closest": closest_approach(ticks, scenario),
            "filter_ms_median": float(np.median(ticks["filter_ms"])),
            "cbf": {"margin": cfg.margin, "gamma": cfg.gamma, "alpha": cfg.alpha, "a": cfg.a}}
     if learned is not None:

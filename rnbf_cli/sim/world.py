@@ -72,6 +72,16 @@ class World:
         """True distance from the robot's axis to the nearest obstacle (floor excluded)."""
         return float(self.axis_distances(self.base(xi)[None])[0])
 
+    def axis_profile(self, xi) -> tuple[np.ndarray, float]:
+        """True distance to the nearest obstacle at each of the axis' heights (`self.axis`), and at
+        the camera's height: where a collision touches, and what a barrier read at the camera saw
+        of it. Its minimum is `axis_distance` (the same per-point queries, in one call)."""
+        base = self.base(xi)
+        up = self.frame.up
+        pts = np.vstack([base + self.axis[:, None] * up, base + self.scenario.camera.height * up])
+        d = self.truth.unsigned_distance(pts)
+        return d[:-1], float(d[-1])
+
     def axis_distances(self, bases: np.ndarray) -> np.ndarray:
         """`axis_distance` of a robot standing at each of the world points `bases` (N, 3) on the
         floor plane: one query for all of them (a floor plan's grid)."""
