@@ -61,10 +61,11 @@ def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
                and t["outcome"] == "collided" and t.get("closest", {}).get("contact_heights_m")]
         if hit:
             lo, hi = min(c["contact_heights_m"][0] for c in hit), max(c["contact_heights_m"][1] for c in hit)
-            cam = [c["true_at_camera_m"] for c in hit]
+            cam = sorted(f"{c['true_at_camera_m']:.2f}" for c in hit)
+            cam = cam[0] if cam[0] == cam[-1] else f"{cam[0]}-{cam[-1]}"
             out.append(f"- {r['scenario']}, {r['method']} ({len(hit)} collided): the obstacle entered the robot "
                        f"between {lo:.2f} and {hi:.2f} m above the floor; at the camera's height "
-                       f"({hit[0]['camera_height_m']:g} m) it was {min(cam):.2f}-{max(cam):.2f} m from the axis.")
+                       f"({hit[0]['camera_height_m']:g} m) it was {cam} m from the axis.")
     return ["Where the collisions touched:", *out, ""] if out else []
 
 
