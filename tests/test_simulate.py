@@ -194,6 +194,8 @@ def test_malformed_file_and_unknown_method(tmp_path, cli):
     assert "--method 'magic'" in error_line(res)
     res = cli("simulate", BOX, "--out", tmp_path / "c", "--barrier", "wall", expect=2)
     assert "--barrier 'wall'" in error_line(res)
+    res = cli("simulate", BOX, "--out", tmp_path / "d", "--preset", "quick", expect=2)
+    assert "--preset 'quick': unknown (known: paper, fast, bare)" in error_line(res) and not (tmp_path / "d").exists()
 
 
 def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():
@@ -271,3 +273,10 @@ def test_the_trials_learn_with_the_papers_settings_and_the_users_overrides():
     assert rnbf.loss.trunc_distance == bare.loss.trunc_distance and rnbf.train.warmup_iters == bare.train.warmup_iters
     assert (rnbf.loss.near_surface, rnbf.floor.method, rnbf.train.seed, rnbf.optim.lr) == ("huber", "geometric", 3, 0.0013)
     assert (isdf.loss.near_surface, isdf.floor.method) == ("l1", "none")
+    # --preset fast: the grid under the method's loss and floor and the user's --set
+    fast = learned_config("rnbf", sc, TrialOptions(preset="fast", sets=["optim.lr=0.003"]))
+    assert (fast.model.encoding, fast.sampling.bound_frame_points, fast.loss.near_surface) == ("grid", 400, "huber")
+    assert fast.optim.lr == 0.003 and learned_config("isdf", sc, TrialOptions(preset="fast")).loss.near_surface == "l1"
+    from rnbf_cli.sim.campaign import trial_args
+    assert "--preset" not in trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions())  # earlier folders stay complete
+    assert trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions(preset="fast"))[-2:] == ("--preset", "fast")

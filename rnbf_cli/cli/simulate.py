@@ -19,11 +19,16 @@ BARRIER_HELP = ("point (default): the SDF at the camera, on the robot's axis, mi
                 "elevation, margin 0.46, 15 h^5).")
 
 
-def _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, method="rnbf", seed=0):
+PRESET_HELP = ("The learned methods' starting config: bare (the paper's exact settings, as its Table I), paper or "
+               "fast (as rnbf train --preset); the method's loss and floor, then --set, on top.")
+
+
+def _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method="rnbf",
+             seed=0):
     from rnbf_cli.sim.trial import TrialOptions
     return TrialOptions(method=method, seed=seed, barrier=barrier, noise=noise, sdf_rate=sdf_rate, clock=clock,
-                        rate=rate, margin=margin, gamma=gamma, w_weight=w_weight, sets=list(sets or []),
-                        device=device).validate()
+                        rate=rate, margin=margin, gamma=gamma, w_weight=w_weight, preset=preset,
+                        sets=list(sets or []), device=device).validate()
 
 
 def simulate(
@@ -42,6 +47,7 @@ def simulate(
     margin: float = typer.Option(0.1, "--margin", help="Metres kept beyond the robot's radius."),
     gamma: float = typer.Option(1.0, "--gamma", help="CBF gain: h' >= -gamma h."),
     w_weight: float = typer.Option(1e-4, "--w-weight", help="QP cost of turning against braking."),
+    preset: str = typer.Option("bare", "--preset", help=PRESET_HELP),
     sets: Optional[List[str]] = typer.Option(None, "--set", help="Config overrides for the learned methods."),
     device: str = typer.Option("cpu", "--device", help="Torch device of the learned methods (cpu, cuda)."),
     executor: str = typer.Option("local", "--executor", help=EXECUTOR_HELP),
@@ -57,7 +63,7 @@ def simulate(
     the CBF-QP on that SDF filters every input. Writes sim.json, report.md and path figures."""
     from rnbf_cli.sim.campaign import Campaign
     from rnbf_cli.sim.campaign import simulate as run
-    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device)
+    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset)
     c = Campaign(scenarios=[Path(s) for s in scenarios], out=out,
                  methods=[m.strip() for m in method.split(",") if m.strip()], trials=trials, seed=seed,
                  opts=opts, force=force, rerun=rerun)
@@ -88,6 +94,7 @@ def simulate_trial(
     margin: float = typer.Option(0.1, "--margin"),
     gamma: float = typer.Option(1.0, "--gamma"),
     w_weight: float = typer.Option(1e-4, "--w-weight"),
+    preset: str = typer.Option("bare", "--preset"),
     sets: Optional[List[str]] = typer.Option(None, "--set"),
     device: str = typer.Option("cpu", "--device"),
     rerun: Optional[Path] = typer.Option(None, "--rerun"),
@@ -96,7 +103,8 @@ def simulate_trial(
 ):
     """One trial of `rnbf simulate` into its own folder (what each of its cells runs)."""
     from rnbf_cli.sim.campaign import run_one
-    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, method, seed)
+    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method,
+                    seed)
     res = run_one(scenario, out, opts, force, rerun=rerun)
     if as_json:
         emit_json(res)

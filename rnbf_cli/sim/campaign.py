@@ -56,6 +56,8 @@ def trial_args(scenario: Path, method: str, seed: int, out: Path, o: TrialOption
             "--barrier", o.barrier, "--noise", o.noise, "--sdf-rate", f"{o.sdf_rate:g}", "--clock", o.clock,
             "--rate", f"{o.rate:g}", "--margin", f"{o.margin:g}", "--gamma", f"{o.gamma:g}",
             "--w-weight", f"{o.w_weight:g}", "--device", o.device]
+    if o.preset != "bare":  # named only when not the default, so earlier folders' trials stay complete
+        args += ["--preset", o.preset]
     for s in o.sets:
         args += ["--set", s]
     return tuple(args)

@@ -82,7 +82,8 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
              else "wall: an update lands after its measured compute time")
     last_seed = sim["seed"] + sim["trials_per_learned"] - 1
     lines = ["# Closed-loop simulation", "",
-             f"Barrier `{o['barrier']}`, noise `{o['noise']}`, SDF updates at {o['sdf_rate']:g} Hz on the "
+             f"Barrier `{o['barrier']}`, noise `{o['noise']}`, learned methods from the "
+             f"`{o.get('preset', 'bare')}` preset, SDF updates at {o['sdf_rate']:g} Hz on the "
              f"`{o['clock']}` clock ({clock}), CBF-QP at {o['rate']:g} Hz, margin {o['margin']:g} m beyond the "
              f"robot's radius, {sim['trials_per_learned']} trials per learned method (seeds {sim['seed']}.."
              f"{last_seed}); parametric and nominal do not depend on the seed and run once.", "",

@@ -41,7 +41,8 @@ class TrialOptions:
     margin: float = 0.1  # metres kept beyond the robot's radius (point, body)
     gamma: float = 1.0
     w_weight: float = 1e-4  # cost of turning against braking: the RNBF code's, so the filter steers round
-    sets: list[str] = field(default_factory=list)  # config overrides for the learned methods
+    preset: str = "bare"  # the learned methods' starting config (presets.py); bare: the paper's settings
+    sets: list[str] = field(default_factory=list)  # config overrides for the learned methods, over the preset
     device: str = "cpu"
 
     def validate(self) -> "TrialOptions":
@@ -50,6 +51,9 @@ class TrialOptions:
             raise ConfigError(f"--method '{self.method}': unknown (known: {', '.join(METHODS)})")
         if self.barrier not in BARRIERS:
             raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
+        from rnbf_cli.presets import PRESETS
+        if self.preset not in PRESETS:
+            raise ConfigError(f"--preset '{self.preset}': unknown (known: {', '.join(PRESETS)})")
         if self.clock not in CLOCKS:
             raise ConfigError(f"--clock '{self.clock}': expected sim or wall")
         ok = all(math.isfinite(v) for v in (self.sdf_rate, self.rate, self.margin, self.gamma))
@@ -62,16 +66,17 @@ def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     """The paper's method (Huber, floor segmented), the iSDF baseline (L1, no floor) or the TSDF
     baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top.
     The learned methods start from the paper's own settings (the bare defaults, as compare-losses
-    and make eval): the trials replicate the paper's Table I. Not from the paper preset: its
-    every-frame cloud in the bound, tuned on office0's recorded pan, timed out or collided in
-    hospital-1-column's closed loop (BENCHMARKS.md, "The closed loop and the paper preset")."""
+    and make eval; `opts.preset` names another): the trials replicate the paper's Table I. Not
+    from the paper preset: its every-frame cloud in the bound, tuned on office0's recorded pan,
+    timed out or collided in hospital-1-column's closed loop (BENCHMARKS.md, "The closed loop and
+    the paper preset")."""
     from rnbf_cli.config import build_config
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
             f"floor.up={up}"]
     base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
         ["loss.near_surface=huber", "floor.method=geometric"]
-    return build_config(None, base + list(opts.sets), {}, "bare")
+    return build_config(None, base + list(opts.sets), {}, opts.preset)
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
@@ -240,8 +245,9 @@ def closest_approach(ticks: dict, scenario: Scenario) -> dict:
     prof, heights = ticks["axis_true"][k], ticks["axis_heights"]
     inside = heights[prof < scenario.robot.radius]
     return {"t_s": float(ticks["t"][k]), "clearance_m": float(ticks["clearance"][k]),
-            "contact_heights_m": [float(inside.min()), float(inside.max())] if inside.size else None,
-            "nearest_height_m": float(heights[int(np.argmin(prof))]),
+            # heights to the millimetre: the axis samples are multiples of 5 cm up to float error
+            "contact_heights_m": [round(float(inside.min()), 3), round(float(inside.max()), 3)] if inside.size else None,
+            "nearest_height_m": round(float(heights[int(np.argmin(prof))]), 3),
             "camera_height_m": scenario.camera.height, "true_at_camera_m": float(ticks["true_camera"][k])}
 
 
@@ -251,7 +257,8 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
     near = ticks["true"] < ERROR_RANGE_M  # where the barrier matters; far off, both are just "far"
     err = np.abs(ticks["est"] - ticks["true"])[near]
     out = {"scenario": scenario.name, "method": opts.method, "seed": opts.seed, "barrier": opts.barrier,
-           "clock": opts.clock, "noise": opts.noise, "sdf_rate_hz": opts.sdf_rate, "controller_hz": opts.rate,
+           "clock": opts.clock, "noise": opts.noise, "preset": opts.preset, "sdf_rate_hz": opts.sdf_rate,
+           "controller_hz": opts.rate,
            "outcome": outcome, "safe": outcome != "collided", "reached": outcome == "reached",
            "duration_s": None if outcome != "reached" else round(float(t_end) - scenario.wait_s, 3),
            "min_clearance_m": float(ticks["clearance"].min()),
