@@ -420,12 +420,15 @@ def test_an_interrupt_inside_an_import_lands_after_it(sig, tmp_path):
               "from rnbf_cli.cli.main import _interrupt\n"
               "signal.signal(signal.SIGTERM, _interrupt); signal.signal(signal.SIGINT, _interrupt)\n"
               f"sys.path.insert(0, {str(tmp_path)!r})\n"
-              "try:\n    import slow_module\n    print('imported', slow_module.COMPLETE, flush=True)\n"
-              "    time.sleep(5)\n    print('not interrupted')\n"
-              "except KeyboardInterrupt:\n    print('interrupted; module complete:', 'slow_module' in sys.modules)\n")
+              "try:\n    import slow_module\n    time.sleep(5)\n    print('not interrupted')\n"
+              "except KeyboardInterrupt:\n"
+              "    print('interrupted; module complete:', getattr(sys.modules.get('slow_module'), 'COMPLETE', None))\n")
+    # the interrupt lands at any moment after the import (the handler resends the signal every 50
+    # ms), so only the handler prints: a module interrupted inside its body would not be in
+    # sys.modules, and one that ran to its end has COMPLETE
     r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.splitlines() == ["imported True", "interrupted; module complete: True"], r.stdout
+    assert r.stdout.splitlines() == ["interrupted; module complete: True"], r.stdout
 
 
 def test_sigterm_stops_export_mesh_with_130(trained_fixture_run, tmp_path):
