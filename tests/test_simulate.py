@@ -195,7 +195,7 @@ def test_malformed_file_and_unknown_method(tmp_path, cli):
     res = cli("simulate", BOX, "--out", tmp_path / "c", "--barrier", "wall", expect=2)
     assert "--barrier 'wall'" in error_line(res)
     res = cli("simulate", BOX, "--out", tmp_path / "d", "--preset", "quick", expect=2)
-    assert "--preset 'quick': unknown (known: paper, fast, bare)" in error_line(res) and not (tmp_path / "d").exists()
+    assert "--preset quick: unknown preset; known: paper, fast, bare" in error_line(res) and not (tmp_path / "d").exists()
 
 
 def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():

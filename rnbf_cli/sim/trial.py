@@ -51,9 +51,8 @@ class TrialOptions:
             raise ConfigError(f"--method '{self.method}': unknown (known: {', '.join(METHODS)})")
         if self.barrier not in BARRIERS:
             raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
-        from rnbf_cli.presets import PRESETS
-        if self.preset not in PRESETS:
-            raise ConfigError(f"--preset '{self.preset}': unknown (known: {', '.join(PRESETS)})")
+        from rnbf_cli.presets import preset_values
+        preset_values(self.preset)  # an unknown one: one line naming the known
         if self.clock not in CLOCKS:
             raise ConfigError(f"--clock '{self.clock}': expected sim or wall")
         ok = all(math.isfinite(v) for v in (self.sdf_rate, self.rate, self.margin, self.gamma))

@@ -76,9 +76,7 @@ class World:
         """True distance to the nearest obstacle at each of the axis' heights (`self.axis`), and at
         the camera's height: where a collision touches, and what a barrier read at the camera saw
         of it. Its minimum is `axis_distance` (the same per-point queries, in one call)."""
-        base = self.base(xi)
-        up = self.frame.up
-        pts = np.vstack([base + self.axis[:, None] * up, base + self.scenario.camera.height * up])
+        pts = np.vstack([self.axis_points(xi), self.camera_pose(xi)[:3, 3]])
         d = self.truth.unsigned_distance(pts)
         return d[:-1], float(d[-1])
 
