@@ -145,6 +145,12 @@ def test_a_killed_sweep_reruns_only_the_missing_cells(cli, fixture_dataset, tmp_
     assert [c["status"] for c in rows] == ["done"] * 4
     again = json.loads(cli("sweep", spec, "--work", work, "--json").stdout)
     assert again["run"]["skipped"] == 4 and again["run"]["ran"] == 0
+    moved = tmp_path / "moved"  # a work folder moved elsewhere stays complete, its logs named where they are
+    work.rename(moved)
+    after = json.loads(cli("sweep", spec, "--work", moved, "--json").stdout)
+    assert after["run"]["skipped"] == 4 and after["run"]["ran"] == 0
+    logs = [Path(c["log"]) for c in json.loads((moved / "results.json").read_text())["cells"]]
+    assert all(p.is_relative_to(moved) and p.exists() for p in logs)
 
 
 def test_a_failed_cell_is_reported_and_the_others_finish(cli, fixture_dataset, tmp_path):
@@ -187,3 +193,25 @@ def test_unknown_executor_and_missing_ray_are_usage_errors(cli, fixture_dataset,
     line = error_line(cli("sweep", spec, "--work", tmp_path / "w", "--executor", "ray", expect=EXIT_USAGE))
     assert "pip install 'rnbf[ray]'" in line
     assert not (tmp_path / "w" / "cells").exists()
+
+
+def test_a_record_from_before_the_placeholder_fingerprint_survives_a_move(tmp_path):
+    """cell.json files written before `{cell}` hashed the commands with absolute paths; the log
+    they name tells where they ran, so a moved folder of them is still complete."""
+    import hashlib
+
+    from rnbf_cli.sweep.cell import CELL_JSON, Cell
+
+    def cell(folder: Path, seed: str = "0") -> Cell:
+        return Cell("a", folder, (("train", "data", "--out", str(folder / "run"), "--seed", seed),), "run/run.json")
+
+    old = cell(tmp_path / "w" / "cells" / "a")
+    old.folder.mkdir(parents=True)
+    digest = hashlib.sha256(json.dumps([list(s) for s in old.steps]).encode()).hexdigest()[:16]
+    (old.folder / CELL_JSON).write_text(json.dumps({"status": "done", "fingerprint": digest,
+                                                    "log": str(old.folder / "log.txt")}))
+    assert old.is_done()
+    (tmp_path / "w").rename(tmp_path / "moved")
+    here = tmp_path / "moved" / "cells" / "a"
+    assert cell(here).is_done() and cell(here).status()["log"] == str(here / "log.txt")
+    assert not cell(here, seed="1").is_done()  # other commands: not complete

@@ -4,7 +4,7 @@ A cell is plain data (picklable, so Ray can ship it) and runs the same way under
 executor: its commands as subprocesses with a set thread count, their output in the cell's log,
 and `cell.json` written last and atomically. A folder without `cell.json` is a cell that died
 mid-way; it starts over from scratch. `cell.json` with status "done" and the same commands is
-complete, and a rerun skips it.
+complete, and a rerun skips it, also after the work folder was moved (see `Cell.fingerprint`).
 """
 
 from __future__ import annotations
@@ -42,19 +42,37 @@ class Cell:
 
     @property
     def fingerprint(self) -> str:
-        return hashlib.sha256(json.dumps([list(s) for s in self.steps]).encode()).hexdigest()[:16]
+        """The commands' hash, with the cell's own folder written as `{cell}`: the commands name
+        their outputs by absolute path, so without it a moved or renamed work folder would make
+        every complete cell look changed and run again."""
+        return _digest(self._steps_in("{cell}"))
+
+    def _steps_in(self, root: str) -> list[list[str]]:
+        """The steps with the cell's folder, wherever it starts an argument, replaced by `root`."""
+        own = str(self.folder)
+        return [[root + a[len(own):] if a == own or a.startswith(own + os.sep) else a for a in s]
+                for s in self.steps]
 
     def status(self) -> dict | None:
-        """The recorded outcome, or None when the cell never finished (or its commands changed)."""
+        """The recorded outcome, or None when the cell never finished (or its commands changed).
+        A record of the earlier fingerprint (the commands with absolute paths) counts too, with
+        the folder as it is or as its log names it. The log is named where the cell is now."""
         try:
             rec = json.loads((self.folder / CELL_JSON).read_text())
         except (OSError, ValueError):
             return None
-        return rec if rec.get("fingerprint") == self.fingerprint else None
+        roots = {str(self.folder)} | ({str(Path(rec["log"]).parent)} if isinstance(rec.get("log"), str) else set())
+        if rec.get("fingerprint") not in {self.fingerprint} | {_digest(self._steps_in(r)) for r in roots}:
+            return None
+        return rec | {"log": str(self.folder / CELL_LOG)}
 
     def is_done(self) -> bool:
         rec = self.status()
         return rec is not None and rec.get("status") == DONE
+
+
+def _digest(steps: list[list[str]]) -> str:
+    return hashlib.sha256(json.dumps(steps).encode()).hexdigest()[:16]
 
 
 def rnbf_command(args) -> list[str]:
