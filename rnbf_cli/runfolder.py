@@ -92,7 +92,10 @@ class RunFolder:
 
     @property
     def dataset_path(self) -> Path:
-        return Path(self.meta["dataset"])
+        """run.json's dataset; a relative one lies beside the run (a simulated trial keeps both,
+        so the trial's folder can move)."""
+        path = Path(self.meta["dataset"])
+        return path if path.is_absolute() else (self.path / path).resolve()
 
     def up_axis(self, poses):
         """The up axis the run resolved when it started (run.json's `up`). Runs written before it

@@ -129,6 +129,30 @@ def test_rerun_skips_complete_trials(box_sim, cli):
     assert [t["outcome"] for t in again["trials"]] == [t["outcome"] for t in sim["trials"]]
 
 
+def test_a_moved_simulation_folder_resumes_and_its_trials_still_read(box_sim, cli, tmp_path):
+    """Moved elsewhere, the folder's trials stay complete, the report finds their files where they
+    are now, and a learned trial's run finds its dataset and its scene (eval's ground truth)."""
+    out, sim = box_sim
+    moved = tmp_path / "moved"
+    out.rename(moved)
+    try:
+        res = cli("simulate", BOX, "--out", moved, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1",
+                  *SMALL, "--json", expect=0)
+        again = json.loads(res.stdout[res.stdout.index("{"):])
+        assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 4
+        assert all(Path(f).is_relative_to(moved) for t in again["trials"] for f in t["files"].values())
+        rnbf = next(t for t in again["trials"] if t["method"] == "rnbf")
+        from rnbf_cli.fields.run import Run
+        assert len(Run(Path(rnbf["files"]["run"])).dataset()) == (rnbf["ticks"] + 1) // 2
+        res = cli("eval", rnbf["files"]["run"], "--out", tmp_path / "eval", "--no-mesh", "--every", "10", "--json",
+                  expect=0)
+        scored = json.loads(res.stdout[res.stdout.index("{"):])["runs"][0]
+        assert Path(scored["gt"]) == (moved / "trials" / rnbf["cell"] / "trial" / "scene.ply").resolve()
+        assert np.isfinite(scored["visible"]["observed"]["l1"])
+    finally:
+        moved.rename(out)
+
+
 def test_wall_clock_charges_each_update_its_compute_time(tmp_path, cli):
     """Updates asked for at every controller tick (20 Hz): the simulated clock does all of them;
     the wall clock fits only as many as their measured compute times allow in the 3 s."""

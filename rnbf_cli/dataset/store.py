@@ -178,6 +178,15 @@ class Dataset(Reader):
     def __len__(self) -> int:
         return len(self.poses)
 
+    @property
+    def gt_mesh(self) -> Path | None:
+        """The manifest's ground-truth mesh, if it names one; a relative one lies beside the
+        dataset (a simulated trial's scene, so the trial's folder can move)."""
+        gt = self.manifest.get("gt_mesh")
+        if not gt:
+            return None
+        return Path(gt) if Path(gt).is_absolute() else (self.root / gt).resolve()
+
     def depth(self, i: int) -> np.ndarray:
         path = self.root / (self.manifest["depth"] % i)
         d = read_image(path, cv2.IMREAD_UNCHANGED)

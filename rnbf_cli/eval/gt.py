@@ -65,7 +65,7 @@ def run_ground_truth(run, gt_path: Path | None, required: bool = True) -> MeshGT
     line up with the run's frames (a mesh in another frame gives meaningless distances).
     None when there is none and it is not `required`."""
     ds = run.dataset()
-    path = gt_path or ds.manifest.get("gt_mesh")
+    path = gt_path or ds.gt_mesh
     if not path:
         if required:
             raise InputError(f"{run.path}: no ground-truth mesh; pass --gt MESH")

@@ -111,7 +111,8 @@ def simulate(c: Campaign, executor, on_progress=None) -> dict:
     cells = plan(c, names)
     start = time.perf_counter()
     outcome = run_sweep(cells, executor, on_progress)
-    trials = [r["result"] | {"cell": r["name"]} for r in outcome.records if r.get("status") == "done"]
+    trials = [_rebased(r["result"], cell.folder / TRIAL_DIR) | {"cell": r["name"]}
+              for cell, r in zip(cells, outcome.records) if r.get("status") == "done"]
     out = {"scenarios": {names[p]: str(p) for p in c.scenarios}, "methods": c.methods, "trials_per_learned": c.trials,
            "seed": c.seed, "options": asdict(c.opts), "executor": executor.describe(), "run": outcome.summary(),
            "seconds": round(time.perf_counter() - start, 2), "trials": trials,
@@ -121,6 +122,13 @@ def simulate(c: Campaign, executor, on_progress=None) -> dict:
     atomic_write_json(c.out / SIM_JSON, out)
     raise_if_failed(outcome)
     return out
+
+
+def _rebased(result: dict, trial_dir: Path) -> dict:
+    """A trial's summary with its files named where the trial is now (its cell may have moved
+    since it ran; every file lies directly in the trial folder)."""
+    files = {k: str(trial_dir / Path(v).name) for k, v in result.get("files", {}).items()}
+    return result | ({"files": files} if files else {})
 
 
 def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None,

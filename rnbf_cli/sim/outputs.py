@@ -32,12 +32,13 @@ def write_trial(out: Path, summary: dict, ticks: dict, frames: list, learned, sc
         files = {"ticks": str(out / TICKS)}
         if learned is not None and frames:
             from rnbf_cli.sim.scenes import GENERATED
-            mesh = out / SCENE_PLY if scene.name in GENERATED else Path(scene.path)
+            # a generated scene's mesh beside the dataset, named relative to it: the trial may move
+            mesh = Path("..") / SCENE_PLY if scene.name in GENERATED else Path(scene.path).resolve()
             if scene.name in GENERATED:
                 import open3d as o3d
                 o3d.io.write_triangle_mesh(str(tmp / SCENE_PLY), scene.mesh)
             _write_dataset(tmp / "dataset", frames, mesh)
-            _write_run(tmp / "run", out / "dataset", learned, summary)
+            _write_run(tmp / "run", Path("..") / "dataset", learned, summary)  # relative: the trial may move
             files |= {"dataset": str(out / "dataset"), "run": str(out / "run")}
         summary = summary | {"files": files}
         atomic_write_json(tmp / TRIAL_JSON, summary)
@@ -47,7 +48,7 @@ def write_trial(out: Path, summary: dict, ticks: dict, frames: list, learned, sc
 def _write_dataset(path: Path, frames: list, scene_mesh: Path | None) -> None:
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import DropLog
-    extra = {"gt_mesh": str(Path(scene_mesh).resolve())} if scene_mesh else {}
+    extra = {"gt_mesh": str(scene_mesh)} if scene_mesh else {}
     write_dataset(iter(frames), path, source="rnbf simulate", source_format="simulation", drops=DropLog(),
                   depth_scale=5000.0, extra=extra)
 

@@ -151,8 +151,8 @@ def _log_final_meshes(rec, run, ds, probes) -> list[str]:
         if mesh is not None:
             rec.mesh(R.FINAL_MESH, *mesh, color=(120, 170, 230), static=True)
             logged.append("final")
-    gt = ds.manifest.get("gt_mesh")
-    if gt and Path(gt).exists():
+    gt = ds.gt_mesh
+    if gt and gt.exists():
         import trimesh
         m = trimesh.load(gt, force="mesh", process=False)
         rec.mesh(R.GT_MESH, m.vertices, m.faces, color=(200, 200, 200), static=True)
