@@ -255,6 +255,21 @@ def test_tampered_dataset(cli, tmp_path, fixture_dataset, tamper):
         assert str(ds) in line
 
 
+def test_a_broken_colour_image_stops_only_the_colour_floor(cli, tmp_path, fixture_dataset):
+    """Training reads a frame's colour only where something uses it: the colour floor (or a live
+    recording). With the first frame's colour image garbage, the geometric floor trains, the colour floor
+    stops with one line naming the file."""
+    ds = tmp_path / "ds"
+    shutil.copytree(fixture_dataset, ds)
+    bad = ds / (json.loads((ds / "manifest.json").read_text())["color"] % 0)
+    bad.write_bytes(b"not an image")
+    cli("train", ds, "--out", tmp_path / "geo", "--floor", "geometric", "--max-updates", 6, "--clock", "every-frame",
+        *TINY, expect=0)
+    line = error_line(cli("train", ds, "--out", tmp_path / "col", "--floor", "color", "--max-updates", 6,
+                          "--clock", "every-frame", *TINY, expect=EXIT_INPUT))
+    assert str(bad) in line and "colour frame 0" in line
+
+
 @pytest.mark.parametrize("tamper", ["truncated_model", "empty_model", "garbage_snapshot", "broken_run_json",
                                     "broken_floor", "run_json_list"])
 def test_tampered_run(cli, tmp_path, small_run, tamper):

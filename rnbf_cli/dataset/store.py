@@ -204,10 +204,15 @@ class Dataset(Reader):
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def __getitem__(self, i: int) -> Frame:
+        return self.frame(i)
+
+    def frame(self, i: int, color: bool = True) -> Frame:
+        """Frame i; with `color=False` its colour image is not decoded (rgb None): training
+        without a colour floor or a recording has no use for it, and it costs as much as depth."""
         if not 0 <= i < len(self):
             raise IndexError(i)
         return Frame(i, float(self.timestamps[i]), self.depth(i), self.poses[i].copy(),
-                     self.intrinsics, self.rgb(i), name=f"{self.root.name}/{i:06d}")
+                     self.intrinsics, self.rgb(i) if color else None, name=f"{self.root.name}/{i:06d}")
 
     def describe(self) -> dict:
         m = self.manifest

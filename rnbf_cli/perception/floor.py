@@ -36,6 +36,7 @@ class FloorPlane:
 class NoFloor:
     name = "none"
     plane: FloorPlane | None = None
+    needs_color = False  # whether `mask` reads the colour image
 
     def mask(self, rgb, depth, pose, intr, normals) -> np.ndarray:
         return np.zeros(depth.shape, bool)
@@ -148,6 +149,7 @@ class ColorFloor(NoFloor):
     """
 
     name = "color"
+    needs_color = True
 
     def __init__(self, cfg: FloorConfig, geometric: GeometricFloor | None):
         self.cfg = cfg

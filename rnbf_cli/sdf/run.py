@@ -56,6 +56,8 @@ class TrainingObserver:
     """Told of each frame added and each update, as they happen (`rnbf train --rerun`). The
     defaults do nothing; an observer must be cheap or rate-limit itself: it runs in the loop."""
 
+    wants_color = False  # whether `frame` reads the frame's colour image
+
     def frame(self, t: float, frame, added: dict, floor_mask_bits) -> None:
         pass
 
@@ -185,7 +187,7 @@ class TrainingJob:
             return None
         st = self.state
         st.frames_skipped += max(tick.frame - st.last_frame - 1, 0)
-        frame = self.ds[tick.frame]
+        frame = self.ds.frame(tick.frame, color=self.sdf.floor.needs_color or self.observer.wants_color)
         added = self.sdf.add_frame(frame)
         self.observer.frame(tick.time, frame, added, self.sdf.floor_masks.get(frame.index))
         st.last_frame = tick.frame

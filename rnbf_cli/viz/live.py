@@ -20,6 +20,8 @@ from rnbf_cli.viz.scene import slice_plane, slice_values
 
 
 class LiveRecorder(TrainingObserver):
+    wants_color = True  # it logs the colour images
+
     def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0,
                  flush_every: int = 50):
         self.rec = R.Recorder(path, name=f"train-{Path(path).stem}")
