@@ -121,15 +121,16 @@ def _fast_preset_config():
     return cfg
 
 
-@pytest.mark.parametrize("chunk", [None, 10**9])
+@pytest.mark.parametrize("chunk", [None, 1000, 10**9])
 def test_grid_encoding_fast_equals_autograd_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk):
     """The feature grid's fused pass (sdf/grid.GridFused) against plain autograd through the
     reference encoding, on a real batch after a few steps (so the table is no longer its init):
     the same SDF, input gradient, loss, per-sample losses and parameter gradients (the table's
-    included), to 1e-4. In 4096-row chunks (the CPU's) and as one chunk (what a GPU runs)."""
-    from rnbf_cli.sdf import fused
+    included), to 1e-4. In the grid's CPU chunks, in 1000-row chunks (several, the last one
+    short) and as one chunk (what a GPU runs)."""
+    from rnbf_cli.sdf import grid
     if chunk:
-        monkeypatch.setattr(fused, "CPU_CHUNK", chunk)
+        monkeypatch.setattr(grid, "CPU_CHUNK", chunk)
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF, batch_loss

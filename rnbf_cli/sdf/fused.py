@@ -59,6 +59,11 @@ class PEFused:
 
     params: list = []
 
+    @staticmethod
+    def loss_chunk() -> int:
+        """Rows per chunk of the fused loss on a CPU: the module's CPU_CHUNK."""
+        return CPU_CHUNK
+
     def __init__(self, emb):
         self.dirs, self.freqs, self.scale = emb.dirs, emb.freqs, float(emb.scale)
         self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
@@ -306,8 +311,8 @@ def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn
     """(mean loss, per-sample loss, {term: mean}) with `loss_fn(s, grad, *inputs)` as in
     losses.total_loss; `loss.backward()` fills the weights' .grad as the reference would."""
     net = FusedNet(model)
-    if chunk is None:
-        chunk = CPU_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])
+    if chunk is None:  # the encoding's CPU chunk (the grid's model takes larger ones); a GPU's batch is one
+        chunk = net.enc.loss_chunk() if x.device.type == "cpu" else max(1, x.shape[0])
     info: dict = {}
     loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), loss_fn, int(chunk), info, net, *net.params)
     return loss, info["per"], info["terms"]

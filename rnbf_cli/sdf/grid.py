@@ -24,6 +24,11 @@ from __future__ import annotations
 import torch
 
 _PRIMES = (1, 2654435761, 805459861)  # Instant-NGP's spatial hash
+# Rows per chunk of the fused loss on a CPU with the grid (sdf/fused.py's CPU_CHUNK is 4096, for
+# the paper's 256-wide layers). Over the grid's 64-wide MLP a 4096-row activation is 1 MB, and the
+# few dozen small passes each chunk runs cost more than the cache saves: 16384 rows took the
+# fast preset's 7-Scenes run from 41.7-42.5 s to 37.7-39.8 s (BENCHMARKS.md, "Larger chunks").
+CPU_CHUNK = 16384
 _CORNERS = torch.tensor([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=torch.long)  # (8, 3)
 
 
@@ -100,6 +105,11 @@ class GridFused:
     """
 
     INT32_INDEX_MAX = 2**31 - 1  # flat table indices up to this stay int32
+
+    @staticmethod
+    def loss_chunk() -> int:
+        """Rows per chunk of the fused loss on a CPU: the module's CPU_CHUNK."""
+        return CPU_CHUNK
 
     def __init__(self, enc: GridEncoding):
         self.enc = enc
