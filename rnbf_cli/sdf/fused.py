@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import torch
 
-# Rows per chunk on a CPU (4 MB per 256-wide activation); on a GPU the batch is one chunk. Each
-# chunk runs a few dozen OpenMP regions, and with rnbf's short spin (GOMP_SPINCOUNT=1000,
-# rnbf_cli/__init__.py) every region wakes a sleeping thread: 4096 rows halve those wake-ups
-# against 2048 (paper preset 0.45 -> 0.40 s, float32 0.80 -> 0.72 s; BENCHMARKS.md, "Speed").
+# Rows per chunk on a CPU (4 MB per 256-wide activation; the grid's model has its own, in
+# sdf/grid.py); on a GPU the batch is one chunk. Each chunk runs a few dozen OpenMP regions, and
+# with rnbf's short spin (GOMP_SPINCOUNT=1000, rnbf_cli/__init__.py) every region wakes a sleeping
+# thread: 4096 rows halve those wake-ups against 2048 (paper preset 0.45 -> 0.40 s, float32
+# 0.80 -> 0.72 s; BENCHMARKS.md, "Speed").
 CPU_CHUNK = 4096
 
 
