@@ -137,3 +137,10 @@ def atomic_dir(out: Path, force: bool = False, *, marker: str | None = None, kin
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def resolve_beside(folder: Path, name: str | Path) -> Path:
+    """A path a file names: an absolute one as it is, a relative one from `folder`, the folder of
+    the naming file (a simulated trial names its dataset and scene so, so the trial can move)."""
+    path = Path(name)
+    return path if path.is_absolute() else (Path(folder) / path).resolve()

@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from rnbf_cli.errors import InputError
-from rnbf_cli.io import atomic_path, atomic_write_json, prepare_output_dir
+from rnbf_cli.io import atomic_path, atomic_write_json, prepare_output_dir, resolve_beside
 
 RUN_JSON = "run.json"
 CONFIG = "config.yaml"
@@ -92,10 +92,8 @@ class RunFolder:
 
     @property
     def dataset_path(self) -> Path:
-        """run.json's dataset; a relative one lies beside the run (a simulated trial keeps both,
-        so the trial's folder can move)."""
-        path = Path(self.meta["dataset"])
-        return path if path.is_absolute() else (self.path / path).resolve()
+        """run.json's dataset; a relative one lies beside the run folder (io.resolve_beside)."""
+        return resolve_beside(self.path, self.meta["dataset"])
 
     def up_axis(self, poses):
         """The up axis the run resolved when it started (run.json's `up`). Runs written before it

@@ -23,7 +23,7 @@ from rnbf_cli import __version__
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.poses import pose_problem
-from rnbf_cli.io import atomic_dir, atomic_write_json
+from rnbf_cli.io import atomic_dir, atomic_write_json, resolve_beside
 from rnbf_cli.readers.base import DropLog, Frame, Reader
 from rnbf_cli.readers.images import read_image
 
@@ -181,11 +181,9 @@ class Dataset(Reader):
     @property
     def gt_mesh(self) -> Path | None:
         """The manifest's ground-truth mesh, if it names one; a relative one lies beside the
-        dataset (a simulated trial's scene, so the trial's folder can move)."""
+        dataset folder (io.resolve_beside)."""
         gt = self.manifest.get("gt_mesh")
-        if not gt:
-            return None
-        return Path(gt) if Path(gt).is_absolute() else (self.root / gt).resolve()
+        return resolve_beside(self.root, gt) if gt else None
 
     def depth(self, i: int) -> np.ndarray:
         path = self.root / (self.manifest["depth"] % i)
