@@ -231,7 +231,8 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
         online.add_frame(ds[i])
     cloud = online.frame_cloud
     points = (cloud.sums / cloud.counts[:, None]).float()
-    assert cloud.points == len(points) and int(cloud.counts.sum()) == 8 * 300 and cloud.nbytes == 96 * cloud.points
+    assert cloud.points == len(points) and int(cloud.counts.sum()) == 8 * 300
+    assert 96 * cloud.points < cloud.nbytes <= 140 * cloud.points  # sums, views, key, count; mean, index
     cells = torch.floor(points / 0.05)  # each average lies in its own voxel, one per voxel
     assert len(torch.unique(cells, dim=0)) == cloud.points
     again_pts = cloud.points

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rnbf_cli.geometry.nearest import NearestPoints
+from rnbf_cli.geometry.nearest import ChangingPoints, NearestPoints
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame
 from rnbf_cli.sdf.sampling import pixel_points, sample_pixels
 
@@ -66,26 +66,50 @@ class FrameCloud:
     Each voxel also sums its readings' viewing directions, ranges and normals, so it can stand in
     for a ray (`replay_rays`): the camera saw free space along that direction up to the point.
     It is the run's own state (stored in the checkpoint), so a resumed run continues from it.
+
+    A frame touches a few hundred voxels, so the work of adding one does not grow with the map:
+    voxels are rows in the order first seen (storage grows by doubling), found by key through a
+    sorted index, and searched through `ChangingPoints`, which rebuilds its k-d tree only now and
+    then (geometry/nearest.py).
     """
 
     def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0):
         self.per_frame, self.seed, self.rays, self.voxel, self.margin = per_frame, seed, rays, voxel, margin
-        self.keys = torch.empty(0, dtype=torch.long)  # voxel key per point, sorted
-        self.sums = torch.empty(0, 3, dtype=torch.float64)
-        self.counts = torch.empty(0, dtype=torch.long)
-        self.views = torch.empty(0, 7, dtype=torch.float64)  # per voxel: sums of unit view dir, range, normal
-        self._index: tuple[NearestPoints, torch.Tensor] | None = None
+        self.points = 0  # voxels held: rows 0..points-1 of the buffers below
+        self._keys = torch.empty(0, dtype=torch.long)  # per row: its voxel's key
+        self._sums = torch.empty(0, 3, dtype=torch.float64)  # per row: sum of its readings
+        self._counts = torch.empty(0, dtype=torch.long)
+        self._views = torch.empty(0, 7, dtype=torch.float64)  # per row: sums of unit view dir, range, normal
+        self._means = torch.empty(0, 3, dtype=torch.float32)  # per row: the averaged point searched
+        self._sorted = torch.empty(0, dtype=torch.long)  # the keys in ascending order
+        self._order = torch.empty(0, dtype=torch.long)  # the row of each of them
+        self._index = ChangingPoints()
 
-    @property
-    def points(self) -> int:
-        return int(self.keys.numel())
+    keys = property(lambda self: self._keys[:self.points])
+    sums = property(lambda self: self._sums[:self.points])
+    counts = property(lambda self: self._counts[:self.points])
+    views = property(lambda self: self._views[:self.points])
 
     @property
     def nbytes(self) -> int:
-        return sum(t.numel() * t.element_size() for t in (self.keys, self.sums, self.counts, self.views))
+        per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._sorted, self._order)
+        return self.points * sum(t[:1].numel() * t.element_size() for t in per_row) + self._index.nbytes
 
     def add(self, frame: TrainFrame) -> None:
         """Draw the frame's points (seeded by the run's seed and the frame's index) into their voxels."""
+        keys, pts, views = self.readings(frame)
+        uniq, inv = torch.unique(keys, sorted=True, return_inverse=True)
+        rows = self._rows_of(uniq)
+        row = rows[inv]
+        # each reading added in turn to its voxel's running sums, as one pass over all would
+        self._sums.index_add_(0, row, pts)
+        self._counts.index_add_(0, row, torch.ones(len(keys), dtype=torch.long))
+        self._views.index_add_(0, row, views)
+        self._means[rows] = (self._sums[rows] / self._counts[rows, None]).float()
+        self._index.update(self._means[:self.points].numpy(), rows.numpy(), self._order.numpy())
+
+    def readings(self, frame: TrainFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The frame's draw: (voxel key (K,), world point (K, 3), view (K, 7)), float64."""
         gen = torch.Generator(device=frame.depth.device)
         gen.manual_seed(self.seed * 1_000_003 + frame.index)
         pix = sample_pixels(frame, self.per_frame, gen)
@@ -94,25 +118,53 @@ class FrameCloud:
         rng = ray.norm(dim=1, keepdim=True)
         views = torch.cat([ray / rng, rng, frame.normals.reshape(-1, 3)[pix].detach().cpu().double()], dim=1)
         cell = torch.floor(pts / self.voxel).long() + 2**20  # non-negative within +-10 km at 1 cm
-        keys = (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2]
-        allk = torch.cat([self.keys, keys])
-        uniq, inv = torch.unique(allk, sorted=True, return_inverse=True)
-        self.sums = torch.zeros(len(uniq), 3, dtype=torch.float64).index_add_(0, inv, torch.cat([self.sums, pts]))
-        self.counts = torch.zeros(len(uniq), dtype=torch.long).index_add_(
-            0, inv, torch.cat([self.counts, torch.ones(len(keys), dtype=torch.long)]))
-        self.views = torch.zeros(len(uniq), 7, dtype=torch.float64).index_add_(0, inv, torch.cat([self.views, views]))
-        self.keys, self._index = uniq, None
+        return (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2], pts, views
+
+    def _rows_of(self, uniq: torch.Tensor) -> torch.Tensor:
+        """The row of each of these sorted, distinct voxel keys; new voxels get new rows (zero
+        sums), in key order, and enter the sorted index."""
+        n = self.points
+        pos = torch.searchsorted(self._sorted[:n], uniq)
+        held = pos < n
+        held[held.clone()] = self._sorted[pos[held]] == uniq[held]
+        rows = torch.empty(len(uniq), dtype=torch.long)
+        rows[held] = self._order[pos[held]]
+        new = ~held
+        n_new = int(new.sum())
+        rows[new] = torch.arange(n, n + n_new)
+        self._reserve(n + n_new)
+        self._keys[n:n + n_new] = uniq[new]
+        # merge the new keys into the sorted index: old entry i moves up by the new keys before it
+        ins = pos[new]
+        before = torch.bincount(ins, minlength=n + 1).cumsum(0)[:n]
+        sorted_keys, order = torch.empty(n + n_new, dtype=torch.long), torch.empty(n + n_new, dtype=torch.long)
+        old_at, new_at = torch.arange(n) + before, ins + torch.arange(n_new)
+        sorted_keys[old_at], order[old_at] = self._sorted[:n], self._order[:n]
+        sorted_keys[new_at], order[new_at] = uniq[new], rows[new]
+        self._sorted, self._order, self.points = sorted_keys, order, n + n_new
+        return rows
+
+    def _reserve(self, rows: int) -> None:
+        """Room for this many rows; a grown buffer doubles, so adding stays cheap on average."""
+        if rows <= len(self._keys):
+            return
+        cap = max(rows, 2 * len(self._keys), 1024)
+        for name in ("_keys", "_sums", "_counts", "_views", "_means"):
+            old = getattr(self, name)
+            grown = torch.zeros((cap, *old.shape[1:]), dtype=old.dtype)
+            grown[:self.points] = old[:self.points]
+            setattr(self, name, grown)
 
     def replay_rays(self, n: int, gen: torch.Generator, device) -> tuple[torch.Tensor, ...] | None:
         """n voxels drawn uniformly (the observed surface, evenly, whenever it was seen), each as a
         ray: (origins (n, 3), unit directions, ranges (n,), normals (n, 3); 0 where unknown).
         A voxel's ray ends at its mean point and comes from its mean viewing direction and range.
-        None while the cloud is empty."""
+        None while the cloud is empty. Voxels are drawn by their place in key order."""
         if not self.points:
             return None
-        pick = torch.randint(0, self.points, (n,), generator=gen, device=gen.device).cpu()
-        cnt = self.counts[pick, None].double()
-        pts, v = self.sums[pick] / cnt, self.views[pick] / cnt
+        pick = self._order[torch.randint(0, self.points, (n,), generator=gen, device=gen.device).cpu()]
+        cnt = self._counts[pick, None].double()
+        pts, v = self._sums[pick] / cnt, self._views[pick] / cnt
         dirs = v[:, :3] / v[:, :3].norm(dim=1, keepdim=True).clamp_min(1e-9)
         rng = v[:, 3]
         nrm = v[:, 4:]
@@ -123,14 +175,33 @@ class FrameCloud:
 
     def nearest(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(distance (N,), nearest cloud point (N, 3)) for world points (N, 3), on pts' device."""
-        if self._index is None:
-            cloud = (self.sums / self.counts[:, None]).float()
-            self._index = (NearestPoints(cloud.numpy()), cloud)
-        return _nearest(*self._index, pts)
+        dist, rows = self._index.query(pts.detach().cpu().numpy())
+        near = self._means[torch.from_numpy(rows)]
+        return torch.from_numpy(dist.astype(np.float32)).to(pts.device), near.to(pts.device)
 
     def state(self) -> dict:
-        return {"keys": self.keys, "sums": self.sums, "counts": self.counts, "views": self.views}
+        """The voxels in row order, and the points the search's base tree holds (a resumed run
+        searches the same trees, so it names the same nearest points)."""
+        return {"keys": self.keys.clone(), "sums": self.sums.clone(), "counts": self.counts.clone(),
+                "views": self.views.clone(), "index_points": torch.from_numpy(self._index.base_points.copy()),
+                "index_order": torch.from_numpy(self._index.base_order.copy())}
 
     def load_state(self, state: dict) -> None:
-        self.keys, self.sums, self.counts, self._index = state["keys"], state["sums"], state["counts"], None
-        self.views = state["views"]
+        """A saved cloud: this class's, or one written before rows kept their first-seen order
+        (sorted by key then, and without the search's base: the first search builds one)."""
+        keys = state["keys"]
+        self.points = 0
+        self._keys, self._sums, self._counts, self._views, self._means = (
+            torch.empty(0, dtype=torch.long), torch.empty(0, 3, dtype=torch.float64),
+            torch.empty(0, dtype=torch.long), torch.empty(0, 7, dtype=torch.float64),
+            torch.empty(0, 3, dtype=torch.float32))
+        self._reserve(len(keys))
+        n = self.points = len(keys)
+        self._keys[:n], self._sums[:n], self._counts[:n] = keys, state["sums"], state["counts"]
+        self._views[:n] = state["views"]
+        self._means[:n] = (self._sums[:n] / self._counts[:n, None]).float()
+        self._sorted, self._order = torch.sort(self._keys[:n], stable=True)
+        self._index = ChangingPoints()
+        if "index_points" in state:
+            self._index.restore(state["index_points"].numpy(), state["index_order"].numpy())
+        self._index.update(self._means[:n].numpy(), None, self._order.numpy())
