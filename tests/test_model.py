@@ -88,6 +88,65 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypa
         assert _rel(a, c) < 1e-4
 
 
+def test_bfloat16_operands_stay_near_float32_on_a_real_fixture_batch(fixture_dataset, monkeypatch):
+    """The fused passes on bfloat16 operands (what `matmul_precision: medium` runs on an
+    AVX512-BF16 CPU without AMX), forced on here so that every CPU runs them: the same loss and
+    parameter gradients as float32 to bfloat16's precision, and visibly not float32's own."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf import fused
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF, batch_loss
+    from rnbf_cli.sdf.sampling import sample_rays
+    ds = Dataset(fixture_dataset)
+    cfg = Config()
+    cfg.train.device = "cpu"
+    online = OnlineSDF(cfg, ds.intrinsics)
+    for i in (0, 10, 20):
+        online.add_frame(ds[i])
+    for _ in range(3):
+        online.step()
+    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
+    b, gt, gv = compute_bounds(batch, "pc")
+    x = batch.points.reshape(-1, 3)
+    out = {}
+    for bf16 in (False, True):
+        monkeypatch.setattr(fused, "bf16_operands", lambda device, width, on=bf16: on)
+        online.model.zero_grad()
+        loss, per, _ = batch_loss(online.model, x, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg)
+        loss.backward()
+        with torch.no_grad():
+            s, g, _ = fused.FusedNet(online.model).forward(x, keep=False)
+        out[bf16] = (loss.item(), per.detach(), [p.grad.clone() for p in online.model.parameters()], s, g)
+    assert out[True][0] == pytest.approx(out[False][0], rel=1e-2)
+    assert _rel(out[True][1], out[False][1]) < 2e-2
+    rels = [_rel(a, c) for a, c in zip(out[True][2], out[False][2])]
+    assert max(rels) < 5e-2 and min(rels) > 1e-4  # bfloat16's error, not float32's
+    assert float((out[True][3] - out[False][3]).abs().max()) < 5e-3  # metres
+    assert _rel(out[True][4], out[False][4]) < 3e-2  # the input gradient (|grad| ~0.1 this early)
+
+
+def test_bfloat16_operands_only_where_medium_asks_and_onednn_would_not(monkeypatch):
+    from rnbf_cli.sdf import fused
+    cpu = torch.device("cpu")
+    flags = {"_is_avx512_bf16_supported": True, "_is_amx_tile_supported": False}
+    monkeypatch.setattr(fused, "_cpu_has", lambda check: flags[check])
+    old = torch.get_float32_matmul_precision()
+    try:
+        torch.set_float32_matmul_precision("medium")
+        assert fused.bf16_operands(cpu, 256)
+        assert not fused.bf16_operands(cpu, 64)  # the grid's narrow layers
+        assert not fused.bf16_operands(torch.device("cuda"), 256)  # tensor cores take medium as it is
+        flags["_is_amx_tile_supported"] = True  # oneDNN runs medium in bfloat16 itself
+        assert not fused.bf16_operands(cpu, 256)
+        flags.update(_is_amx_tile_supported=False, _is_avx512_bf16_supported=False)  # no fast bfloat16
+        assert not fused.bf16_operands(cpu, 256)
+        flags["_is_avx512_bf16_supported"] = True
+        torch.set_float32_matmul_precision("highest")
+        assert not fused.bf16_operands(cpu, 256)
+    finally:
+        torch.set_float32_matmul_precision(old)
+
+
 def test_query_matches_autograd_and_keeps_no_graph():
     from rnbf_cli.sdf.online import query_model
     torch.manual_seed(1)

@@ -35,6 +35,67 @@ import torch
 CPU_CHUNK = 4096
 
 
+def _cpu_has(check: str) -> bool:
+    """A CPU feature from torch's own probe (torch.cpu's private checks; False where absent)."""
+    fn = getattr(torch.cpu, check, None)
+    return bool(fn()) if fn is not None else False
+
+
+def bf16_operands(device: torch.device, width: int) -> bool:
+    """Whether the fused passes cast their matmul operands to bfloat16 themselves.
+
+    Why: `matmul_precision: medium` asks for bfloat16 products, and oneDNN gives them to float32
+    matmuls only on AMX CPUs; on an AVX512-BF16 CPU without AMX (AMD Zen 4, Intel Cooper Lake)
+    it still runs them in float32 (165 GFLOP/s on this project's 2-core Zen 4), while bfloat16
+    operands run at 320-380. So there, under medium, the passes cast both operands and take the
+    product back to float32: the operands are rounded as medium rounds them, and the result
+    once more (8 bits, like its inputs). Only for the paper's wide layers: at the grid's 64
+    columns a product is too short to pay for its casts."""
+    return (device.type == "cpu" and width >= 128 and torch.get_float32_matmul_precision() == "medium"
+            and _cpu_has("_is_avx512_bf16_supported") and not _cpu_has("_is_amx_tile_supported"))
+
+
+class Products:
+    """The fused passes' matmuls, in float32 or on bfloat16 operands (`bf16_operands`).
+
+    `lo` gives a tensor as the products take it (cast once, so an operand used twice, such as a
+    layer's input in its forward product and in its weight gradient, is cast once); results are
+    float32 either way."""
+
+    def __init__(self, bf16: bool):
+        self.bf16 = bf16
+
+    def lo(self, t: torch.Tensor) -> torch.Tensor:
+        return t.to(torch.bfloat16) if self.bf16 and t.dtype != torch.bfloat16 else t
+
+    def raw(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """a b as the product comes (bfloat16 with bfloat16 operands), for an elementwise pass
+        with a float32 tensor, which promotes it to float32 as it reads it (no pass of its own)."""
+        return torch.mm(self.lo(a), self.lo(b))
+
+    def mm(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return self.raw(a, b).float() if self.bf16 else torch.mm(a, b)
+
+    def mul_lo(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """a * b as the products take it (one pass; a may be overwritten): for a result that
+        only feeds products."""
+        if not self.bf16:
+            return a.mul_(b)
+        return torch.mul(a, b, out=torch.empty(a.shape, dtype=torch.bfloat16, device=a.device))
+
+    def addmm(self, bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """bias + a b, a new tensor."""
+        if not self.bf16:
+            return torch.addmm(bias, a, b)
+        return torch.add(torch.mm(self.lo(a), self.lo(b)), bias)  # promotes to float32 in the same pass
+
+    def addmm_(self, out: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """out += a b, in place."""
+        if not self.bf16:
+            return out.addmm_(a, b)
+        return out.add_(torch.mm(self.lo(a), self.lo(b)))
+
+
 def _act(z: torch.Tensor, beta: float, relu: bool):
     """Softplus(beta) and its derivative sigmoid(beta z), in place of z: (h, sp').
 
@@ -110,10 +171,11 @@ def fused_encoding(model):
 
 
 class FusedNet:
-    """The model's parameters as the fused passes use them (views, no copies); the MLP's
-    parameters first, then the encoding's (a grid's table; none for the embedding)."""
+    """The model's parameters as the fused passes use them (views, no copies; with bfloat16
+    operands, the weights' bfloat16 copies for the products); the MLP's parameters first, then
+    the encoding's (a grid's table; none for the embedding). `bf16` None: `bf16_operands` decides."""
 
-    def __init__(self, model):
+    def __init__(self, model, bf16: bool | None = None):
         self.enc = fused_encoding(model)
         self.Ws = [lin.weight for lin in model.layers]
         self.bs = [lin.bias for lin in model.layers]
@@ -127,47 +189,55 @@ class FusedNet:
         self.L, self.K = arch.layers, arch.width
         self.c = arch.concat
         self.E = self.enc.E
+        if bf16 is None:
+            bf16 = bf16_operands(self.origin.device, self.K)
+        self.P = Products(bf16)
+        self.Wp = [self.P.lo(W.detach()) for W in self.Ws]  # the weights as the products take them
 
     def w_in(self, l: int) -> torch.Tensor:
         """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
-        return self.Ws[l][:, :self.K] if l == self.c else self.Ws[l]
+        return self.Wp[l][:, :self.K] if l == self.c else self.Wp[l]
 
     def w_emb(self) -> torch.Tensor:
-        return self.Ws[self.c][:, self.K:]
+        return self.Wp[self.c][:, self.K:]
 
     def _value(self, x: torch.Tensor, keep: bool):
         """(s (n,), emb, ctx, last hidden h, each layer's input, each layer's sp'), the lists
         empty unless `keep` (the value pass alone lets each layer's buffers go)."""
+        P = self.P
         emb, ctx = self.enc.embed(x - self.origin)
+        emb_p = P.lo(emb)  # the embedding as the products take it (layer 0, layer c, backward)
         ins, d1s = [], []
-        h = emb
+        h = emb_p
         for l in range(self.L):
-            z = torch.addmm(self.bs[l], h, self.w_in(l).T)
+            h = P.lo(h)
+            z = P.addmm(self.bs[l], h, self.w_in(l).T)
             if l == self.c:
-                z.addmm_(emb, self.w_emb().T)
+                P.addmm_(z, emb_p, self.w_emb().T)
             if keep:
                 ins.append(h)
             h, d1 = _act(z, self.beta, self.relu)
             if keep:
                 d1s.append(d1)
         s = torch.mv(h, self.w_out[0]).add_(self.b_out[0]).mul_(self.so)
-        return s, emb, ctx, h, ins, d1s
+        return s, emb_p, ctx, h, ins, d1s
 
     def forward(self, x: torch.Tensor, keep: bool):
         """(s (n,), grad (n, 3), saved or None); `saved` is what `backward` needs."""
+        P = self.P
         s, emb, ctx, h, ins, d1s = self._value(x, keep=True)
         # input gradient: walk back once; u_l = g_l * sp'(z_l)
         us = [None] * self.L
         g_emb = None
         u = d1s[-1] * (self.w_out[0] * self.so)
         for l in range(self.L - 1, -1, -1):
-            us[l] = u
+            u = us[l] = P.lo(u)
             if l == self.c:
-                g_emb = torch.mm(u, self.w_emb())
+                g_emb = P.mm(u, self.w_emb())
             if l == 0:
-                g_emb = torch.mm(u, self.Ws[0]) if g_emb is None else g_emb.addmm_(u, self.Ws[0])
+                g_emb = P.mm(u, self.Wp[0]) if g_emb is None else P.addmm_(g_emb, u, self.Wp[0])
             else:
-                u = torch.mm(u, self.w_in(l)).mul_(d1s[l - 1])
+                u = P.mul_lo(P.raw(u, self.w_in(l)), d1s[l - 1])
         grad = self.enc.input_grad(ctx, g_emb)
         return s, grad, ((emb, ctx, g_emb, h, ins, d1s, us) if keep else None)
 
@@ -185,32 +255,34 @@ class FusedNet:
 
     def backward(self, saved, s_bar: torch.Tensor, grad_bar: torch.Tensor, acc: list[torch.Tensor]) -> None:
         """Add d(s_bar . s + grad_bar . grad)/d(params) to `acc` (laid out as self.params)."""
-        emb, ctx, g_emb, h_last, ins, d1s, us = saved
-        K, L, c, beta = self.K, self.L, self.c, self.beta
+        emb, ctx, g_emb, h_last, ins, d1s, us = saved  # emb, ins and us as the products take them
+        K, L, c, beta, P = self.K, self.L, self.c, self.beta, self.P
         dW = acc[0:2 * L:2]
         db = acc[1:2 * L:2]
         dw_out, db_out = acc[self.n_mlp - 2], acc[self.n_mlp - 1]
         trainable = bool(self.enc.params)  # a grid: its table needs d/d(emb) too
         # -- the gradient path, in forward order: adjoint of the input-gradient walk ----------
         ge_bar = self.enc.grad_adjoint(ctx, grad_bar)  # d/d(g_emb)
+        ge_p = P.lo(ge_bar)
         zbar = [None] * L  # the gradient path's share of d/dz_l
         g_bar = None  # d/dg_{l-1}, from layer l-1
         for l in range(L):
             u = us[l]
             if l == 0:
-                u_bar = ge_bar @ self.Ws[0].T
-                dW[0].addmm_(u.T, ge_bar)
+                u_bar = P.mm(ge_p, self.Wp[0].T)
+                P.addmm_(dW[0], u.T, ge_p)
             else:
-                u_bar = g_bar @ self.w_in(l).T
-                dW[l][:, :K].addmm_(u.T, g_bar)
+                g_bar = P.lo(g_bar)
+                u_bar = P.mm(g_bar, self.w_in(l).T)
+                P.addmm_(dW[l][:, :K], u.T, g_bar)
             if l == c:
-                u_bar.addmm_(ge_bar, self.w_emb().T)
-                dW[l][:, K:].addmm_(u.T, ge_bar)
+                P.addmm_(u_bar, ge_p, self.w_emb().T)
+                P.addmm_(dW[l][:, K:], u.T, ge_p)
             d1 = d1s[l]
             if not self.relu:  # d(sp')/dz = beta sp' (1 - sp'), and u = g sp'
                 p = torch.mul(u_bar, u)
                 zbar[l] = p.addcmul_(p, d1, value=-1.0).mul_(beta)
-            g_bar = u_bar.mul_(d1)
+            g_bar = P.mul_lo(u_bar, d1) if l < L - 1 else u_bar.mul_(d1)  # the last one is summed below
         dw_out[0].add_(g_bar.sum(0), alpha=self.so)
         # -- the value path, in reverse order -----------------------------------------------
         dw_out[0].addmv_(h_last.T, s_bar, alpha=self.so)
@@ -218,19 +290,20 @@ class FusedNet:
         h_bar = torch.outer(s_bar * self.so, self.w_out[0])
         emb_bar = None
         for l in range(L - 1, -1, -1):
-            zb = h_bar.mul_(d1s[l]) if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
-            if l == c:
-                dW[l][:, :K].addmm_(zb.T, ins[l])
-                dW[l][:, K:].addmm_(zb.T, emb)
-                if trainable:
-                    emb_bar = zb @ self.w_emb()
-            else:
-                dW[l].addmm_(zb.T, ins[l])
+            zb = torch.mul(h_bar, d1s[l]) if zbar[l] is None else zbar[l].addcmul_(h_bar, d1s[l])
             db[l].add_(zb.sum(0))
+            zb = P.lo(zb)
+            if l == c:
+                P.addmm_(dW[l][:, :K], zb.T, ins[l])
+                P.addmm_(dW[l][:, K:], zb.T, emb)
+                if trainable:
+                    emb_bar = P.mm(zb, self.w_emb())
+            else:
+                P.addmm_(dW[l], zb.T, ins[l])
             if l > 0:
-                h_bar = zb @ self.w_in(l)
+                h_bar = P.raw(zb, self.w_in(l))  # read as float32 by the next layer's pass
             elif trainable:  # the embedding's own gradient, only where it has parameters
-                emb_bar = zb @ self.Ws[0] if emb_bar is None else emb_bar.addmm_(zb, self.Ws[0])
+                emb_bar = P.mm(zb, self.Wp[0]) if emb_bar is None else P.addmm_(emb_bar, zb, self.Wp[0])
         if trainable:
             self.enc.param_backward(ctx, emb_bar, g_emb, grad_bar, acc[self.n_mlp:])
 
@@ -248,8 +321,8 @@ class _FusedSDF(torch.autograd.Function):
     @staticmethod
     def backward(ctx, s_bar, grad_bar):
         net = ctx.net
-        n = ctx.saved[0].shape[0]
-        ref = ctx.saved[0]
+        ref = ctx.saved[2]  # g_emb: float32 whatever the products' operands
+        n = ref.shape[0]
         s_bar = torch.zeros(n, dtype=ref.dtype, device=ref.device) if s_bar is None else s_bar.contiguous()
         grad_bar = torch.zeros(n, 3, dtype=ref.dtype, device=ref.device) if grad_bar is None else grad_bar.contiguous()
         acc = net.new_accumulators()
