@@ -167,8 +167,9 @@ class TrainConfig:
     device: str = "auto"
     seed: int = spec(0, ge=0, le=2**63 - 1)
     fast: bool = True  # the fused forward/backward path; False = plain autograd reference
-    # highest: float32 matmuls. medium: float32 in and out, bfloat16 products inside (oneDNN; AMX
-    # or AVX512-BF16 CPUs and tensor-core GPUs run them 3-4x faster), relative error ~3e-3 per product
+    # highest: float32 matmuls. medium: float32 in and out, bfloat16 products inside (oneDNN on AMX
+    # CPUs, cuBLAS on tensor cores; on AVX512-BF16 CPUs without AMX the fast path casts the paper
+    # network's operands itself: sdf/fused.bf16_operands), relative error ~3e-3 per product
     matmul_precision: str = spec("highest", choices=("highest", "high", "medium"))
     # >0: the field a run serves (queries, the probe, snapshots, model.pt) is an exponential average
     # of the trained weights, this much of the old average kept per update (0.9: about the last 10

@@ -50,18 +50,13 @@ def test_fast_equals_reference_on_random_points(cfg):
         assert _rel(a, b) < 1e-4
 
 
-@pytest.mark.parametrize("chunk", [None, 1000])
-def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk):
-    """The full RNBF loss on a real batch from the fixture, at the paper's size: same loss, same
-    per-sample losses and terms, same parameter gradients; also when the batch is cut in chunks
-    that do not divide it."""
+def _fixture_batch(fixture_dataset):
+    """(trainer, config, batch, pc bounds): the default config's trainer three updates into the
+    fixture (past the init, so activations are not trivially linear) and a batch it samples."""
     from rnbf_cli.dataset.store import Dataset
-    from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.bounds import compute_bounds
-    from rnbf_cli.sdf.online import OnlineSDF, batch_loss
+    from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
-    if chunk:
-        monkeypatch.setattr(fused, "CPU_CHUNK", chunk)
     ds = Dataset(fixture_dataset)
     cfg = Config()
     cfg.train.device = "cpu"
@@ -69,9 +64,21 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypa
     for i in (0, 10, 20):
         online.add_frame(ds[i])
     for _ in range(3):
-        online.step()  # leave the init so activations are not trivially linear
+        online.step()
     batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
-    b, gt, gv = compute_bounds(batch, "pc")
+    return online, cfg, batch, compute_bounds(batch, "pc")
+
+
+@pytest.mark.parametrize("chunk", [None, 1000])
+def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk):
+    """The full RNBF loss on a real batch from the fixture, at the paper's size: same loss, same
+    per-sample losses and terms, same parameter gradients; also when the batch is cut in chunks
+    that do not divide it."""
+    from rnbf_cli.sdf import fused
+    from rnbf_cli.sdf.online import batch_loss
+    if chunk:
+        monkeypatch.setattr(fused, "CPU_CHUNK", chunk)
+    online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
     out = {}
     for fast in (False, True):
         cfg.train.fast = fast
@@ -92,21 +99,9 @@ def test_bfloat16_operands_stay_near_float32_on_a_real_fixture_batch(fixture_dat
     """The fused passes on bfloat16 operands (what `matmul_precision: medium` runs on an
     AVX512-BF16 CPU without AMX), forced on here so that every CPU runs them: the same loss and
     parameter gradients as float32 to bfloat16's precision, and visibly not float32's own."""
-    from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf import fused
-    from rnbf_cli.sdf.bounds import compute_bounds
-    from rnbf_cli.sdf.online import OnlineSDF, batch_loss
-    from rnbf_cli.sdf.sampling import sample_rays
-    ds = Dataset(fixture_dataset)
-    cfg = Config()
-    cfg.train.device = "cpu"
-    online = OnlineSDF(cfg, ds.intrinsics)
-    for i in (0, 10, 20):
-        online.add_frame(ds[i])
-    for _ in range(3):
-        online.step()
-    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
-    b, gt, gv = compute_bounds(batch, "pc")
+    from rnbf_cli.sdf.online import batch_loss
+    online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
     x = batch.points.reshape(-1, 3)
     out = {}
     for bf16 in (False, True):

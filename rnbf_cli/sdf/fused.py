@@ -59,8 +59,9 @@ class Products:
     """The fused passes' matmuls, in float32 or on bfloat16 operands (`bf16_operands`).
 
     `lo` gives a tensor as the products take it (cast once, so an operand used twice, such as a
-    layer's input in its forward product and in its weight gradient, is cast once); results are
-    float32 either way."""
+    layer's input in its forward product and in its weight gradient, is cast once). `mm`,
+    `addmm` and `addmm_` give float32 either way; `raw` and `mul_lo` give what the next product
+    or elementwise pass reads, without a pass of their own to convert it."""
 
     def __init__(self, bf16: bool):
         self.bf16 = bf16
