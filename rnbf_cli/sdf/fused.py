@@ -25,6 +25,8 @@ its table's gradient).
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 # Rows per chunk on a CPU (4 MB per 256-wide activation; the grid's model has its own, in
@@ -35,8 +37,10 @@ import torch
 CPU_CHUNK = 4096
 
 
+@functools.cache
 def _cpu_has(check: str) -> bool:
-    """A CPU feature from torch's own probe (torch.cpu's private checks; False where absent)."""
+    """A CPU feature from torch's own probe (torch.cpu's private checks; False where absent),
+    asked once per process: every fused call decides its products by it."""
     fn = getattr(torch.cpu, check, None)
     return bool(fn()) if fn is not None else False
 
@@ -75,7 +79,8 @@ class Products:
         return torch.mm(self.lo(a), self.lo(b))
 
     def mm(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return self.raw(a, b).float() if self.bf16 else torch.mm(a, b)
+        r = self.raw(a, b)
+        return r.float() if self.bf16 else r
 
     def mul_lo(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """a * b as the products take it (one pass; a may be overwritten): for a result that
@@ -88,13 +93,13 @@ class Products:
         """bias + a b, a new tensor."""
         if not self.bf16:
             return torch.addmm(bias, a, b)
-        return torch.add(torch.mm(self.lo(a), self.lo(b)), bias)  # promotes to float32 in the same pass
+        return torch.add(self.raw(a, b), bias)  # promotes to float32 in the same pass
 
     def addmm_(self, out: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """out += a b, in place."""
         if not self.bf16:
             return out.addmm_(a, b)
-        return out.add_(torch.mm(self.lo(a), self.lo(b)))
+        return out.add_(self.raw(a, b))
 
 
 def _act(z: torch.Tensor, beta: float, relu: bool):
@@ -204,7 +209,8 @@ class FusedNet:
 
     def _value(self, x: torch.Tensor, keep: bool):
         """(s (n,), emb, ctx, last hidden h, each layer's input, each layer's sp'), the lists
-        empty unless `keep` (the value pass alone lets each layer's buffers go)."""
+        empty unless `keep` (the value pass alone lets each layer's buffers go); emb and the
+        inputs as the products take them (`Products.lo`)."""
         P = self.P
         emb, ctx = self.enc.embed(x - self.origin)
         emb_p = P.lo(emb)  # the embedding as the products take it (layer 0, layer c, backward)

@@ -75,6 +75,10 @@ class FrameCloud:
 
     def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0):
         self.per_frame, self.seed, self.rays, self.voxel, self.margin = per_frame, seed, rays, voxel, margin
+        self._clear()
+
+    def _clear(self) -> None:
+        """No voxels: empty buffers, index and search."""
         self.points = 0  # voxels held: rows 0..points-1 of the buffers below
         self._keys = torch.empty(0, dtype=torch.long)  # per row: its voxel's key
         self._sums = torch.empty(0, 3, dtype=torch.float64)  # per row: sum of its readings
@@ -190,18 +194,13 @@ class FrameCloud:
         """A saved cloud: this class's, or one written before rows kept their first-seen order
         (sorted by key then, and without the search's base: the first search builds one)."""
         keys = state["keys"]
-        self.points = 0
-        self._keys, self._sums, self._counts, self._views, self._means = (
-            torch.empty(0, dtype=torch.long), torch.empty(0, 3, dtype=torch.float64),
-            torch.empty(0, dtype=torch.long), torch.empty(0, 7, dtype=torch.float64),
-            torch.empty(0, 3, dtype=torch.float32))
+        self._clear()
         self._reserve(len(keys))
         n = self.points = len(keys)
         self._keys[:n], self._sums[:n], self._counts[:n] = keys, state["sums"], state["counts"]
         self._views[:n] = state["views"]
         self._means[:n] = (self._sums[:n] / self._counts[:n, None]).float()
         self._sorted, self._order = torch.sort(self._keys[:n], stable=True)
-        self._index = ChangingPoints()
         if "index_points" in state:
             self._index.restore(state["index_points"].numpy(), state["index_order"].numpy())
         self._index.update(self._means[:n].numpy(), None, self._order.numpy())
