@@ -8,7 +8,15 @@ import pytest
 import torch
 
 from rnbf_cli.config import LossConfig
-from rnbf_cli.sdf.losses import eikonal_loss, free_space_loss, gradient_loss, huber, near_surface_loss, total_loss
+from rnbf_cli.sdf.losses import (
+    eikonal_loss,
+    free_space_loss,
+    gradient_loss,
+    huber,
+    near_surface_loss,
+    total_loss,
+    total_loss_grads,
+)
 
 T = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
 
@@ -86,3 +94,41 @@ def test_the_huber_per_delta_pulls_with_l1s_slope_past_delta():
     assert slopes[True][1].item() == pytest.approx(slopes[False][1].item() / 0.05)  # inside: the same shape
     l1 = LossConfig(near_surface="l1", huber_delta=0.05, trunc_weight=5.0, huber_per_delta=True)
     assert total_loss(e, g, b, g, valid, l1)[1].tolist() == pytest.approx((e.abs() * 5.0).tolist())  # L1 untouched
+
+
+@pytest.mark.parametrize("kind,per_delta", [("huber", False), ("huber", True), ("l1", False)])
+def test_closed_form_loss_derivatives_equal_autograds(fixture_dataset, kind, per_delta):
+    """total_loss_grads (the fused path's loss) against autograd through total_loss, in float64
+    on a real batch of the fixture: its points, pc bounds and target normals, with SDF values and
+    gradients around them so that every branch is taken (free space above and below the bound,
+    Huber inside and past delta, gradient targets present and absent (a third dropped), Eikonal on and off)."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.bounds import compute_bounds
+    from rnbf_cli.sdf.online import OnlineSDF
+    from rnbf_cli.sdf.sampling import sample_rays
+    cfg = Config()
+    cfg.train.device = "cpu"
+    cfg.loss.near_surface, cfg.loss.huber_per_delta = kind, per_delta
+    online = OnlineSDF(cfg, Dataset(fixture_dataset).intrinsics)
+    online.add_frame(Dataset(fixture_dataset)[0])
+    batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
+    b, gt, gv = (t.reshape(-1, *t.shape[2:]).double() if t.dtype != torch.bool else t.reshape(-1)
+                 for t in compute_bounds(batch, "pc"))
+    gen = torch.Generator().manual_seed(0)
+    gv = gv & (torch.rand(gv.shape, generator=gen) < 0.7)  # targets missing, as where no normal is known
+    s = (b + 0.3 * torch.randn(b.shape, generator=gen, dtype=torch.float64)).requires_grad_(True)
+    g = (gt + 0.5 * torch.randn(gt.shape, generator=gen, dtype=torch.float64)).requires_grad_(True)
+    e = (s - b).abs()
+    free = b > cfg.loss.trunc_distance
+    for mask in (free & (s > b), free & (s < b), ~free & (e < cfg.loss.huber_delta), ~free & (e > cfg.loss.huber_delta),
+                 gv, ~gv, b >= cfg.loss.eik_apply_dist, b < cfg.loss.eik_apply_dist):
+        assert int(mask.sum()) > 20  # each branch is exercised
+    _, per_ref, terms_ref = total_loss(s, g, b, gt, gv, cfg.loss)
+    ds_ref, dg_ref = torch.autograd.grad(per_ref.sum(), (s, g))
+    per, terms, ds, dg = total_loss_grads(s.detach(), g.detach(), b, gt, gv, cfg.loss)
+    assert torch.allclose(per, per_ref.detach(), rtol=1e-12, atol=1e-14)
+    assert torch.allclose(ds, ds_ref, rtol=1e-10, atol=1e-12)
+    assert torch.allclose(dg, dg_ref, rtol=1e-10, atol=1e-12)
+    for k, v in terms_ref.items():
+        assert float(terms[k]) == pytest.approx(float(v.detach()), rel=1e-12, abs=1e-15), k

@@ -69,15 +69,17 @@ def _fixture_batch(fixture_dataset):
     return online, cfg, batch, compute_bounds(batch, "pc")
 
 
-@pytest.mark.parametrize("chunk", [None, 1000])
-def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk):
+@pytest.mark.parametrize("chunk,workers", [(None, 1), (1000, 1), (1000, 2), (None, 3)])
+def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypatch, chunk, workers):
     """The full RNBF loss on a real batch from the fixture, at the paper's size: same loss, same
     per-sample losses and terms, same parameter gradients; also when the batch is cut in chunks
-    that do not divide it."""
+    that do not divide it, and with the chunks shared by worker threads (whatever this
+    machine's thread count)."""
     from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.online import batch_loss
+    monkeypatch.setattr(fused, "_chunk_workers", lambda net, x: workers)
     if chunk:
-        monkeypatch.setattr(fused, "CPU_CHUNK", chunk)
+        monkeypatch.setattr(fused, "CPU_CHUNK" if workers == 1 else "WORKER_CHUNK", chunk)
     online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
     out = {}
     for fast in (False, True):
@@ -93,6 +95,30 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypa
         assert float(out[True][2][k]) == pytest.approx(float(v.detach()), rel=1e-4, abs=1e-7), k
     for a, c in zip(out[True][3], out[False][3]):
         assert _rel(a, c) < 1e-4
+
+
+def test_worker_threads_give_the_same_update_every_time(fixture_dataset, monkeypatch):
+    """The chunks on two worker threads: bit for bit the same loss and gradients on every call
+    (each worker sums a fixed set of chunks, and the workers' sums are added in order), and
+    torch's thread count as it was. With one torch thread, the chunks stay on the caller's."""
+    from rnbf_cli.sdf import fused
+    from rnbf_cli.sdf.online import batch_loss
+    online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
+    threads = torch.get_num_threads()
+    net = fused.FusedNet(online.model)
+    x = batch.points.reshape(-1, 3)
+    assert fused._chunk_workers(net, x) == threads
+    monkeypatch.setattr(fused, "_chunk_workers", lambda net, x: 2)
+    runs = []
+    for _ in range(2):
+        online.model.zero_grad()
+        loss, per, terms = batch_loss(online.model, x, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg)
+        loss.backward()
+        runs.append((loss.item(), per.clone(), {k: float(v) for k, v in terms.items()},
+                     [p.grad.clone() for p in online.model.parameters()]))
+        assert torch.get_num_threads() == threads
+    assert runs[0][0] == runs[1][0] and torch.equal(runs[0][1], runs[1][1]) and runs[0][2] == runs[1][2]
+    assert all(torch.equal(a, c) for a, c in zip(runs[0][3], runs[1][3]))
 
 
 def test_bfloat16_operands_stay_near_float32_on_a_real_fixture_batch(fixture_dataset, monkeypatch):

@@ -10,7 +10,9 @@ tensor is 29 MB, so each elementwise pass streams from DRAM. `fused_loss` theref
 forward pass, the loss and the backward pass on one chunk of rows at a time (the loss is a mean
 of per-sample terms, so each chunk's share of it is local); each chunk's activations stay in
 cache, and the weight gradients are summed over chunks. The result is the same loss and the same
-parameter gradients, up to float summation order.
+parameter gradients, up to float summation order. On a CPU with several torch threads the
+paper network's chunks go to one single-threaded worker per thread (`_chunk_workers`), and the
+loss's derivatives come in closed form where the loss gives them (losses.total_loss_grads).
 
 Notation (layer l = 0..L-1, c = the layer that takes the embedding again, K = hidden width):
   in_l = h_{l-1} (in_0 = emb; in_c = [h_{c-1}, emb]);  z_l = in_l W_l^T + b_l;  h_l = sp(z_l)
@@ -26,6 +28,8 @@ its table's gradient).
 from __future__ import annotations
 
 import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
@@ -65,7 +69,10 @@ class Products:
     `lo` gives a tensor as the products take it (cast once, so an operand used twice, such as a
     layer's input in its forward product and in its weight gradient, is cast once). `mm`,
     `addmm` and `addmm_` give float32 either way; `raw` and `mul_lo` give what the next product
-    or elementwise pass reads, without a pass of their own to convert it."""
+    or elementwise pass reads. On a CPU torch converts a bfloat16 input of a float32 elementwise
+    op in a pass of its own, and a float32 result bound for a bfloat16 `out` too (a mixed add of
+    1024 x 256: 60-75 us, against 30 for a conversion and 24 for a float32 add): these mixed ops
+    cost what an explicit cast would, no more."""
 
     def __init__(self, bf16: bool):
         self.bf16 = bf16
@@ -75,7 +82,7 @@ class Products:
 
     def raw(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """a b as the product comes (bfloat16 with bfloat16 operands), for an elementwise pass
-        with a float32 tensor, which promotes it to float32 as it reads it (no pass of its own)."""
+        with a float32 tensor, which promotes it to float32."""
         return torch.mm(self.lo(a), self.lo(b))
 
     def mm(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -93,7 +100,7 @@ class Products:
         """bias + a b, a new tensor."""
         if not self.bf16:
             return torch.addmm(bias, a, b)
-        return torch.add(self.raw(a, b), bias)  # promotes to float32 in the same pass
+        return torch.add(self.raw(a, b), bias)  # promotes to float32
 
     def addmm_(self, out: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """out += a b, in place."""
@@ -199,6 +206,10 @@ class FusedNet:
             bf16 = bf16_operands(self.origin.device, self.K)
         self.P = Products(bf16)
         self.Wp = [self.P.lo(W.detach()) for W in self.Ws]  # the weights as the products take them
+        # and transposed, for the products by W^T: with bfloat16 operands a copy, since oneDNN
+        # runs x W^T 12-14 % faster from a row-major W^T than from W's transposed view (a 1024 x
+        # 256 by 256 x 256 product on one Zen 4 core: 195 against 171 GFLOP/s); float32 keeps the view
+        self.WpT = [W.T.contiguous() if self.P.bf16 else W.T for W in self.Wp]
 
     def w_in(self, l: int) -> torch.Tensor:
         """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
@@ -206,6 +217,13 @@ class FusedNet:
 
     def w_emb(self) -> torch.Tensor:
         return self.Wp[self.c][:, self.K:]
+
+    def w_in_t(self, l: int) -> torch.Tensor:
+        """w_in(l) transposed."""
+        return self.WpT[l][:self.K] if l == self.c else self.WpT[l]
+
+    def w_emb_t(self) -> torch.Tensor:
+        return self.WpT[self.c][self.K:]
 
     def _value(self, x: torch.Tensor, keep: bool):
         """(s (n,), emb, ctx, last hidden h, each layer's input, each layer's sp'), the lists
@@ -218,9 +236,9 @@ class FusedNet:
         h = emb_p
         for l in range(self.L):
             h = P.lo(h)
-            z = P.addmm(self.bs[l], h, self.w_in(l).T)
+            z = P.addmm(self.bs[l], h, self.w_in_t(l))
             if l == self.c:
-                P.addmm_(z, emb_p, self.w_emb().T)
+                P.addmm_(z, emb_p, self.w_emb_t())
             if keep:
                 ins.append(h)
             h, d1 = _act(z, self.beta, self.relu)
@@ -276,14 +294,14 @@ class FusedNet:
         for l in range(L):
             u = us[l]
             if l == 0:
-                u_bar = P.mm(ge_p, self.Wp[0].T)
+                u_bar = P.mm(ge_p, self.WpT[0])
                 P.addmm_(dW[0], u.T, ge_p)
             else:
                 g_bar = P.lo(g_bar)
-                u_bar = P.mm(g_bar, self.w_in(l).T)
+                u_bar = P.mm(g_bar, self.w_in_t(l))
                 P.addmm_(dW[l][:, :K], u.T, g_bar)
             if l == c:
-                P.addmm_(u_bar, ge_p, self.w_emb().T)
+                P.addmm_(u_bar, ge_p, self.w_emb_t())
                 P.addmm_(dW[l][:, K:], u.T, ge_p)
             d1 = d1s[l]
             if not self.relu:  # d(sp')/dz = beta sp' (1 - sp'), and u = g sp'
@@ -347,32 +365,114 @@ def fused_sdf_and_grad(model, x: torch.Tensor):
     return _FusedSDF.apply(x, net, *net.params)
 
 
+def _chunk_loss(loss, s, grad, inputs, n):
+    """(per-sample loss, {term: mean}, d(sum / n)/ds, d(sum / n)/d(grad)) of one chunk: from
+    `loss`'s closed-form derivatives where it has them, else by autograd."""
+    loss_fn, loss_grads = loss
+    if loss_grads is not None:
+        per, terms, s_bar, grad_bar = loss_grads(s, grad, *inputs)
+        return per, terms, s_bar.div_(n), grad_bar.div_(n)
+    s = s.requires_grad_(True)
+    grad = grad.requires_grad_(True)
+    with torch.enable_grad():
+        _, per, terms = loss_fn(s, grad, *inputs)
+        s_bar, grad_bar = torch.autograd.grad(per.sum() / n, (s, grad), allow_unused=True, materialize_grads=True)
+    return per.detach(), {k: v.detach() for k, v in terms.items()}, s_bar, grad_bar
+
+
+def _loss_chunks(net, x, inputs, loss, spans, n):
+    """The fused loss over the row spans `spans` of a batch of n: (weight gradients, loss sum,
+    {term: share of its mean}), and each span's per-sample loss (a list, in span order)."""
+    acc = net.new_accumulators()
+    total = torch.zeros((), dtype=x.dtype, device=x.device)
+    terms: dict[str, torch.Tensor] = {}
+    pers = []
+    for i, j in spans:
+        s, grad, saved = net.forward(x[i:j], keep=True)
+        per_c, terms_c, s_bar, grad_bar = _chunk_loss(loss, s, grad, tuple(t[i:j] for t in inputs), n)
+        net.backward(saved, s_bar.contiguous(), grad_bar.contiguous(), acc)
+        pers.append(per_c)
+        total += per_c.sum()
+        for k, v in terms_c.items():  # each term is a mean over the chunk
+            terms[k] = terms.get(k, 0) + v * ((j - i) / n)
+    return acc, total, terms, pers
+
+
+# Rows per chunk when the chunks run on single-threaded workers (`_chunk_workers`): a 1024-row
+# activation is 1 MB, so a chunk's buffers stay near its own core's 2 MB L2.
+WORKER_CHUNK = 1024
+_POOL: dict[tuple[int, int], ThreadPoolExecutor] = {}
+
+
+def _chunk_workers(net, x: torch.Tensor) -> int:
+    """How many threads share the fused loss's chunks: torch's thread count on a CPU, for the
+    paper's embedding (a grid's table gradient would need one copy per worker), else 1.
+
+    Why: the chunks are independent but for the weight gradients they add to, and each of a
+    chunk's ~150 passes is short (30-700 us). Split across torch's OpenMP team, every pass is a
+    parallel region whose threads meet at a barrier and, with rnbf's short spin, sleep and wake
+    between passes. Run instead as one chunk per thread, each thread single-threaded, there are
+    no barriers, and a chunk's buffers stay in that core's cache. Each worker sums its own
+    chunks' gradients (chunk w, w + T, ...), and the sums are added in worker order: the same
+    result for the same thread count, as before."""
+    if x.device.type != "cpu" or net.enc.params:
+        return 1
+    return max(1, torch.get_num_threads())
+
+
+def _on_workers(workers: int, fn, parts):
+    """fn(part) for each part, one part per single-threaded worker thread; results in order.
+
+    torch's ops let go of the GIL while they compute, so the workers run at once. Each sets its
+    own thread's OpenMP team to 1 (that also changes torch's default for threads made later,
+    so the caller's count is put back after)."""
+    key = (os.getpid(), workers)  # a forked child has the dict but not the threads: its own pool
+    pool = _POOL.get(key)
+    if pool is None:
+        pool = _POOL[key] = ThreadPoolExecutor(workers, thread_name_prefix="rnbf-chunks")
+    threads = torch.get_num_threads()
+
+    def run(part):
+        torch.set_num_threads(1)
+        with torch.no_grad():  # grad mode is per thread: the fused passes build no graph
+            return fn(part)
+    try:
+        return [f.result() for f in [pool.submit(run, p) for p in parts]]
+    finally:
+        torch.set_num_threads(threads)
+
+
 class _FusedLoss(torch.autograd.Function):
     """The mean loss over the batch, computed chunk by chunk; the weight gradients are computed
     in the forward pass already and only scaled by the incoming gradient in backward."""
 
     @staticmethod
-    def forward(ctx, x, inputs, loss_fn, chunk, info, net, *params):
+    def forward(ctx, x, inputs, loss, chunk, info, net, *params):
         n = x.shape[0]
-        acc = net.new_accumulators()
-        per = torch.empty(n, dtype=x.dtype, device=x.device)
-        total = torch.zeros((), dtype=x.dtype, device=x.device)
-        terms: dict[str, torch.Tensor] = {}
-        for i in range(0, n, chunk):
-            j = min(i + chunk, n)
-            s, grad, saved = net.forward(x[i:j], keep=True)
-            s = s.requires_grad_(True)
-            grad = grad.requires_grad_(True)
-            with torch.enable_grad():
-                _, per_c, terms_c = loss_fn(s, grad, *(t[i:j] for t in inputs))
-                s_bar, grad_bar = torch.autograd.grad(per_c.sum() / n, (s, grad), allow_unused=True,
-                                                      materialize_grads=True)
-            net.backward(saved, s_bar.contiguous(), grad_bar.contiguous(), acc)
-            per[i:j] = per_c.detach()
-            total += per_c.detach().sum()
-            for k, v in terms_c.items():  # each term is a mean over the chunk
-                terms[k] = terms.get(k, 0) + v.detach() * ((j - i) / n)
-        info["per"], info["terms"] = per, terms
+        workers = _chunk_workers(net, x)
+        if workers == 1:
+            spans = [(i, min(i + chunk, n)) for i in range(0, n, chunk)]
+            acc, total, terms, pers = _loss_chunks(net, x, inputs, loss, spans, n)
+        else:
+            # as many chunks of about WORKER_CHUNK rows as make a multiple of the workers, so
+            # that each worker gets the same number of rows (to one)
+            count = -(-n // WORKER_CHUNK)
+            count = -(-count // workers) * workers
+            bounds = [n * k // count for k in range(count + 1)]
+            spans = [(i, j) for i, j in zip(bounds[:-1], bounds[1:]) if j > i]
+            parts = [spans[w::workers] for w in range(workers)]
+            res = _on_workers(workers, lambda sp: _loss_chunks(net, x, inputs, loss, sp, n), parts)
+            acc, total, terms, _ = res[0]
+            for other, t_other, terms_other, _ in res[1:]:
+                for a, b in zip(acc, other):
+                    a.add_(b)
+                total = total + t_other
+                for k, v in terms_other.items():
+                    terms[k] = terms.get(k, 0) + v
+            pers = [None] * len(spans)
+            for w, r in enumerate(res):
+                pers[w::workers] = r[3]
+        info["per"], info["terms"] = torch.cat(pers), terms
         ctx.acc = acc
         return total / n
 
@@ -388,12 +488,16 @@ def fused_values(model, x: torch.Tensor) -> torch.Tensor:
     return FusedNet(model).values(x, chunk)
 
 
-def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None):
+def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None,
+               loss_grads=None):
     """(mean loss, per-sample loss, {term: mean}) with `loss_fn(s, grad, *inputs)` as in
-    losses.total_loss; `loss.backward()` fills the weights' .grad as the reference would."""
+    losses.total_loss; `loss.backward()` fills the weights' .grad as the reference would.
+    `loss_grads(s, grad, *inputs)`, where given, is the same loss with its derivatives in closed
+    form, as losses.total_loss_grads: (per-sample loss, {term: mean}, d/ds, d/d(grad))."""
     net = FusedNet(model)
     if chunk is None:  # the encoding's CPU chunk (the grid's model takes larger ones); a GPU's batch is one
         chunk = net.enc.loss_chunk() if x.device.type == "cpu" else max(1, x.shape[0])
     info: dict = {}
-    loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), loss_fn, int(chunk), info, net, *net.params)
+    loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), (loss_fn, loss_grads), int(chunk), info, net,
+                            *net.params)
     return loss, info["per"], info["terms"]

@@ -29,7 +29,7 @@ from rnbf_cli.sdf.bounds import compute_bounds
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
 from rnbf_cli.sdf.fused import fused_loss
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
-from rnbf_cli.sdf.losses import total_loss
+from rnbf_cli.sdf.losses import total_loss, total_loss_grads
 from rnbf_cli.sdf.model import SDFModel
 from rnbf_cli.sdf.sampling import floor_free_space, pixel_points, sample_rays
 from rnbf_cli.sdf.surface_cloud import FrameCloud, SurfaceCloud
@@ -348,7 +348,8 @@ def batch_loss(model: SDFModel, points, bounds, g_target, g_valid, cfg: Config):
     loss.backward(): the fused chunked pass (sdf/fused.py) or the plain autograd reference."""
     loss_fn = partial(total_loss, cfg=cfg.loss)
     if cfg.train.fast:
-        return fused_loss(model, points, (bounds, g_target, g_valid), loss_fn)
+        return fused_loss(model, points, (bounds, g_target, g_valid), loss_fn,
+                          loss_grads=partial(total_loss_grads, cfg=cfg.loss))
     s, g = model.sdf_and_grad_reference(points)
     return loss_fn(s, g, bounds, g_target, g_valid)
 
