@@ -472,7 +472,7 @@ class _FusedLoss(torch.autograd.Function):
             pers = [None] * len(spans)
             for w, r in enumerate(res):
                 pers[w::workers] = r[3]
-        info["per"], info["terms"] = torch.cat(pers), terms
+        info["per"], info["terms"] = (torch.cat(pers) if pers else x.new_empty(0)), terms
         ctx.acc = acc
         return total / n
 
