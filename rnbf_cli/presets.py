@@ -41,9 +41,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     # trained field's level jumps by centimetres from one update to the next, so the barrier at the
     # robot jittered 3.4 cm per update (0.6 averaged) and a run's final score was a lottery
     # (office0 at 300 updates: 14.0 -> 6.3 % over 5 cm). BENCHMARKS.md, "The served average".
+    # And the frames the clock skips still join the cloud (`sampling.bound_skipped_frames`), with
+    # a 7.5 mm margin on its distances: a D435's noise (1.5 cm at 2 m, 3.3 at 3 m) scatters a
+    # surface's points into a shell of mostly one-reading voxels, whose nearest point to a sample
+    # lies 2.4-3.4 cm short of the surface, and the more frames in the cloud the shorter. The
+    # field followed that bound to 2.0 cm below the truth. With the cloud at one density at every
+    # rate, one margin fits them all: office0 at 1000 updates 2.52 -> ~2.05 cm (0.5 cm: 2.17, 1
+    # cm: 1.93), at 100 updates the share over 5 cm 3.7 -> 4.1 / 3.8 % (seeds 0 / 1; without the
+    # skipped frames a 5 mm margin put it at 5.8). BENCHMARKS.md, "The cloud's noise shell".
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.05,
               "loss.huber_per_delta": True, "sampling.bound_frame_points": 800, "loss.trunc_distance": 1.0,
-              "train.served_average": 0.8},
+              "train.served_average": 0.8, "sampling.bound_margin": 0.0075, "sampling.bound_skipped_frames": True},
     # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 2
     # features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
     # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
@@ -60,13 +68,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 2.76 / 2.26 / 1.95 cm at 100 / 300 / 1000 updates with the 200-point cloud, 120 put 5.4 % of
     # the band over at 100)
     # and 32 samples per keyframe-test ray (iSDF's 400 rays at half the cost; the same keyframes on
-    # 7-Scenes). BENCHMARKS.md, "The fast preset".
+    # 7-Scenes). BENCHMARKS.md, "The fast preset". The skipped frames join its cloud too (office0
+    # at 100 updates: 4.5 -> 3.2 % over 5 cm, 2.82 -> 2.85 cm; no frame is skipped at 300 or 1000).
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
              "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
              "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,
              "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0125,
              "sampling.rays_per_frame": 150, "train.served_average": 0.8, "train.warmup_iters": 100,
-             "train.matmul_precision": "medium", "keyframes.render_samples": 32},
+             "train.matmul_precision": "medium", "keyframes.render_samples": 32,
+             "sampling.bound_skipped_frames": True},
     # The paper's exact settings, config.py's defaults alone: what compare-losses (`make eval`)
     # and the closed-loop trials train with, so that they measure the paper's own method.
     "bare": {},

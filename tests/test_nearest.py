@@ -10,7 +10,8 @@ import torch
 from rnbf_cli.config import build_config
 from rnbf_cli.geometry.nearest import ChangingPoints, NearestPoints
 
-SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1"]
+SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1",
+         "sampling.bound_margin=0"]
 
 
 @pytest.fixture

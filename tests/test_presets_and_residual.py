@@ -16,8 +16,9 @@ from rnbf_cli.sdf.clock import SimulatedClock
 from conftest import error_line, shared_data
 
 # a small network on the paper's positional embedding: the mechanism tests below build it on the
-# paper preset (their exact-distance checks assume its zero cloud margin)
-SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1"]
+# paper preset, with no margin on the cloud's distances (their exact-distance checks)
+SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1",
+         "sampling.bound_margin=0"]
 
 
 def test_presets_lay_under_config_files_and_sets(tmp_path):
@@ -292,3 +293,24 @@ def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fi
     before = [p.detach().clone() for p in online.model.parameters()]
     online.step()
     assert any(not torch.equal(a, b) for a, b in zip(before, online.model.parameters()))
+
+
+def test_skipped_frames_join_the_frame_cloud_at_a_low_update_rate(cli, fixture_dataset, tmp_path):
+    """`sampling.bound_skipped_frames`: frames that come between two updates (the simulated clock
+    skips them) still add their draw to the frame cloud, so the cloud holds every frame's points
+    at any rate; the training schedule (frames used, updates) is the same as without."""
+    sets = [*SMALL, "sampling.bound_frame_points=100", "sampling.bound_frame_voxel=0.05", "train.warmup_iters=0"]
+    runs = {}
+    for name, extra in (("without", ["sampling.bound_skipped_frames=false"]),
+                        ("with", ["sampling.bound_skipped_frames=true"])):
+        args = [a for kv in sets + extra for a in ("--set", kv)]
+        cli("train", fixture_dataset, "--out", tmp_path / name, "--floor", "none", "--rate", "2", "--seed", "0", *args)
+        meta = json.loads((tmp_path / name / "run.json").read_text())
+        cloud = torch.load(tmp_path / name / "checkpoints" / "latest.pt", weights_only=False)["frame_cloud"]
+        runs[name] = (meta, int(cloud["counts"].sum()))
+    (m0, n0), (m1, n1) = runs["without"], runs["with"]
+    assert m0["frames_skipped"] == m1["frames_skipped"] > 10 and m0["skipped_frames_in_cloud"] == 0
+    assert (m1["updates"], m1["frames_used"]) == (m0["updates"], m0["frames_used"])
+    assert m1["skipped_frames_in_cloud"] == m1["frames_skipped"]  # every fixture frame has depth
+    assert n0 == 100 * m0["frames_used"] and n1 == 100 * (m1["frames_used"] + m1["frames_skipped"])
+    assert m1["bound_cloud_points"] > m0["bound_cloud_points"]

@@ -77,21 +77,19 @@ def total_loss_grads(s, grad, b, grad_target, grad_valid, cfg: LossConfig):
     tests/test_losses.py holds the two to float precision on a real batch."""
     f, delta = cfg.free_space_factor, cfg.huber_delta
     free = b > cfg.trunc_distance
-    # free space: max(relu(s - b), exp(-f s) - 1)
+    # the values from the loss's own terms, so that they are total_loss's to the bit
+    fs = free_space_loss(s, b, f)
+    w = _near_surface_weight(cfg)
+    ns = near_surface_loss(s, b, cfg.near_surface, delta) * w
+    # free space: max(relu(e), exp(-f s) - 1), e = s - b
     e = s - b
     ex = torch.exp(s * -f)
-    over = torch.relu(e)
-    fs = torch.maximum(over, ex - 1.0)
-    d_fs = torch.where(over > ex - 1.0, (e > 0).to(s.dtype), ex * -f)
-    # near surface: Huber or L1 of e, weighted
-    w = _near_surface_weight(cfg)
-    a = e.abs()
+    d_fs = torch.where(torch.relu(e) > ex - 1.0, (e > 0).to(s.dtype), ex * -f)
+    # near surface: the Huber's slope is e inside delta, delta sign(e) past it; L1's is sign(e)
     if cfg.near_surface == "huber":
-        inside = a <= delta
-        ns = torch.where(inside, 0.5 * e * e, delta * (a - 0.5 * delta)) * w
-        d_ns = torch.where(inside, e, delta * torch.sign(e)) * w
+        d_ns = torch.where(e.abs() <= delta, e, delta * torch.sign(e)) * w
     else:
-        ns, d_ns = a * w, torch.sign(e) * w
+        d_ns = torch.sign(e) * w
     # gradient: 1 - cos(grad, target); d cos/d grad = (t^ - cos grad^) / |grad|
     n_g = grad.norm(dim=-1, keepdim=True)
     n_t = grad_target.norm(dim=-1, keepdim=True)

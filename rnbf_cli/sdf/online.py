@@ -118,13 +118,34 @@ class OnlineSDF:
         with compute_settings(self.cfg.train.matmul_precision, self.device):
             return self._add_frame(frame, floor_mask)
 
-    def _add_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> dict:
+    def observe_frame(self, frame: Frame) -> bool:
+        """A frame the clock skips (it came while an update ran): its depth points still join the
+        frame cloud (`sampling.bound_skipped_frames`), with no keyframe test and no place in the
+        window. Why: the cloud is the map of what was seen, and at a low update rate two frames in
+        three would otherwise leave it, so its density, and the bound's bias below the surface
+        (the nearest of more noisy points lies closer), would depend on the rate. True when used."""
+        if not self.origin_set or self.cfg.sampling.bound_frame_points <= 0:
+            return False
+        with compute_settings(self.cfg.train.matmul_precision, self.device):
+            tf, _ = self._train_frame(frame, None)
+            if tf.valid_idx.numel() == 0:
+                return False
+            self.frame_cloud.add(tf)
+        return True
+
+    def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> tuple[TrainFrame, np.ndarray]:
+        """The frame as training reads it (normals, the floor masked out, valid pixels), and its floor mask."""
         s = self.cfg.sampling
         normals = depth_normals(frame.depth, self.intr, frame.pose)
         if floor_mask is None:
             floor_mask = self.floor.mask(frame.rgb, frame.depth, frame.pose, self.intr, normals)
         tf = make_train_frame(frame.index, frame.timestamp, frame.depth, normals, frame.pose, floor_mask,
                               s.min_depth, s.max_depth, self.device, keep_floor=s.floor_free_rays > 0)
+        return tf, floor_mask
+
+    def _add_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> dict:
+        s = self.cfg.sampling
+        tf, floor_mask = self._train_frame(frame, floor_mask)
         if tf.valid_idx.numel() == 0:
             return {"used": False, "keyframe": False, "floor_pixels": tf.floor_pixels}
         if not self.origin_set:

@@ -75,6 +75,7 @@ class RunState:
     next_snapshot: float = 0.0
     frames_used: int = 0
     frames_skipped: int = 0
+    frames_in_cloud: int = 0  # skipped frames whose points joined the frame cloud (bound_skipped_frames)
     snapshots: list[dict] = field(default_factory=list)
     keyframe_decisions: dict[int, bool] = field(default_factory=dict)  # frame -> keyframe?
     wall_s: float = 0.0
@@ -187,6 +188,9 @@ class TrainingJob:
             return None
         st = self.state
         st.frames_skipped += max(tick.frame - st.last_frame - 1, 0)
+        if self.cfg.sampling.bound_skipped_frames:  # the skipped frames' points into the frame cloud
+            for i in range(st.last_frame + 1, tick.frame):
+                st.frames_in_cloud += int(self.sdf.observe_frame(self.ds.frame(i, color=self.sdf.floor.needs_color)))
         frame = self.ds.frame(tick.frame, color=self.sdf.floor.needs_color or self.observer.wants_color)
         added = self.sdf.add_frame(frame)
         self.observer.frame(tick.time, frame, added, self.sdf.floor_masks.get(frame.index))
@@ -262,6 +266,7 @@ class TrainingJob:
         self.writer.write_floor(self.sdf.floor)
         sequence_s = float(self.ds.timestamps[-1] - self.ds.timestamps[0])
         summary = {"updates": st.update, "frames_used": st.frames_used, "frames_skipped": st.frames_skipped,
+                   "skipped_frames_in_cloud": st.frames_in_cloud,
                    "keyframes": len(self.sdf.keyframes.frames), "keyframes_evicted": self.sdf.keyframes.evicted,
                    "keyframe_mb": round(self.sdf.keyframes.nbytes / 2**20, 3), SNAPSHOTS: len(st.snapshots),
                    "bound_cloud_points": self.sdf.frame_cloud.points,
