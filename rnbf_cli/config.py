@@ -75,8 +75,8 @@ class SamplingConfig:
     # bounds every step in place of the keyframe points above: surfaces seen between keyframes too
     bound_frame_points: int = spec(0, ge=0, le=100_000)
     bound_frame_voxel: float = spec(0.02, gt=0)
-    # true: frames the clock skips (they come faster than the updates) still add their draw to that
-    # cloud, so its density does not depend on the update rate (sdf/online.OnlineSDF.observe_frame)
+    # true: frames the simulated clock skips (they come faster than the updates) still add their
+    # draw to that cloud, so its density does not depend on the update rate (OnlineSDF.observe_frame)
     bound_skipped_frames: bool = False
     # >0: each step also trains on this many rays from that cloud (needs bound_frame_points), one
     # per voxel drawn: the whole observed surface is replayed, not only the window's frames

@@ -7,9 +7,10 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
+import torch
 
 from rnbf_cli.geometry.camera import Intrinsics, pixel_directions
-from rnbf_cli.geometry.normals import depth_normals
+from rnbf_cli.geometry.normals import depth_normals, normals_at
 from rnbf_cli.render.raycast import MeshRenderer
 
 INTR = Intrinsics(160, 120, 120.0, 120.0, 79.5, 59.5)
@@ -77,3 +78,23 @@ def test_pixels_on_an_occluding_edge_take_the_normal_of_their_own_surface(scene)
     assert has.sum() > 0.8 * edge.sum()
     # the cube's own corners (where two cube faces meet) are the few left over
     assert np.mean(_angle_deg(n[has], gt[has]) < 2.0) > 0.9
+
+
+def test_normals_at_some_pixels_are_the_normal_maps_at_those_pixels(scene):
+    """normals_at (a skipped frame's cloud draw) gives depth_normals' values at the pixels asked
+    for: inside surfaces, on occluding edges, beside holes and on the image's border rows and
+    columns, where one side has no neighbour."""
+    r, _, pose = scene
+    depth = r.depth.copy()
+    depth[40:52, 30:44] = 0  # a hole: pixels beside it lose a neighbour
+    full = depth_normals(depth, INTR, pose).reshape(-1, 3)
+    H, W = depth.shape
+    border = [0, 1, W - 1, W - 2, W, (H - 1) * W, H * W - 1, (H - 2) * W + 5, 40 * W + 29, 39 * W + 30, 46 * W + 44]
+    flat = torch.cat([torch.randint(0, H * W, (3000,), generator=torch.Generator().manual_seed(0)),
+                      torch.tensor(border)])
+    got = normals_at(depth, INTR, pose, flat).numpy()
+    want = full[flat.numpy()]
+    unknown = ~want.any(axis=1)
+    assert 20 < unknown.sum() < len(flat) / 2  # some pixels have no normal (edges, the hole), most do
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert np.array_equal(~got.any(axis=1), unknown)

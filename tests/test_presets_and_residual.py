@@ -314,3 +314,23 @@ def test_skipped_frames_join_the_frame_cloud_at_a_low_update_rate(cli, fixture_d
     assert m1["skipped_frames_in_cloud"] == m1["frames_skipped"]  # every fixture frame has depth
     assert n0 == 100 * m0["frames_used"] and n1 == 100 * (m1["frames_used"] + m1["frames_skipped"])
     assert m1["bound_cloud_points"] > m0["bound_cloud_points"]
+
+
+def test_an_observed_frame_adds_to_the_cloud_what_a_used_frame_adds(fixture_dataset):
+    """OnlineSDF.observe_frame without a floor test forms normals at the drawn pixels only
+    (geometry.normals_at); the cloud gets the same voxels, points and views as from the frame's
+    full normal map. Before the first frame (no origin yet) nothing is observed."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05", "floor.method=none"]
+    a, b = (OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics) for _ in range(2))
+    assert not a.observe_frame(ds[3]) and a.frame_cloud.points == 0
+    for online in (a, b):
+        online.add_frame(ds[0])
+    assert a.observe_frame(ds[5])
+    b.frame_cloud.add(b._train_frame(ds[5], None)[0])
+    assert int(a.frame_cloud.counts.sum()) == 2 * 300
+    assert torch.equal(a.frame_cloud.keys, b.frame_cloud.keys) and torch.equal(a.frame_cloud.sums, b.frame_cloud.sums)
+    assert torch.allclose(a.frame_cloud.views, b.frame_cloud.views, atol=1e-6)
+    assert float(a.frame_cloud.views[:, 4:].norm(dim=1).max()) > 0.99  # the normals are there

@@ -72,3 +72,43 @@ def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None =
     if pose is not None:
         c = c @ torch.from_numpy(np.ascontiguousarray(pose[:3, :3].T, np.float32))
     return c.numpy()
+
+
+def normals_at(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None, flat: torch.Tensor,
+               step: int = 2) -> torch.Tensor:
+    """`depth_normals` at the flat pixel indices `flat` only, (N, 3) float32: the same rule on
+    each pixel's own neighbours. Why: a frame the clock skips adds a few hundred points to the
+    frame cloud (OnlineSDF.observe_frame), and without a floor test to feed nothing else needs
+    its normal map, which costs ~0.1-0.2 s for a 1200 x 680 frame on one core."""
+    d = torch.from_numpy(np.ascontiguousarray(depth, np.float32))
+    H, W = d.shape
+    dirs = _directions(intr)
+    v, u = flat // W, flat % W
+
+    def at(vv, uu):  # (depth, camera-frame point) of pixels, formed as depth_normals forms them
+        dd = d[vv, uu]
+        return dd, (dirs[vv, uu] * dd[:, None].double()).float()
+
+    d0, p0 = at(v, u)
+    inf = torch.tensor(float("inf"))
+
+    def side(k: torch.Tensor, n: int, other: torch.Tensor, axis: int):
+        has_f, has_b = k + step < n, k - step >= 0
+        kf, kb = (k + step).clamp(max=n - 1), (k - step).clamp(min=0)
+        (df, pf), (db, pb) = (at(other, kf), at(other, kb)) if axis == 1 else (at(kf, other), at(kb, other))
+        jf = torch.where(has_f & (df > 0), (df - d0).abs(), inf)
+        jb = torch.where(has_b & (db > 0), (d0 - db).abs(), inf)
+        use_f = has_f & (jf <= jb)
+        diff = torch.where(use_f[:, None], pf - p0, torch.where(has_b[:, None], p0 - pb, 0.0))
+        return diff, torch.minimum(jf, jb)
+
+    dx, jx = side(u, W, v, 1)
+    dy, jy = side(v, H, u, 0)
+    c = _cross(dx, dy)
+    norm = torch.linalg.vector_norm(c, dim=-1, keepdim=True)
+    ok = (d0 > 0) & (torch.maximum(jx, jy) < 0.05 * step * d0) & (norm[:, 0] > 0)
+    flip = (c * p0).sum(-1, keepdim=True) > 0
+    c = torch.where(ok[:, None], c / torch.where(flip, -norm, norm), 0.0)
+    if pose is not None:
+        c = c @ torch.from_numpy(np.ascontiguousarray(pose[:3, :3].T, np.float32))
+    return c

@@ -15,7 +15,7 @@ class TrainFrame:
     index: int  # index in the dataset
     timestamp: float
     depth: torch.Tensor  # (H, W) metres; 0 = not supervised (no reading, out of range or floor)
-    normals: torch.Tensor  # (H, W, 3) world-frame unit normals, 0 where unknown
+    normals: torch.Tensor | None  # (H, W, 3) world-frame unit normals, 0 where unknown; None: not formed
     pose: torch.Tensor  # (4, 4) camera-to-world
     valid_idx: torch.Tensor  # (M,) flat indices of supervised pixels
     floor_pixels: int = 0
@@ -41,10 +41,11 @@ class PixelRays:
         self.dirs = torch.from_numpy(pixel_directions(intr).reshape(-1, 3).astype(np.float32)).to(device)
 
 
-def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray, pose: np.ndarray,
+def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray | None, pose: np.ndarray,
                      floor_mask: np.ndarray, min_depth: float, max_depth: float, device,
                      keep_floor: bool = False) -> TrainFrame:
-    """`keep_floor`: also hold the floor pixels' rays, as free-space evidence (floor_free_rays)."""
+    """`keep_floor`: also hold the floor pixels' rays, as free-space evidence (floor_free_rays).
+    `normals` None: a frame that only feeds the frame cloud (OnlineSDF.observe_frame)."""
     in_range = (depth >= min_depth) & (depth <= max_depth)
     d = np.where(in_range & ~floor_mask, depth, 0).astype(np.float32)
     dt = torch.from_numpy(d).to(device)
@@ -54,6 +55,6 @@ def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray, p
         flat = np.flatnonzero(in_range & floor_mask)
         floor_idx = torch.from_numpy(flat).to(device)
         floor_depth = torch.from_numpy(depth.reshape(-1)[flat].astype(np.float32)).to(device)
-    return TrainFrame(index, float(timestamp), dt, torch.from_numpy(normals).to(device),
+    return TrainFrame(index, float(timestamp), dt, None if normals is None else torch.from_numpy(normals).to(device),
                       torch.from_numpy(pose.astype(np.float32)).to(device), valid, int(floor_mask.sum()),
                       floor_idx, floor_depth)

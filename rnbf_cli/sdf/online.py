@@ -21,9 +21,9 @@ import torch
 from rnbf_cli.config import Config
 from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.geometry.camera import Intrinsics
-from rnbf_cli.geometry.normals import depth_normals
+from rnbf_cli.geometry.normals import depth_normals, normals_at
 from rnbf_cli.geometry.up import parse_up
-from rnbf_cli.perception.floor import make_floor
+from rnbf_cli.perception.floor import NoFloor, make_floor
 from rnbf_cli.readers.base import Frame
 from rnbf_cli.sdf.bounds import compute_bounds
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
@@ -127,11 +127,21 @@ class OnlineSDF:
         if not self.origin_set or self.cfg.sampling.bound_frame_points <= 0:
             return False
         with compute_settings(self.cfg.train.matmul_precision, self.device):
-            tf, _ = self._train_frame(frame, None)
+            if type(self.floor) is NoFloor:
+                # no floor test to feed: normals at the drawn pixels only, as depth_normals has them
+                s = self.cfg.sampling
+                tf = make_train_frame(frame.index, frame.timestamp, frame.depth, None, frame.pose,
+                                      np.zeros(frame.depth.shape, bool), s.min_depth, s.max_depth, self.device)
+                normals = partial(self._normals_at, frame)
+            else:
+                (tf, _), normals = self._train_frame(frame, None), None
             if tf.valid_idx.numel() == 0:
                 return False
-            self.frame_cloud.add(tf)
+            self.frame_cloud.add(tf, normals)
         return True
+
+    def _normals_at(self, frame: Frame, pix: torch.Tensor) -> torch.Tensor:
+        return normals_at(frame.depth, self.intr, frame.pose, pix.cpu())
 
     def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> tuple[TrainFrame, np.ndarray]:
         """The frame as training reads it (normals, the floor masked out, valid pixels), and its floor mask."""

@@ -188,7 +188,9 @@ class TrainingJob:
             return None
         st = self.state
         st.frames_skipped += max(tick.frame - st.last_frame - 1, 0)
-        if self.cfg.sampling.bound_skipped_frames:  # the skipped frames' points into the frame cloud
+        # the skipped frames' points into the frame cloud; on the simulated clock only: on the wall
+        # clock their upkeep would take the updates' time, and more frames would pass meanwhile
+        if self.cfg.sampling.bound_skipped_frames and self.cfg.train.clock == "simulated":
             for i in range(st.last_frame + 1, tick.frame):
                 st.frames_in_cloud += int(self.sdf.observe_frame(self.ds.frame(i, color=self.sdf.floor.needs_color)))
         frame = self.ds.frame(tick.frame, color=self.sdf.floor.needs_color or self.observer.wants_color)

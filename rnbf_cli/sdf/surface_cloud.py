@@ -99,9 +99,10 @@ class FrameCloud:
         per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._sorted, self._order)
         return self.points * sum(t[:1].numel() * t.element_size() for t in per_row) + self._index.nbytes
 
-    def add(self, frame: TrainFrame) -> None:
-        """Draw the frame's points (seeded by the run's seed and the frame's index) into their voxels."""
-        keys, pts, views = self.readings(frame)
+    def add(self, frame: TrainFrame, normals=None) -> None:
+        """Draw the frame's points (seeded by the run's seed and the frame's index) into their
+        voxels. `normals(pix)`: the drawn pixels' world normals, for a frame without a normal map."""
+        keys, pts, views = self.readings(frame, normals)
         uniq, inv = torch.unique(keys, sorted=True, return_inverse=True)
         rows = self._rows_of(uniq)
         row = rows[inv]
@@ -112,7 +113,7 @@ class FrameCloud:
         self._means[rows] = (self._sums[rows] / self._counts[rows, None]).float()
         self._index.update(self._means[:self.points].numpy(), rows.numpy(), self._order.numpy())
 
-    def readings(self, frame: TrainFrame) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def readings(self, frame: TrainFrame, normals=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The frame's draw: (voxel key (K,), world point (K, 3), view (K, 7)), float64."""
         gen = torch.Generator(device=frame.depth.device)
         gen.manual_seed(self.seed * 1_000_003 + frame.index)
@@ -120,7 +121,8 @@ class FrameCloud:
         pts = pixel_points(frame, self.rays, pix).detach().cpu().double()
         ray = pts - frame.pose[:3, 3].detach().cpu().double()
         rng = ray.norm(dim=1, keepdim=True)
-        views = torch.cat([ray / rng, rng, frame.normals.reshape(-1, 3)[pix].detach().cpu().double()], dim=1)
+        nrm = frame.normals.reshape(-1, 3)[pix] if normals is None else normals(pix)
+        views = torch.cat([ray / rng, rng, nrm.detach().cpu().double()], dim=1)
         cell = torch.floor(pts / self.voxel).long() + 2**20  # non-negative within +-10 km at 1 cm
         return (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2], pts, views
 
