@@ -46,7 +46,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # surface's points into a shell of mostly one-reading voxels, whose nearest point to a sample
     # lies 2.4-3.4 cm short of the surface, and the more frames in the cloud the shorter. The
     # field followed that bound to 2.0 cm below the truth. With the cloud at one density at every
-    # rate, one margin fits them all: office0 at 1000 updates 2.52 -> ~2.05 cm (0.5 cm: 2.17, 1
+    # rate, one margin fits them all: office0 at 1000 updates 2.52 -> 2.07 cm (0.5 cm: 2.17, 1
     # cm: 1.93), at 100 updates the share over 5 cm 3.7 -> 4.1 / 3.8 % (seeds 0 / 1; without the
     # skipped frames a 5 mm margin put it at 5.8). BENCHMARKS.md, "The cloud's noise shell".
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.05,
