@@ -64,6 +64,13 @@ def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None =
     pts = (_directions(intr) * d[..., None].double()).float()
     dx, jx = _one_sided(pts, d, 1, step)
     dy, jy = _one_sided(pts, d, 0, step)
+    return _unit_facing(dx, dy, jx, jy, pts, d, step, pose).numpy()
+
+
+def _unit_facing(dx, dy, jx, jy, pts, d, step: int, pose: np.ndarray | None) -> torch.Tensor:
+    """The normals from each pixel's chosen differences (dx, dy) and their jumps (any leading
+    shape, the last axis xyz): unit, facing the camera, in the world frame when `pose` is given,
+    0 where invalid (see depth_normals)."""
     c = _cross(dx, dy)
     norm = torch.linalg.vector_norm(c, dim=-1, keepdim=True)
     ok = (d > 0) & (torch.maximum(jx, jy) < 0.05 * step * d) & (norm[..., 0] > 0)
@@ -71,7 +78,7 @@ def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None =
     c = torch.where(ok[..., None], c / torch.where(flip, -norm, norm), 0.0)
     if pose is not None:
         c = c @ torch.from_numpy(np.ascontiguousarray(pose[:3, :3].T, np.float32))
-    return c.numpy()
+    return c
 
 
 def normals_at(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None, flat: torch.Tensor,
@@ -104,11 +111,4 @@ def normals_at(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None, fla
 
     dx, jx = side(u, W, v, 1)
     dy, jy = side(v, H, u, 0)
-    c = _cross(dx, dy)
-    norm = torch.linalg.vector_norm(c, dim=-1, keepdim=True)
-    ok = (d0 > 0) & (torch.maximum(jx, jy) < 0.05 * step * d0) & (norm[:, 0] > 0)
-    flip = (c * p0).sum(-1, keepdim=True) > 0
-    c = torch.where(ok[:, None], c / torch.where(flip, -norm, norm), 0.0)
-    if pose is not None:
-        c = c @ torch.from_numpy(np.ascontiguousarray(pose[:3, :3].T, np.float32))
-    return c
+    return _unit_facing(dx, dy, jx, jy, p0, d0, step, pose)

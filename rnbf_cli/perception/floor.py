@@ -37,6 +37,7 @@ class NoFloor:
     name = "none"
     plane: FloorPlane | None = None
     needs_color = False  # whether `mask` reads the colour image
+    needs_normals = False  # whether `mask` reads the depth image's normals
 
     def mask(self, rgb, depth, pose, intr, normals) -> np.ndarray:
         return np.zeros(depth.shape, bool)
@@ -79,6 +80,7 @@ class GeometricFloor(NoFloor):
     """
 
     name = "geometric"
+    needs_normals = True
 
     def __init__(self, cfg: FloorConfig, up: np.ndarray | None, seed: int = 0):
         self.cfg = cfg
@@ -150,6 +152,7 @@ class ColorFloor(NoFloor):
 
     name = "color"
     needs_color = True
+    needs_normals = True  # its geometric teacher's, while it learns the colour range
 
     def __init__(self, cfg: FloorConfig, geometric: GeometricFloor | None):
         self.cfg = cfg

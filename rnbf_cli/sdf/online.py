@@ -23,7 +23,7 @@ from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.normals import depth_normals, normals_at
 from rnbf_cli.geometry.up import parse_up
-from rnbf_cli.perception.floor import NoFloor, make_floor
+from rnbf_cli.perception.floor import make_floor
 from rnbf_cli.readers.base import Frame
 from rnbf_cli.sdf.bounds import compute_bounds
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
@@ -127,26 +127,23 @@ class OnlineSDF:
         if not self.origin_set or self.cfg.sampling.bound_frame_points <= 0:
             return False
         with compute_settings(self.cfg.train.matmul_precision, self.device):
-            if type(self.floor) is NoFloor:
-                # no floor test to feed: normals at the drawn pixels only, as depth_normals has them
-                s = self.cfg.sampling
-                tf = make_train_frame(frame.index, frame.timestamp, frame.depth, None, frame.pose,
-                                      np.zeros(frame.depth.shape, bool), s.min_depth, s.max_depth, self.device)
-                normals = partial(self._normals_at, frame)
-            else:
-                (tf, _), normals = self._train_frame(frame, None), None
+            tf, _ = self._train_frame(frame, None, normal_map=False)
             if tf.valid_idx.numel() == 0:
                 return False
-            self.frame_cloud.add(tf, normals)
+            # without a normal map (no floor test read one), normals at the drawn pixels only
+            at = None if tf.normals is not None else \
+                (lambda pix: normals_at(frame.depth, self.intr, frame.pose, pix.cpu()))
+            self.frame_cloud.add(tf, at)
         return True
 
-    def _normals_at(self, frame: Frame, pix: torch.Tensor) -> torch.Tensor:
-        return normals_at(frame.depth, self.intr, frame.pose, pix.cpu())
-
-    def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> tuple[TrainFrame, np.ndarray]:
-        """The frame as training reads it (normals, the floor masked out, valid pixels), and its floor mask."""
+    def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None,
+                     normal_map: bool = True) -> tuple[TrainFrame, np.ndarray]:
+        """The frame as training reads it (normals, the floor masked out, valid pixels), and its
+        floor mask. `normal_map` False: the normals only where the floor test reads them."""
         s = self.cfg.sampling
-        normals = depth_normals(frame.depth, self.intr, frame.pose)
+        normals = None
+        if normal_map or (floor_mask is None and self.floor.needs_normals):
+            normals = depth_normals(frame.depth, self.intr, frame.pose)
         if floor_mask is None:
             floor_mask = self.floor.mask(frame.rgb, frame.depth, frame.pose, self.intr, normals)
         tf = make_train_frame(frame.index, frame.timestamp, frame.depth, normals, frame.pose, floor_mask,
