@@ -84,6 +84,10 @@ class SamplingConfig:
     # metres added to each distance to a kept cloud's points (either option above): the nearest of
     # many noisy depth points lies closer than the surface, so without it the bound sits low
     bound_margin: float = spec(0.0, ge=0)
+    # >0: each frame-cloud voxel's distance also gets its own margin, this times its readings' mean
+    # range squared over the square root of its readings (metres per m^2): depth noise grows with
+    # range squared (about 0.0037 for a D435, 0.0015 for a Kinect v1), and averaging shrinks it
+    bound_range_margin: float = spec(0.0, ge=0)
     # >0: per frame, this many rays to segmented floor pixels supervise the free space above the
     # floor (bounds: the nearest non-floor surface point). 0: the paper, floor rays dropped.
     floor_free_rays: int = spec(0, ge=0, le=1_000_000)

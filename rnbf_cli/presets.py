@@ -70,10 +70,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     # and 32 samples per keyframe-test ray (iSDF's 400 rays at half the cost; the same keyframes on
     # 7-Scenes). BENCHMARKS.md, "The fast preset". The skipped frames join its cloud too (office0
     # at 100 updates: 4.5 -> 3.2 % over 5 cm, 2.82 -> 2.85 cm; no frame is skipped at 300 or 1000).
+    # In place of the 1.25 cm margin, each voxel's own, from a D435's noise (the paper's camera):
+    # 0.0037 r^2 / sqrt(readings) (`sampling.bound_range_margin`). Office0 at 100 / 300 / 1000
+    # updates: 2.84 / 2.26 / 1.97 -> 2.68 / 2.07 / 1.76 cm, 3.2 / 3.6 / 2.7 -> 3.3 / 3.6 / 2.7 %
+    # over; 7-Scenes' Kinect 1.69 -> 1.71 cm. The paper preset keeps its constant margin: with
+    # this one, 3.31 cm but 4.9 % over at 100 updates (BENCHMARKS.md, "A margin per voxel").
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
              "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
              "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,
-             "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0125,
+             "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0,
+             "sampling.bound_range_margin": 0.0037,
              "sampling.rays_per_frame": 150, "train.served_average": 0.8, "train.warmup_iters": 100,
              "train.matmul_precision": "medium", "keyframes.render_samples": 32,
              "sampling.bound_skipped_frames": True},

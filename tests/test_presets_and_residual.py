@@ -254,6 +254,50 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
     assert torch.equal(again.frame_cloud.views, cloud.views)
 
 
+def test_a_voxels_own_margin_grows_with_its_range_squared_and_shrinks_with_its_readings(fixture_dataset):
+    """`sampling.bound_range_margin`: each cloud distance gets the nearest voxel's margin, c r^2 /
+    sqrt(n) (r its readings' mean range from the camera, n its readings), beside the constant
+    margin; a voxel read again gets less, a restored trainer has the same."""
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sdf.online import OnlineSDF
+    ds = Dataset(fixture_dataset)
+    c, flat = 0.004, 0.01
+    sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05",
+            f"sampling.bound_range_margin={c}", f"sampling.bound_margin={flat}"]
+    online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
+    for i in range(0, 32, 4):
+        online.add_frame(ds[i])
+    cloud = online.frame_cloud
+    means = (cloud.sums / cloud.counts[:, None]).float()
+    pts = means[::7] + torch.tensor([0.03, -0.02, 0.04])  # near the surface, off it
+    dist, near, rows = cloud.nearest(pts, rows=True)
+    bound, near_b = cloud.bound(pts)
+    assert torch.equal(near_b, near) and torch.equal(means[rows], near)
+    # the range of each reading from its own camera: the views' range column, averaged
+    r = cloud.views[rows, 3] / cloud.counts[rows]
+    own = c * r * r / cloud.counts[rows].double().sqrt()
+    assert torch.allclose(bound - dist, (flat + own).float(), atol=1e-6)
+    assert float(own.min()) > 0 and float(own.max() - own.min()) > 1e-4  # not one constant
+    # without the option, the bound is the constant margin's alone
+    plain = OnlineSDF(build_config(None, [*sets[:-2], f"sampling.bound_margin={flat}"], {}, "paper"), ds.intrinsics)
+    for i in range(0, 32, 4):
+        plain.add_frame(ds[i])
+    assert torch.allclose(plain.frame_cloud.bound(pts)[0], dist + flat, atol=1e-6)
+    # the last frame again: a voxel only it read has its readings doubled at the same range, so
+    # its margin shrinks by sqrt(2)
+    before = cloud.counts[rows].clone()
+    online.frame_cloud.add(online.latest[-1])
+    dist2, _, rows2 = cloud.nearest(pts, rows=True)
+    doubled = (cloud.counts[rows] == 2 * before) & (rows2 == rows)  # and still the nearest voxel
+    assert int(doubled.sum()) > 5
+    after = cloud.bound(pts)[0] - dist2 - flat
+    assert torch.allclose(after[doubled], (own[doubled] / 2 ** 0.5).float(), atol=1e-6)
+    state = copy.deepcopy(online.state())
+    again = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
+    again.restore(state, lambda i: ds[i])
+    assert torch.equal(again.frame_cloud.bound(pts)[0], cloud.bound(pts)[0])
+
+
 def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fixture_dataset):
     """`sampling.cloud_rays`: each replayed ray ends at a voxel's mean point and starts where the
     camera saw it from (exactly the camera for a voxel read once); its normal faces the camera;

@@ -46,7 +46,7 @@ def nearest_surface_brute(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 20
 def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(bounds (R, S), target direction (R, S, 3), target valid (R, S)). With `pc`, a
     kept cloud (sdf/surface_cloud.py: the keyframes' or every frame's points, each distance plus
-    the cloud's margin) can only tighten each bound."""
+    the cloud's margins: `bound`) can only tighten each bound."""
     behind = batch.z > batch.depth[:, None]
     dnorm = batch.dirs.norm(dim=-1, keepdim=True)
     unit = batch.dirs / dnorm
@@ -58,8 +58,7 @@ def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tens
         direction = pts - surf[nearest_surface(pts, surf)]
         bounds = direction.norm(dim=-1)
         if cloud is not None and cloud.points:
-            dist, near = cloud.nearest(pts)
-            dist = dist + cloud.margin
+            dist, near = cloud.bound(pts)
             closer = dist < bounds
             direction = torch.where(closer[:, None], pts - near, direction)
             bounds = torch.where(closer, dist, bounds)

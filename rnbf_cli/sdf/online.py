@@ -103,7 +103,8 @@ class OnlineSDF:
         self.keyframes = KeyframeSet(config.keyframes)
         s = config.sampling
         self.cloud = SurfaceCloud(s.bound_keyframe_points, seed, self.rays, s.bound_margin)
-        self.frame_cloud = FrameCloud(s.bound_frame_points, seed, self.rays, s.bound_frame_voxel, s.bound_margin)
+        self.frame_cloud = FrameCloud(s.bound_frame_points, seed, self.rays, s.bound_frame_voxel, s.bound_margin,
+                                      s.bound_range_margin)
         self.frozen: SDFModel | None = None  # the keyframe test's model (iSDF), see _test_model
         self.freeze_next = False  # a keyframe came since the copy: take a new one when due
         self.since_keyframe = 0  # updates since the newest keyframe

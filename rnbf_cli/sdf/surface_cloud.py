@@ -46,6 +46,11 @@ class SurfaceCloud:
             self._index = (key, NearestPoints(cloud.cpu().numpy()), cloud)
         return _nearest(self._index[1], self._index[2], pts)
 
+    def bound(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the cloud's bound on |SDF| (N,): the nearest distance plus the margin, nearest point)."""
+        dist, near = self.nearest(pts)
+        return dist + self.margin, near
+
 
 def _nearest(nns: NearestPoints, cloud: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(distance (N,), nearest cloud point (N, 3)) of world points (N, 3), on pts' device."""
@@ -73,8 +78,10 @@ class FrameCloud:
     then (geometry/nearest.py).
     """
 
-    def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0):
+    def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0,
+                 range_margin: float = 0.0):
         self.per_frame, self.seed, self.rays, self.voxel, self.margin = per_frame, seed, rays, voxel, margin
+        self.range_margin = range_margin  # sampling.bound_range_margin: per voxel, c r^2 / sqrt(readings)
         self._clear()
 
     def _clear(self) -> None:
@@ -85,6 +92,7 @@ class FrameCloud:
         self._counts = torch.empty(0, dtype=torch.long)
         self._views = torch.empty(0, 7, dtype=torch.float64)  # per row: sums of unit view dir, range, normal
         self._means = torch.empty(0, 3, dtype=torch.float32)  # per row: the averaged point searched
+        self._extra = torch.empty(0, dtype=torch.float32)  # per row: its own margin (`_voxel_margins`)
         self._sorted = torch.empty(0, dtype=torch.long)  # the keys in ascending order
         self._order = torch.empty(0, dtype=torch.long)  # the row of each of them
         self._index = ChangingPoints()
@@ -96,7 +104,8 @@ class FrameCloud:
 
     @property
     def nbytes(self) -> int:
-        per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._sorted, self._order)
+        per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._extra, self._sorted,
+                   self._order)
         return self.points * sum(t[:1].numel() * t.element_size() for t in per_row) + self._index.nbytes
 
     def add(self, frame: TrainFrame, normals=None) -> None:
@@ -111,6 +120,7 @@ class FrameCloud:
         self._counts.index_add_(0, row, torch.ones(len(keys), dtype=torch.long))
         self._views.index_add_(0, row, views)
         self._means[rows] = (self._sums[rows] / self._counts[rows, None]).float()
+        self._extra[rows] = self._voxel_margins(rows)
         self._index.update(self._means[:self.points].numpy(), rows.numpy(), self._order.numpy())
 
     def readings(self, frame: TrainFrame, normals=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -155,7 +165,7 @@ class FrameCloud:
         if rows <= len(self._keys):
             return
         cap = max(rows, 2 * len(self._keys), 1024)
-        for name in ("_keys", "_sums", "_counts", "_views", "_means"):
+        for name in ("_keys", "_sums", "_counts", "_views", "_means", "_extra"):
             old = getattr(self, name)
             grown = torch.zeros((cap, *old.shape[1:]), dtype=old.dtype)
             grown[:self.points] = old[:self.points]
@@ -179,11 +189,34 @@ class FrameCloud:
         out = (pts - dirs * rng[:, None], dirs, rng, nrm)
         return tuple(t.float().to(device) for t in out)
 
-    def nearest(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(distance (N,), nearest cloud point (N, 3)) for world points (N, 3), on pts' device."""
-        dist, rows = self._index.query(pts.detach().cpu().numpy())
-        near = self._means[torch.from_numpy(rows)]
-        return torch.from_numpy(dist.astype(np.float32)).to(pts.device), near.to(pts.device)
+    def _voxel_margins(self, rows: torch.Tensor) -> torch.Tensor:
+        """Each voxel's own margin: range_margin r^2 / sqrt(n), r its readings' mean range.
+
+        Why: a depth reading's noise grows with the square of its range (structured light and
+        stereo, the D435 and the Kinect alike), and a voxel's averaged point carries that noise
+        over the square root of its readings. The nearest of many such points lies short of the
+        surface by about the noise of the points near it, so a far, once-read voxel needs more
+        margin than a near, often-read one, where one constant margin gives both the same."""
+        if self.range_margin <= 0:
+            return torch.zeros(len(rows), dtype=torch.float32)
+        cnt = self._counts[rows].double()
+        rng = self._views[rows, 3] / cnt
+        return (self.range_margin * rng * rng / cnt.sqrt()).float()
+
+    def nearest(self, pts: torch.Tensor, rows: bool = False):
+        """(distance (N,), nearest cloud point (N, 3)) for world points (N, 3), on pts' device;
+        with `rows`, also the nearest voxel's row (N,)."""
+        dist, idx = self._index.query(pts.detach().cpu().numpy())
+        idx = torch.from_numpy(idx)
+        near = self._means[idx]
+        out = (torch.from_numpy(dist.astype(np.float32)).to(pts.device), near.to(pts.device))
+        return out + (idx,) if rows else out
+
+    def bound(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the cloud's bound on |SDF| (N,): the nearest distance plus the constant margin and the
+        nearest voxel's own, nearest point)."""
+        dist, near, idx = self.nearest(pts, rows=True)
+        return dist + self.margin + self._extra[idx].to(pts.device), near
 
     def state(self) -> dict:
         """The voxels in row order, and the points the search's base tree holds (a resumed run
@@ -202,6 +235,7 @@ class FrameCloud:
         self._keys[:n], self._sums[:n], self._counts[:n] = keys, state["sums"], state["counts"]
         self._views[:n] = state["views"]
         self._means[:n] = (self._sums[:n] / self._counts[:n, None]).float()
+        self._extra[:n] = self._voxel_margins(torch.arange(n))
         self._sorted, self._order = torch.sort(self._keys[:n], stable=True)
         if "index_points" in state:
             self._index.restore(state["index_points"].numpy(), state["index_order"].numpy())
