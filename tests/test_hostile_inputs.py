@@ -79,6 +79,13 @@ def test_cbf_check_onto_its_run_is_refused(cli, small_run):
     assert digest(small_run) == before
 
 
+def test_training_a_folder_that_is_not_a_dataset_is_one_line_and_no_progress_bar(cli, tmp_path):
+    (tmp_path / "photos").mkdir()
+    r = cli("train", tmp_path / "photos", "--out", tmp_path / "r", *TINY, expect=EXIT_INPUT)
+    assert "not an rnbf dataset" in error_line(r) and "photos" in error_line(r)
+    assert "0/?" not in r.output and not (tmp_path / "r").exists()
+
+
 def test_force_replaces_only_a_folder_of_the_same_kind(cli, tmp_path, fixture_dataset, small_run):
     mine = tmp_path / "mine"
     mine.mkdir()

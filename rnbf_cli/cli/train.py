@@ -47,6 +47,9 @@ def register(app: typer.Typer) -> None:
             "train.device": device, "train.seed": seed, "train.max_updates": max_updates,
             "train.checkpoint_every": checkpoint_every, "train.snapshot_every_s": snapshot_every,
             "train.fast": False if reference else None, "train.method": method}, preset)
+        if resume is None:  # a path that is not a dataset: its one line, before the bar draws
+            from rnbf_cli.dataset.store import Dataset
+            Dataset(dataset)
         with stop_on_signals() as stop, progress() as bar:
             task = bar.add_task("train", total=None, rate="")
             summary = train_any(dataset, out, cfg, resume=resume, device=device, force=force, stop=stop,
