@@ -38,18 +38,14 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ):
         """Train the online neural SDF frame by frame, replaying a dataset under a clock."""
-        from rnbf_cli.config import build_config
         from rnbf_cli.training import train as train_any
 
-        cfg = None if resume is not None else build_config(config, sets, {
+        cfg = None if resume is not None else _config_for(dataset, config, sets, {
             "train.clock": clock, "train.rate": rate, "loss.near_surface": loss,
             "loss.huber_delta": huber_delta, "floor.method": floor, "sampling.bounds": bounds,
             "train.device": device, "train.seed": seed, "train.max_updates": max_updates,
             "train.checkpoint_every": checkpoint_every, "train.snapshot_every_s": snapshot_every,
             "train.fast": False if reference else None, "train.method": method}, preset)
-        if resume is None:  # a path that is not a dataset: its one line, before the bar draws
-            from rnbf_cli.dataset.store import Dataset
-            Dataset(dataset)
         with stop_on_signals() as stop, progress() as bar:
             task = bar.add_task("train", total=None, rate="")
             summary = train_any(dataset, out, cfg, resume=resume, device=device, force=force, stop=stop,
@@ -73,6 +69,16 @@ def register(app: typer.Typer) -> None:
         else:
             from rnbf_cli.io import atomic_write_text
             atomic_write_text(out, text)
+
+
+def _config_for(dataset: Path, config, sets, flags: dict, preset):
+    """The run's config, once `dataset` is known to be one: a path that is not gives its one
+    line before the progress bar draws."""
+    from rnbf_cli.config import build_config
+    from rnbf_cli.dataset.store import Dataset
+    if dataset is not None:  # none given: training.train says what to give
+        Dataset(dataset)
+    return build_config(config, sets, flags, preset)
 
 
 def _show(bar, task, p) -> None:
