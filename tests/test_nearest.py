@@ -178,4 +178,4 @@ def test_the_frame_cloud_sums_every_reading_and_resumes_its_search(fixture_datas
     legacy.load_state({"keys": uniq, "sums": sums, "counts": counts, "views": views})
     d3, near3 = legacy.nearest(q)
     assert torch.equal(d, d3) and torch.equal(near, near3)
-    assert cloud.nbytes == cloud.points * 128 + cloud._index.nbytes  # 124 bytes a row, and its own margin
+    assert cloud.nbytes == cloud.points * 124 + cloud._index.nbytes

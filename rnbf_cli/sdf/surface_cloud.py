@@ -92,7 +92,6 @@ class FrameCloud:
         self._counts = torch.empty(0, dtype=torch.long)
         self._views = torch.empty(0, 7, dtype=torch.float64)  # per row: sums of unit view dir, range, normal
         self._means = torch.empty(0, 3, dtype=torch.float32)  # per row: the averaged point searched
-        self._extra = torch.empty(0, dtype=torch.float32)  # per row: its own margin (`_voxel_margins`)
         self._sorted = torch.empty(0, dtype=torch.long)  # the keys in ascending order
         self._order = torch.empty(0, dtype=torch.long)  # the row of each of them
         self._index = ChangingPoints()
@@ -104,8 +103,7 @@ class FrameCloud:
 
     @property
     def nbytes(self) -> int:
-        per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._extra, self._sorted,
-                   self._order)
+        per_row = (self._keys, self._sums, self._counts, self._views, self._means, self._sorted, self._order)
         return self.points * sum(t[:1].numel() * t.element_size() for t in per_row) + self._index.nbytes
 
     def add(self, frame: TrainFrame, normals=None) -> None:
@@ -120,7 +118,6 @@ class FrameCloud:
         self._counts.index_add_(0, row, torch.ones(len(keys), dtype=torch.long))
         self._views.index_add_(0, row, views)
         self._means[rows] = (self._sums[rows] / self._counts[rows, None]).float()
-        self._extra[rows] = self._voxel_margins(rows)
         self._index.update(self._means[:self.points].numpy(), rows.numpy(), self._order.numpy())
 
     def readings(self, frame: TrainFrame, normals=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -165,7 +162,7 @@ class FrameCloud:
         if rows <= len(self._keys):
             return
         cap = max(rows, 2 * len(self._keys), 1024)
-        for name in ("_keys", "_sums", "_counts", "_views", "_means", "_extra"):
+        for name in ("_keys", "_sums", "_counts", "_views", "_means"):
             old = getattr(self, name)
             grown = torch.zeros((cap, *old.shape[1:]), dtype=old.dtype)
             grown[:self.points] = old[:self.points]
@@ -196,9 +193,8 @@ class FrameCloud:
         stereo, the D435 and the Kinect alike), and a voxel's averaged point carries that noise
         over the square root of its readings. The nearest of many such points lies short of the
         surface by about the noise of the points near it, so a far, once-read voxel needs more
-        margin than a near, often-read one, where one constant margin gives both the same."""
-        if self.range_margin <= 0:
-            return torch.zeros(len(rows), dtype=torch.float32)
+        margin than a near, often-read one, where one constant margin gives both the same.
+        Derived from the voxel's sums when asked, for the searched rows only."""
         cnt = self._counts[rows].double()
         rng = self._views[rows, 3] / cnt
         return (self.range_margin * rng * rng / cnt.sqrt()).float()
@@ -215,8 +211,11 @@ class FrameCloud:
     def bound(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(the cloud's bound on |SDF| (N,): the nearest distance plus the constant margin and the
         nearest voxel's own, nearest point)."""
+        if self.range_margin <= 0:
+            dist, near = self.nearest(pts)
+            return dist + self.margin, near
         dist, near, idx = self.nearest(pts, rows=True)
-        return dist + self.margin + self._extra[idx].to(pts.device), near
+        return dist + self.margin + self._voxel_margins(idx).to(pts.device), near
 
     def state(self) -> dict:
         """The voxels in row order, and the points the search's base tree holds (a resumed run
@@ -235,7 +234,6 @@ class FrameCloud:
         self._keys[:n], self._sums[:n], self._counts[:n] = keys, state["sums"], state["counts"]
         self._views[:n] = state["views"]
         self._means[:n] = (self._sums[:n] / self._counts[:n, None]).float()
-        self._extra[:n] = self._voxel_margins(torch.arange(n))
         self._sorted, self._order = torch.sort(self._keys[:n], stable=True)
         if "index_points" in state:
             self._index.restore(state["index_points"].numpy(), state["index_order"].numpy())
