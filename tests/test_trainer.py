@@ -143,6 +143,36 @@ def test_run_folder_outputs(fixture_dataset, tmp_path):
     assert abs(floor["normal"][2]) > 0.99 and abs(floor["offset"]) < 0.02  # the fixture floor is z = 0
 
 
+def _snapshots(run) -> tuple[list[dict], list[list[torch.Tensor]]]:
+    index = json.loads((run / "snapshots" / "index.json").read_text())
+    models = [list(torch.load(run / "snapshots" / s["file"], weights_only=False)["model"].values()) for s in index]
+    return index, models
+
+
+def test_a_snapshot_waits_for_every_update_at_its_time(fixture_dataset, tmp_path):
+    """The first frame's warm-up updates all share its time, so the first snapshot is the field
+    after all of them (what the first second's controller has), not after the first one; the same
+    after an interruption in the middle of the warm-up."""
+    kw = {"train__warmup_iters": 4, "train__max_updates": 20, "train__snapshot_every_s": 1.0}
+    train_run(fixture_dataset, tmp_path / "full", tiny(**kw))
+    index, models = _snapshots(tmp_path / "full")
+    assert [(s["update"], round(s["time"] - 1.0, 6)) for s in index] == [(4, 0.0), (14, 1.0)]
+    # the field after the 5 updates at the first frame's time is the final served field of a run cut there
+    train_run(fixture_dataset, tmp_path / "warm", tiny(**(kw | {"train__max_updates": 5})))
+    served = torch.load(tmp_path / "warm" / "model.pt", weights_only=False)["served"]
+    assert all(torch.equal(x, y) for x, y in zip(models[0], served.values()))
+    with pytest.raises(Interrupted):
+        train_run(fixture_dataset, tmp_path / "cut", tiny(**kw), stop=StopFlag(after_update=2))
+    train_run(fixture_dataset, tmp_path / "cut", Config.load(tmp_path / "cut" / "config.yaml"), resume=True)
+    cut_index, cut_models = _snapshots(tmp_path / "cut")
+    assert cut_index == index
+    assert all(torch.equal(x, y) for a, b in zip(models, cut_models) for x, y in zip(a, b))
+    # the every-frame clock: the first frame's iterations, then one snapshot a second of frames
+    ef = kw | {"train__clock": "every-frame", "keyframes__iters_first": 6, "train__max_updates": 40}
+    train_run(fixture_dataset, tmp_path / "ef", tiny(**ef))
+    assert _snapshots(tmp_path / "ef")[0][0]["update"] == 5
+
+
 def test_sigint_writes_a_checkpoint_and_resume_finishes(fixture_dataset, tmp_path):
     """A real Ctrl-C on the CLI: exit 130, a checkpoint, and --resume ends where a full run ends."""
     cfg = tmp_path / "tiny.yaml"

@@ -161,6 +161,7 @@ class TrainingJob:
             for tick in self.clock.ticks(st.update, st.last_frame, st.time):
                 if self.cfg.train.max_updates and tick.update >= self.cfg.train.max_updates:
                     break
+                self._snapshot_if_due(tick.time)  # the last time's updates are all done
                 added = self._add_arrived_frame(tick)  # floor mask, keyframe test, window
                 st.time = tick.time
                 if not self.sdf.has_frames:  # nothing with valid depth yet: nothing to train on
@@ -168,7 +169,6 @@ class TrainingJob:
                     continue
                 terms, step_ms = self._train_step(tick)  # one optimiser step on the window
                 self._log(logs, tick, added, terms, step_ms)  # losses, and the probe at the robot
-                self._snapshot_if_due(tick)
                 if on_update:
                     on_update(RunProgress(self.total, st.update, st.frames_used, len(self.sdf.keyframes.frames)))
                 due = every_s > 0 and time.perf_counter() - last_checkpoint >= every_s
@@ -181,6 +181,7 @@ class TrainingJob:
                     return True
         except KeyboardInterrupt:
             return True
+        self._snapshot_if_due(None)
         return False
 
     def _add_arrived_frame(self, tick: Tick) -> dict | None:
@@ -233,15 +234,22 @@ class TrainingJob:
         logs.probe(probe)
         self.observer.update(tick.update, tick.time, line, probe, self.sdf)
 
-    def _snapshot_if_due(self, tick: Tick) -> None:
+    def _snapshot_if_due(self, next_time: float | None) -> None:
+        """The field as a controller has it at the last trained tick's time, once every update at
+        that time is done: `next_time` is the next tick's (None: the replay ended). Why wait: the
+        first frame's warm-up updates (and the every-frame clock's iterations on a frame) all share
+        one time, and a snapshot after the first of them served the first second's controller a
+        field one update old. A resumed run takes here the snapshot its interruption left due."""
         st, every = self.state, self.cfg.train.snapshot_every_s
-        if every <= 0 or tick.time < st.next_snapshot - 1e-9:
+        if every <= 0 or not self.sdf.has_frames or st.time < st.next_snapshot - 1e-9:
             return
-        state = {"model": self.sdf.served.state_dict(), "config": self.cfg.to_dict(), "time": tick.time,
-                 "update": tick.update}
-        st.snapshots = self.writer.save_snapshot(st.snapshots, state, {"time": round(tick.time, 6),
-                                                 "update": tick.update, "frames_seen": st.last_frame + 1})
-        st.next_snapshot += every * (1 + np.floor((tick.time - st.next_snapshot) / every))
+        if next_time is not None and next_time <= st.time + 1e-9:
+            return
+        state = {"model": self.sdf.served.state_dict(), "config": self.cfg.to_dict(), "time": st.time,
+                 "update": st.update - 1}
+        st.snapshots = self.writer.save_snapshot(st.snapshots, state, {"time": round(st.time, 6),
+                                                 "update": st.update - 1, "frames_seen": st.last_frame + 1})
+        st.next_snapshot += every * (1 + np.floor((st.time - st.next_snapshot) / every))
 
     def _checkpoint(self) -> None:
         self.writer.save_checkpoint(self.sdf.state() | {"run": dataclasses.asdict(self.state)})
