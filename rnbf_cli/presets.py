@@ -3,10 +3,10 @@
 bare` (nothing laid over the defaults: the paper's exact settings). A preset is a
 set of config keys laid over the defaults, under any --config file, --set and flag
 (config.build_config). `fast` has the lower error at every rate on office0 at a fifth of the
-time per update, but it is not the default: the paper preset overestimates less at every rate,
-has the lower 7-Scenes residual, and on the shipped fixture its causal
-`cbf-check` (each moment's field) drove the robot through a wall, where the paper preset's
-passes (BENCHMARKS.md, "Real time on 7-Scenes"). The bare defaults (`Config()`, `--preset
+time per update, but it is not the default: the paper preset overestimates less once trained,
+has the lower 7-Scenes residual, and on the shipped fixture its field stays positive along the
+recorded path where the grid's dips below zero in places no frame had looked yet (both pass the
+fixture's causal `cbf-check`: BENCHMARKS.md, "The first snapshot"). The bare defaults (`Config()`, `--preset
 bare`) stay the paper's exact settings: `compare-losses`, `make eval` and the closed-loop trials
 use them, so their figures measure the paper's claim.
 
