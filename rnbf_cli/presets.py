@@ -52,8 +52,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"train.warmup_iters": 200, "train.matmul_precision": "medium", "loss.huber_delta": 0.05,
               "loss.huber_per_delta": True, "sampling.bound_frame_points": 800, "loss.trunc_distance": 1.0,
               "train.served_average": 0.8, "sampling.bound_margin": 0.0075, "sampling.bound_skipped_frames": True},
-    # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 2
-    # features each, 2^17 rows per level (8 MB). The grid has no smooth prior to keep the field
+    # The feature grid (sdf/grid.py) under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 4
+    # features each, 2^16 rows per level (8 MB; see the end of this note). The grid has no smooth prior to keep the field
     # growing away from surfaces, so a stronger gradient term (0.5). From the paper preset: every
     # frame's points in the bound with the two-sided band to 1 m, the served average, 100 warm-up
     # updates (the grid needs fewer), the Huber over delta (here first: at the paper's Huber the
@@ -75,8 +75,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # updates: 2.84 / 2.26 / 1.97 -> 2.68 / 2.07 / 1.76 cm, 3.2 / 3.6 / 2.7 -> 3.3 / 3.6 / 2.7 %
     # over; 7-Scenes' Kinect 1.69 -> 1.71 cm. The paper preset keeps its constant margin: with
     # this one, 3.31 cm but 4.9 % over at 100 updates (BENCHMARKS.md, "A margin per voxel").
+    # Four features a cell in half the rows, the same 8 MB: 2 features at 2^17 rows scored 2.68 /
+    # 2.07 / 1.76 cm (3.3 / 3.6 / 2.7 % over), 4 at 2^16 2.53 / 1.91 / 1.66 (2.7 / 3.0 / 2.3 %);
+    # seeds 1-3 at 100 updates 2.50-2.72 cm, 3.1-3.5 %. It costs 10 % more time on 7-Scenes
+    # (real-time factor 1.28 -> 1.41); 4 features at 2^17 rows were 20-35 % slower for no gain at
+    # 300 and 1000 updates, 10 levels 8 % slower for less (BENCHMARKS.md, "Four features a cell").
     "fast": {"model.encoding": "grid", "model.hidden_layers": 2, "model.hidden_dim": 64, "model.concat_layer": 0,
-             "model.scale_output": 1.0, "model.grid_log2_table": 17, "optim.lr": 0.002, "optim.grid_lr": 0.005,
+             "model.scale_output": 1.0, "model.grid_features": 4, "model.grid_log2_table": 16,
+             "optim.lr": 0.002, "optim.grid_lr": 0.005,
              "loss.grad_weight": 0.5, "loss.huber_delta": 0.05, "loss.huber_per_delta": True,
              "loss.trunc_distance": 1.0, "sampling.bound_frame_points": 400, "sampling.bound_margin": 0.0,
              "sampling.bound_range_margin": 0.0037,
