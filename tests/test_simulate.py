@@ -304,3 +304,22 @@ def test_the_trials_learn_with_the_papers_settings_and_the_users_overrides():
     from rnbf_cli.sim.campaign import trial_args
     assert "--preset" not in trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions())  # earlier folders stay complete
     assert trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions(preset="fast"))[-2:] == ("--preset", "fast")
+
+
+def test_a_learned_trial_takes_the_configs_warm_up_on_its_first_update(fixture_dataset):
+    """`rnbf simulate --preset paper|fast` trains as `rnbf train` does: the preset's warm-up steps
+    come with the first update, on the first frame, and later updates take one step each."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.sim.maps import LearnedField
+
+    from conftest import TEST_CONFIG
+    ds = Dataset(fixture_dataset)
+    for warmup in (0, 3):
+        cfg = Config.from_dict(TEST_CONFIG)
+        cfg.train.warmup_iters = warmup
+        lf = LearnedField(cfg, ds.intrinsics, [0.0, 0.0, 1.0], wall=False)
+        lf.update(0.0, ds[0])
+        assert (lf.updates, lf.sdf.steps) == (1, 1 + warmup)
+        lf.update(0.1, ds[1])
+        assert (lf.updates, lf.sdf.steps) == (2, 2 + warmup)

@@ -67,12 +67,15 @@ class OnlineMap:
 
 
 class LearnedField(OnlineMap):
-    """The online SDF (sdf/online.OnlineSDF), trained as `rnbf train` trains; its snapshots every
-    SNAPSHOT_EVERY_S become the trial's run folder."""
+    """The online SDF (sdf/online.OnlineSDF), trained as `rnbf train` trains: the first update
+    also takes the config's warm-up steps on the first frame (`train.warmup_iters`, as the
+    simulated clock does; under the wall clock they count in that update's compute time). Its
+    snapshots every SNAPSHOT_EVERY_S become the trial's run folder."""
 
     def __init__(self, cfg, intrinsics, up, wall: bool):
         from rnbf_cli.sdf.online import OnlineSDF
         super().__init__(wall)
+        self.warmup = cfg.train.warmup_iters
         self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
         # under the wall clock the controller holds a copy until an update lands; else the live model
         self.published = copy.deepcopy(self.sdf.served).eval() if wall else self.sdf.served
@@ -86,7 +89,8 @@ class LearnedField(OnlineMap):
         self.sdf.add_frame(frame)
 
     def _step(self):
-        self.sdf.step()
+        for _ in range(1 + (self.warmup if self.updates == 0 else 0)):
+            self.sdf.step()
         return copy.deepcopy(self.sdf.served).eval() if self.wall else self.sdf.served
 
     def _after(self, t: float) -> None:
