@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -203,6 +204,9 @@ def _expected(tp, meta: dict) -> str:
     return words
 
 
+FLOAT_TEXT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _scalar(value, tp, meta: dict):
     """The value as type `tp` when it is one (ints are numbers too); None when it is not."""
     if tp is bool:
@@ -212,6 +216,8 @@ def _scalar(value, tp, meta: dict):
     if tp is int:
         return value if isinstance(value, int) else None
     if tp is float:
+        if isinstance(value, str) and FLOAT_TEXT.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as text; it is a number to a user
         ok = isinstance(value, (int, float)) and math.isfinite(value)
         return float(value) if ok else None
     if tp is str:
@@ -254,9 +260,19 @@ class Config:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
     def dump(self, path: Path) -> None:
         from rnbf_cli.io import atomic_write_text
-        atomic_write_text(path, yaml.safe_dump(self.to_dict(), sort_keys=False))
+        atomic_write_text(path, self.to_yaml())
+
+    def write_file(self, path: Path, force: bool = False) -> None:
+        """The config as a user's file (`rnbf dump-config OUT`): an existing file is replaced only
+        with --force, and only when it is an rnbf config already (output.output_file)."""
+        from rnbf_cli.output import output_file
+        with output_file(path, force, kind="config file", accept=is_config_file) as tmp:
+            tmp.write_text(self.to_yaml())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":
@@ -344,6 +360,17 @@ class Config:
         parse_up(self.floor.up)
 
 
+def check_flag_values(flags: dict) -> None:
+    """What no command can use, refused in one place for every command: a NaN or infinite
+    number in any float flag, a negative --seed."""
+    for name, value in flags.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"--{name.replace('_', '-')}: expected a finite number, got {value}")
+    seed = flags.get("seed")
+    if isinstance(seed, int) and not isinstance(seed, bool) and seed < 0:
+        raise ConfigError(f"--seed: expected a whole number >= 0, got {seed}")
+
+
 def parse_set(item: str) -> tuple[str, Any]:
     """'section.key=value' with the value read as YAML (numbers, true/false, [lists])."""
     key, eq, text = item.partition("=")
@@ -353,6 +380,15 @@ def parse_set(item: str) -> tuple[str, Any]:
         return key.strip(), yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"--set {key.strip()}: value is not valid YAML ({str(err).splitlines()[0]})") from None
+
+
+def is_config_file(path: Path) -> bool:
+    """Whether the file at `path` is an rnbf config: YAML mapping only config sections."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return isinstance(data, dict) and bool(data) and set(data) <= set(Config.sections())
 
 
 def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any],

@@ -96,6 +96,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 DEFAULT_PRESET = "paper"  # what `rnbf train` uses without --preset
 
 
+def resolve_preset(name: str | None) -> str:
+    """The preset's name, the default one for None."""
+    return DEFAULT_PRESET if name is None else name
+
+
 def preset_values(name: str | None) -> dict[str, Any]:
     """The keys a preset sets (the default preset for None); one line naming the choices if unknown."""
     name = DEFAULT_PRESET if name is None else name

@@ -22,7 +22,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from rnbf_cli.errors import InputError
-from rnbf_cli.io import atomic_path, atomic_write_json, prepare_output_dir, resolve_beside
+from rnbf_cli.io import atomic_path, atomic_write_json, resolve_beside
+from rnbf_cli.output import check_not_an_input, check_replaceable, swap_in
 
 RUN_JSON = "run.json"
 CONFIG = "config.yaml"
@@ -161,31 +162,57 @@ class RunLogs:
         self._probe.close()
 
 
-class RunWriter:
-    """A run folder, written: created fresh (or reopened to resume), then filled file by file."""
+def staging_path(target: Path) -> Path:
+    """Where a run that replaces the run at `target` (--force) trains until it is complete: the
+    old run stays whole at `target` until then, also when the new one fails or is stopped."""
+    target = Path(target)
+    return target.parent / f".{target.name}.replacing"
 
-    def __init__(self, path: Path):
+
+class RunWriter:
+    """A run folder, written: created fresh (or reopened to resume), then filled file by file.
+    `path` is where the files go, `target` the run folder the user named: the same folder, or
+    for a run replacing another (`--force`) its staging folder until `commit`."""
+
+    def __init__(self, path: Path, target: Path | None = None):
         self.path = Path(path)
+        self.target = Path(target) if target is not None else self.path
 
     @classmethod
     def create(cls, path: Path, force: bool, inputs: tuple[Path, ...] = ()) -> "RunWriter":
-        """A new, empty run folder; an existing one is replaced only with `force`."""
+        """A new, empty run folder; an existing one is replaced only with `force`, and only once
+        the new one is complete (`commit`). Call it with the target's lock held (output.locked)."""
+        import shutil
         path = Path(path)
-        prepare_output_dir(path, force, marker=RUN_JSON, kind="run folder", inputs=inputs,
-                           hint="pass --force to overwrite it or --resume to continue")
-        (path / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
-        (path / CHECKPOINT).parent.mkdir(parents=True, exist_ok=True)
-        return cls(path)
+        check_not_an_input(path, inputs)
+        check_replaceable(path, force, RUN_JSON, "run folder", "pass --force to overwrite it or --resume to continue")
+        staged = staging_path(path)
+        if staged.exists():  # an earlier replacement that never completed: this one replaces it too
+            shutil.rmtree(staged)
+        where = staged if path.exists() and any(path.iterdir()) else path
+        (where / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
+        (where / CHECKPOINT).parent.mkdir(parents=True, exist_ok=True)
+        return cls(where, target=path)
 
     @classmethod
     def reopen(cls, path: Path) -> "RunWriter":
-        """An interrupted run to continue; refuses complete runs and folders with no checkpoint."""
-        run = RunFolder(path)
+        """An interrupted run to continue (the replacement of `path` when one is staged);
+        refuses complete runs and folders with no checkpoint."""
+        path = Path(path)
+        staged = staging_path(path)
+        where = staged if (staged / CHECKPOINT).is_file() else path
+        run = RunFolder(where)
         if not run.checkpoint_file.exists():
             raise InputError(f"{path}: nothing to resume (no {CHECKPOINT})")
         if run.meta.get("status") == "complete":
             raise InputError(f"{path}: run is already complete; nothing to resume")
-        return cls(path)
+        return cls(where, target=path)
+
+    def commit(self) -> None:
+        """The complete run in place at `target` (a replacement swaps in now)."""
+        if self.path != self.target:
+            swap_in(self.path, self.target)
+            self.path = self.target
 
     def read(self) -> RunFolder:
         return RunFolder(self.path)

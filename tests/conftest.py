@@ -82,6 +82,23 @@ def error_line(result) -> str:
     return lines[0]
 
 
+# The smallest network and sampling, for tests that only need a run to exist (CLI flags).
+TINY = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1",
+        "--set", "sampling.rays_per_frame=20", "--set", "keyframes.test_rays=20", "--set", "keyframes.render_samples=8",
+        "--set", "model.embed_freqs=2"]
+
+
+def digest(folder: Path) -> str:
+    """A hash of every file under `folder` (names and bytes): equal before and after means intact."""
+    import hashlib
+    h = hashlib.sha256()
+    for p in sorted(Path(folder).rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(folder)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
 def built_once(tmp_path_factory, name: str, build) -> Path:
     """`build(path)` run once per test session, also across xdist workers: the first worker to ask
     builds under a lock in the session's shared temp folder; the others wait and reuse it."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,8 +83,9 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert "Which wins where" in text and "lowest visible-region error" in text
     assert "barrier L1 at robot, observed / whole mesh" in text
     assert (work / "report" / "huber_vs_l1.png").exists()
-    lines = (work / "cell_cmds.txt").read_text().splitlines()
-    assert len(lines) == 4 and (work / "sweep.sh").stat().st_mode & 0o100
+    scripts = [Path(p) for p in (work / "cell_scripts.txt").read_text().splitlines()]
+    assert len(scripts) == 4 and all(p.stat().st_mode & 0o100 for p in scripts)
+    assert (work / "sweep.sh").stat().st_mode & 0o100
     # every run trained from the paper's exact settings, not `rnbf train`'s default preset
     import yaml
 
@@ -99,12 +101,14 @@ def test_compare_losses_sweep_and_its_script(cli, noisy_dataset, tmp_path):
     assert rows["executor"] == {"executor": "local", "jobs": 2, "threads_per_cell": 1}
     name = rows["cells"][0]["name"]
     assert (work / "report" / "runs" / name / "report.md").exists()
-    # one line of the script, run on its own by the shell, reproduces that cell's weights exactly
+    # one cell's script, run on its own by bash (moved to another folder), reproduces its weights exactly
     import subprocess
 
     import torch
-    line = next(l for l in lines if f"/cells/{name} " in l).replace(str(work / "cells"), str(tmp_path / "again"))
-    subprocess.run(line, shell=True, check=True)
+    script = next(p for p in scripts if p.stem == name)
+    again = tmp_path / "again.sh"
+    again.write_text(script.read_text().replace(str(work / "cells"), str(tmp_path / "again")))
+    subprocess.run(["bash", str(again)], check=True)
     a = torch.load(work / "cells" / name / name / "model.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "again" / name / name / "model.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from rnbf_cli.errors import EXIT_INPUT
+from rnbf_cli.errors import EXIT_EXISTS, EXIT_INPUT
 
 from conftest import FIXTURES, error_line
 
@@ -31,15 +31,19 @@ def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     report = (out / "report.md").read_text()
     assert "visible L1, observed" in report and "barrier L1 at robot, observed / whole mesh" in report
 
-    # --force over it with another set of runs: the earlier report's own files do not outlive it
+    # --force over it with another set of runs: the earlier report's own files do not outlive it,
+    # and a file the user put in it is never deleted with it
     assert (out / f"error_map_0_{trained_fixture_run.name}.png").exists()
     (out / "notes.txt").write_text("mine")
+    line = error_line(cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
+                          "--no-mesh", "--force", expect=EXIT_EXISTS))
+    assert "notes.txt: not written by rnbf" in line and (out / "notes.txt").read_text() == "mine"
+    (out / "notes.txt").unlink()
     cli("eval", trained_fixture_run, trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
         "--no-mesh", "--force")
     assert not (out / "error_over_time.png").exists()  # this one was not asked --over-time
     assert sorted(p.name for p in out.glob("error_map_*.png")) == [
         f"error_map_{k}_{trained_fixture_run.name}.png" for k in (0, 1)]
-    assert (out / "notes.txt").read_text() == "mine"
     assert len(json.loads((out / "metrics.json").read_text())["runs"]) == 2
 
 

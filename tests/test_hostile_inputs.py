@@ -4,7 +4,6 @@ one line, never a traceback, and loses nothing."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -20,21 +19,7 @@ import pytest
 from rnbf_cli.errors import EXIT_EXISTS, EXIT_INPUT, EXIT_USAGE
 
 from bagtools import write_bag
-from conftest import FIXTURES, ROOT, error_line
-
-TINY = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1",
-        "--set", "sampling.rays_per_frame=20", "--set", "keyframes.test_rays=20", "--set", "keyframes.render_samples=8",
-        "--set", "model.embed_freqs=2"]
-
-
-def digest(folder: Path) -> str:
-    """A hash of every file under `folder` (names and bytes): equal before and after means intact."""
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(str(p.relative_to(folder)).encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
+from conftest import FIXTURES, ROOT, TINY, digest, error_line
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from rnbf_cli.errors import EXIT_CELLS_FAILED, EXIT_USAGE
+from rnbf_cli.errors import EXIT_CELLS_FAILED, EXIT_INPUT, EXIT_USAGE
 
 from conftest import FIXTURES, error_line, need
 
@@ -105,7 +105,27 @@ def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tm
     assert json.loads(r.stdout)["run"]["ran"] == 2
     assert table(tmp_path / "ray") == local  # CPU runs are deterministic per seed and thread count
     described = json.loads((tmp_path / "ray" / "results.json").read_text())["executor"]
-    assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "gpus_per_task": 0.0}
+    assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "threads_per_cell": 1,
+                         "gpus_per_task": 0.0, "cluster": "joined", "gcs_address": described["gcs_address"],
+                         "cluster_cpus": described["cluster_cpus"]}
+    assert described["cluster_cpus"] >= 1 and described["gcs_address"].endswith(f":{port}")  # the cluster Ray names
+    report = (tmp_path / "ray" / "report.md").read_text()
+    assert f"Ran on Ray, joined at {described['gcs_address']}" in report and "1 torch thread(s) per cell" in report
+
+
+def test_a_ray_address_that_does_not_answer_is_one_line_within_30_s(fixture_dataset, tmp_path):
+    """--ray-address to a closed port, and RAY_ADDRESS when no --ray-address is given: exit 2 and
+    one line naming the address, never a sweep waiting at 0 of N."""
+    need("ray")
+    spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False, seeds=(0,))
+    port = free_port()  # nothing listens there
+    for flags, extra_env in (([f"--ray-address=127.0.0.1:{port}"], {}), ([], {"RAY_ADDRESS": f"127.0.0.1:{port}"})):
+        start = time.time()
+        r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", *flags],
+                           capture_output=True, text=True, timeout=60, env={**os.environ, **extra_env})
+        assert time.time() - start < 30 and r.returncode == EXIT_USAGE, r.stderr[-2000:]
+        lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+        assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "Traceback" not in r.stderr
 
 
 @pytest.mark.slow(minutes=1)
@@ -169,7 +189,6 @@ def test_a_failed_cell_is_reported_and_the_others_finish(cli, fixture_dataset, t
 
 
 @pytest.mark.parametrize("text, words", [
-    ("datasets: [nowhere]\n", "not an rnbf dataset"),
     ("datasets: [DS]\ngrid: {loss.near_surface: [l1, hubr]}\n", "loss.near_surface"),
     ("datasets: [DS]\ngrid: {model.no_such_key: [1]}\n", "unknown config key"),
     ("datasets: [DS]\nseeds: [zero]\n", "seeds must be integers"),
@@ -182,6 +201,19 @@ def test_a_bad_spec_is_one_line_and_exit_2(cli, fixture_dataset, tmp_path, text,
     spec.write_text(text.replace("DS", str(fixture_dataset)))
     line = error_line(cli("sweep", spec, "--work", tmp_path / "w", expect=EXIT_USAGE))
     assert str(spec) in line and words in line
+
+
+def test_a_missing_dataset_is_exit_3_in_sweep_and_compare_losses_as_in_train(cli, tmp_path):
+    """A dataset that is not there is bad input (exit 3) in every command that takes one."""
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("datasets: [nowhere]\n")
+    line = error_line(cli("sweep", spec, "--work", tmp_path / "w", expect=EXIT_INPUT))
+    assert str(spec) in line and "nowhere is not an rnbf dataset" in line
+    line = error_line(cli("compare-losses", tmp_path / "nowhere", "--gt", FIXTURES / "scene_mesh.ply",
+                          "--work", tmp_path / "w2", expect=EXIT_INPUT))
+    assert "nowhere: not an rnbf dataset" in line
+    line = error_line(cli("train", tmp_path / "nowhere", "--out", tmp_path / "run", expect=EXIT_INPUT))
+    assert "nowhere" in line
 
 
 def test_unknown_executor_and_missing_ray_are_usage_errors(cli, fixture_dataset, tmp_path, monkeypatch):

@@ -246,3 +246,72 @@ def test_the_served_field_is_the_average_of_the_trained_weights(fixture_dataset,
     online.save(tmp_path / "sdf.pt", {"config": online.cfg.to_dict()})
     loaded = OnlineSDF.load(tmp_path / "sdf.pt", ds.intrinsics)  # for queries only
     assert np.array_equal(loaded.query(pts)[0], served)
+
+
+def test_train_force_keeps_the_old_run_until_the_new_one_completes(tmp_path, fixture_dataset):
+    """--force onto a run trains the new one aside: the old run stays whole while the new one
+    runs, fails or is stopped, and is replaced only once the new one completes."""
+    import shutil
+
+    from rnbf_cli.runfolder import staging_path
+
+    from conftest import digest
+    old, cfg = tmp_path / "run", tiny(train__max_updates=8, train__seed=1)
+    train_run(fixture_dataset, old, tiny(train__max_updates=8))
+    before = digest(old)
+    with pytest.raises(Interrupted, match="kept until it completes"):
+        train_run(fixture_dataset, old, cfg, force=True, stop=StopFlag(after_update=3))
+    assert digest(old) == before and (staging_path(old) / "checkpoints" / "latest.pt").exists()
+    broken = tmp_path / "broken"
+    shutil.copytree(fixture_dataset, broken)
+    (broken / "depth" / "000002.png").write_bytes(b"not a png")
+    with pytest.raises(Exception, match="000002.png"):
+        train_run(broken, old, cfg, force=True)
+    assert digest(old) == before
+    # the replacement resumes where it stopped and only then takes the run's place
+    with pytest.raises(Interrupted):
+        train_run(fixture_dataset, old, cfg, force=True, stop=StopFlag(after_update=3))
+    train_run(fixture_dataset, old, Config.load(staging_path(old) / "config.yaml"), resume=True)
+    assert not staging_path(old).exists()
+    train_run(fixture_dataset, tmp_path / "whole", cfg)
+    assert all(torch.equal(x, y) for x, y in zip(weights(tmp_path / "whole"), weights(old)))
+
+
+# Each preset at its own settings, kept short: its warm-up cut to 6 updates.
+RESUME_RUNS = {"fast": 60, "paper": 30}  # updates in all; the signal comes after the checkpoint at update 8
+
+
+@pytest.mark.slow(minutes=2)
+@pytest.mark.parametrize("preset, sig", [("fast", "SIGINT"), ("fast", "SIGTERM"), ("fast", "SIGKILL"),
+                                         ("paper", "SIGTERM"), ("paper", "SIGKILL")])
+def test_resume_after_a_signal_is_bit_exact_for_every_preset(fixture_dataset, tmp_path, preset, sig):
+    """Stopped by Ctrl-C, SIGTERM (a checkpoint at the stop) or SIGKILL (the last periodic one),
+    `--resume` ends with the weights, served field and logs of the run never stopped."""
+    exe = [sys.executable, "-m", "rnbf_cli.cli.main", "train", str(fixture_dataset), "--preset", preset,
+           "--set", "train.warmup_iters=6", "--max-updates", str(RESUME_RUNS[preset]), "--checkpoint-every", "4"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    cut, full = tmp_path / "cut", tmp_path / "full"
+    proc = subprocess.Popen(exe + ["--out", str(cut)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        log = cut / "log.jsonl"
+        if log.exists() and len(log.read_text().splitlines()) >= 9:  # flushed at the checkpoint of update 8
+            break
+        time.sleep(0.01)
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == (-signal.SIGKILL if sig == "SIGKILL" else 130), err.decode()
+    assert json.loads((cut / "run.json").read_text())["status"] != "complete"
+    r = subprocess.run(exe[:3] + ["train", "--resume", str(cut)], cwd=ROOT, env=env, capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+    r = subprocess.run(exe + ["--out", str(full)], cwd=ROOT, env=env, capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+    a, b = (torch.load(p / "model.pt", weights_only=False) for p in (full, cut))
+    for part in ("model", "served"):
+        assert all(torch.equal(a[part][k], b[part][k]) for k in a[part]), part
+    for name in ("log.jsonl", "probe.jsonl"):
+        strip = [{k: v for k, v in json.loads(l).items() if k != "step_ms"}
+                 for l in (full / name).read_text().splitlines()]
+        assert strip == [{k: v for k, v in json.loads(l).items() if k != "step_ms"}
+                         for l in (cut / name).read_text().splitlines()], name

@@ -19,6 +19,7 @@ from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.errors import InputError, Interrupted
 from rnbf_cli.geometry.up import resolve_up
+from rnbf_cli.output import locked
 from rnbf_cli.runfolder import RunWriter
 
 TRUNC_VOXELS = 8.0  # open3d's default truncation: 8 voxels
@@ -121,7 +122,15 @@ def fuse_run(dataset_path: Path, out: Path, cfg: Config, *, force: bool = False,
              on_frame=None, stop=None) -> dict:
     """Fuse every frame of the dataset and write the result as a run folder; returns the summary."""
     ds = Dataset(dataset_path)
-    writer = RunWriter.create(out, force, inputs=(Path(dataset_path),))
+    with locked(Path(out)):
+        writer = RunWriter.create(out, force, inputs=(Path(dataset_path),))
+        summary = _fuse(ds, dataset_path, writer, cfg, voxel, on_frame, stop)
+        writer.commit()
+    return summary
+
+
+def _fuse(ds: Dataset, dataset_path: Path, writer: RunWriter, cfg: Config, voxel: float, on_frame, stop) -> dict:
+    out = writer.target
     up = resolve_up(cfg.floor.up, ds.poses)
     fusion = TsdfFusion(cfg, ds.intrinsics, up, voxel)
     tracemalloc.start()

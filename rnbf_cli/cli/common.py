@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import datetime
 import functools
 import json
 import signal
 import sys
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
@@ -13,7 +15,16 @@ from typing import Callable
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
+from rnbf_cli.config import check_flag_values
 from rnbf_cli.errors import EXIT_INPUT, EXIT_INTERRUPTED, ConfigError, RnbfError
 
 console = Console(stderr=True, highlight=False)
@@ -26,6 +37,7 @@ def handle_errors(fn: Callable) -> Callable:
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
+            check_flag_values(kwargs)
             return fn(*args, **kwargs)
         except RnbfError as err:
             console.print(f"[red]error:[/red] {escape(str(err))}", soft_wrap=True)
@@ -34,26 +46,69 @@ def handle_errors(fn: Callable) -> Callable:
             console.print("[yellow]interrupted[/yellow]")
             raise typer.Exit(EXIT_INTERRUPTED) from None
         except OSError as err:  # the file system refused: a read-only folder, a full disk, a bad name
-            where = err.filename if err.filename is not None else "a file"
-            console.print(f"[red]error:[/red] {escape(str(where))}: {err.strerror or err}", soft_wrap=True)
+            where = f"{err.filename}: " if err.filename is not None else ""
+            console.print(f"[red]error:[/red] {escape(str(where))}{escape(str(err.strerror or err))}", soft_wrap=True)
             raise typer.Exit(EXIT_INPUT) from None
 
     return wrapper
 
 
-def progress(transient: bool = False):
-    """A rich progress bar with count, rate and ETA, on stderr (stdout stays machine-readable)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("eta"),
-                    TimeRemainingColumn(), console=console, transient=transient)
+LOG_EVERY_S = 5.0  # a progress line in a batch log this often (a scheduler's log shows the job moving)
+
+
+def progress(transient: bool = False) -> Progress:
+    """A rich progress bar with count, rate and ETA, on stderr (stdout stays machine-readable).
+    When stderr is not a terminal (a batch log), the same figures as a plain line every
+    LOG_EVERY_S seconds instead: rich would draw the bar only once, at the end."""
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+    if console.is_terminal:
+        return Progress(*columns, console=console, transient=transient)
+    return LogProgress(*columns, console=console, disable=True)
+
+
+class LogProgress(Progress):
+    """rich's Progress (the same tasks, counts and speed estimates) drawn as plain lines on a
+    timer, for logs that are not terminals; a last line for each task when it stops."""
+
+    def start(self) -> None:
+        self._beat_stop = threading.Event()
+        self._beat_thread = threading.Thread(target=self.print_on_a_timer, daemon=True, name="rnbf-progress-log")
+        self._beat_thread.start()
+
+    def print_on_a_timer(self) -> None:
+        while not self._beat_stop.wait(LOG_EVERY_S):
+            self.print_lines()
+
+    def print_lines(self) -> None:
+        with self._lock:
+            lines = [log_line(t) for t in self.tasks if t.visible]
+        for line in lines:
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+    def stop(self) -> None:
+        if getattr(self, "_beat_thread", None) is not None:
+            self._beat_stop.set()
+            self._beat_thread.join()
+            self._beat_thread = None
+            self.print_lines()
+
+
+def log_line(task) -> str:
+    """One task's progress as a line: count (of total), rate, elapsed and remaining time."""
+    def clock(s):
+        return "-:--:--" if s is None else str(datetime.timedelta(seconds=int(s)))
+    done = f"{task.completed:g}" + ("" if task.total is None else f"/{task.total:g}")
+    speed = f"{task.speed:.2f}/s" if task.speed else "-/s"
+    extra = str(task.fields.get("rate", "")).strip()
+    return (f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(task.time_remaining)}"
+            + (f", {extra}" if extra else ""))
+
+
+def print_warnings(warnings: list[str]) -> None:
+    """A command's warnings for a person, on stderr (the JSON on stdout carries them too)."""
+    for w in warnings:
+        console.print(f"[yellow]warning:[/yellow] {escape(w)}", soft_wrap=True)
 
 
 def emit_json(obj) -> None:
@@ -65,10 +120,13 @@ def emit_json(obj) -> None:
 def parse_floats(text: str | None, n: tuple[int, ...], flag: str) -> list[float] | None:
     if text is None:
         return None
+    import math
     try:
         vals = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
         raise ConfigError(f"{flag}: expected numbers, got '{text}'") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{flag}: expected finite numbers, got '{text}'")
     if len(vals) not in n:
         raise ConfigError(f"{flag}: expected {' or '.join(map(str, n))} numbers, got {len(vals)}")
     return vals

@@ -7,8 +7,7 @@ from typing import Optional
 
 import typer
 
-from rnbf_cli.cli.common import emit_json, handle_errors, parse_floats, progress, stdout
-from rnbf_cli.runfolder import FIELD_SOURCES
+from rnbf_cli.cli.common import emit_json, handle_errors, parse_floats, print_warnings, progress, stdout
 
 
 def register(app: typer.Typer) -> None:
@@ -19,8 +18,9 @@ def register(app: typer.Typer) -> None:
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Report folder (default RUN/cbf-check)."),
         gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh for true distances "
                                           "(default: the dataset's gt_mesh; without one, the final field judges)."),
-        field: str = typer.Option(FIELD_SOURCES[0], "--field", help="snapshots: the SDF learnt by each moment "
-                                  "(the run's snapshots) | final: the final SDF throughout."),
+        field: str = typer.Option("auto", "--field", help="snapshots: the SDF learnt by each moment "
+                                  "(the run's snapshots) | final: the final SDF throughout | auto: snapshots "
+                                  "when the run has them."),
         rate: float = typer.Option(20.0, help="Controller rate (Hz)."),
         margin: float = typer.Option(0.25, help="Safety margin (m) subtracted from the SDF."),
         gamma: float = typer.Option(1.0, help="CBF class-K gain: h' >= -gamma h."),
@@ -49,6 +49,7 @@ def register(app: typer.Typer) -> None:
         with progress() as bar:
             summary = cbf_check(run, cbf, opts, progress=lambda n: _ticker(bar, n))
         emit_json(summary) if json_out else print_check(summary)
+        print_warnings(summary["warnings"])
         if not summary["passed"]:
             raise typer.Exit(EXIT_CHECK_FAILED)
 

@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from rnbf_cli.cli.common import emit_json, handle_errors, parse_floats, progress, stdout
+from rnbf_cli.export import CROP_OBSERVED
 
 # Options both export commands take (typer needs them in each signature).
 RunArg = typer.Argument(..., help="A run folder from `rnbf train`.")
@@ -31,8 +32,8 @@ def export_mesh(
     bounds: Optional[str] = BoundsOpt,
     margin: float = MarginOpt,
     level: float = typer.Option(0.0, help="Isosurface value; the safety margin shows the barrier's boundary."),
-    crop_observed: Optional[float] = typer.Option(None, "--crop-observed", help="Drop faces farther than this (m) "
-                                                  "from observed points."),
+    crop_observed: float = typer.Option(CROP_OBSERVED, "--crop-observed", help="Drop faces farther than this (m) "
+                                        "from every observed point: space no frame saw (0: keep every face)."),
     at: Optional[float] = typer.Option(None, "--at", help="Use the snapshot at this replay time (s)."),
     snapshot: Optional[int] = SnapshotOpt,
     simplify_to: Optional[int] = typer.Option(None, "--simplify", help="Decimate to about N faces."),

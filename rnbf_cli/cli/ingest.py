@@ -7,7 +7,15 @@ from typing import Optional
 
 import typer
 
-from rnbf_cli.cli.common import console, emit_json, handle_errors, parse_extrinsic, parse_intrinsics, progress, stdout
+from rnbf_cli.cli.common import (
+    emit_json,
+    handle_errors,
+    parse_extrinsic,
+    parse_intrinsics,
+    print_warnings,
+    progress,
+    stdout,
+)
 
 FormatOpt = typer.Option(None, "--format", help="Source format; guessed from the path when omitted.")
 IntrinsicsOpt = typer.Option(None, help="'fx fy cx cy \\[w h]', overriding the source.")
@@ -49,16 +57,12 @@ def ingest(
                        depth_topic=depth_topic, color_topic=color_topic, info_topic=info_topic,
                        pose_topic=pose_topic, world_frame=world_frame, camera_frame=camera_frame,
                        extrinsic=parse_extrinsic(extrinsic)).validate()
-    opts = IngestOptions(fmt=fmt, out_depth_scale=out_scale, color_format=color_format, force=force)
+    opts = IngestOptions(fmt=fmt, out_depth_scale=out_scale, color_format=color_format, force=force,
+                         inputs=(Path(extrinsic),) if extrinsic and Path(extrinsic).is_file() else ())
     with progress() as bar:
         manifest = ingest_source(src, out, read, opts, on_start=lambda n: _counter(bar, n))
     print_warnings(manifest["warnings"])
     emit_json(manifest) if json_out else print_summary(manifest, out)
-
-
-def print_warnings(warnings: list[str]) -> None:
-    for w in warnings:
-        console.print(f"[yellow]warning:[/yellow] {w}")
 
 
 def _counter(bar, total: int):

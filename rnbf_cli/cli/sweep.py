@@ -67,11 +67,9 @@ def compare_losses(
     report_only: bool = typer.Option(False, "--report-only", help="Only aggregate the evaluations already in WORK."),
     over_time: bool = typer.Option(False, "--over-time", help="Evaluate every snapshot too (needs --set "
                                    "train.snapshot_every_s=S)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the outcome (runs, script, report, counts) as JSON on stdout."),
 ):
     """Huber (several deltas) against L1, with and without floor segmentation, over seeds and noise levels."""
-    import shlex
-    import sys
-
     from rnbf_cli.eval.sweep import LossSweep
     from rnbf_cli.eval.sweep import compare_losses as run_sweep
     sw = LossSweep(datasets=datasets, gt=gt, work=work, report_dir=report_dir,
@@ -80,11 +78,12 @@ def compare_losses(
                    floor=floor, tsdf=tsdf, sets=list(sets or []), over_time=over_time,
                    preset=preset)
     ex = _executor(executor, jobs, cpus_per_task, ray_address, None)
-    again = [sys.executable, "-m", "rnbf_cli.cli.main"] + sys.argv[1:] + ["--report-only"]
-    report_cmd = " ".join(shlex.quote(a) for a in again if a != "--script-only")
     with progress() as bar:
-        out = run_sweep(sw, ex, report_cmd, script_only=script_only, report_only=report_only,
+        out = run_sweep(sw, ex, script_only=script_only, report_only=report_only,
                         on_progress=_cell_bar(bar))
+    if as_json:
+        emit_json(out)
+        return
     if out["script"]:
         stdout.print(f"{out['runs']} runs; the same sweep as a script: {out['script']}")
     if out["report"]:

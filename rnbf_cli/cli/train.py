@@ -10,6 +10,16 @@ import typer
 from rnbf_cli.cli.common import emit_json, handle_errors, progress, stdout, stop_on_signals
 
 
+def _default(dotted: str) -> str:
+    """'; default X': the value `rnbf train` uses when the flag is not given (the default preset's)."""
+    from rnbf_cli.presets import DEFAULT_PRESET, preset_values
+    if dotted in preset_values(None):
+        return f"; default {preset_values(None)[dotted]} (preset {DEFAULT_PRESET})."
+    from rnbf_cli.config import Config
+    section, _, key = dotted.partition(".")
+    return f"; default {getattr(getattr(Config(), section), key)}."
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     @handle_errors
@@ -20,27 +30,33 @@ def register(app: typer.Typer) -> None:
         preset: Optional[str] = typer.Option(None, "--preset", help="paper (default) | fast | bare (the paper's exact settings)"),
         config: Optional[Path] = typer.Option(None, "--config", help="A YAML config (see `rnbf dump-config`)."),
         sets: Optional[List[str]] = typer.Option(None, "--set", help="Override any config key: section.key=value."),
-        clock: Optional[str] = typer.Option(None, help="simulated | wall | every-frame."),
-        rate: Optional[float] = typer.Option(None, help="SDF update rate (Hz) of the simulated clock."),
-        loss: Optional[str] = typer.Option(None, "--loss", help="Near-surface loss: huber | l1."),
-        huber_delta: Optional[float] = typer.Option(None, help="Huber delta in metres."),
-        floor: Optional[str] = typer.Option(None, "--floor", help="Floor segmentation: color | geometric | none."),
-        bounds: Optional[str] = typer.Option(None, help="Batch-distance bound: ray | normal | pc."),
+        clock: Optional[str] = typer.Option(None, help="simulated | wall | every-frame" + _default("train.clock")),
+        rate: Optional[float] = typer.Option(None, help="SDF update rate (Hz) of the simulated clock" + _default("train.rate")),
+        loss: Optional[str] = typer.Option(None, "--loss", help="Near-surface loss: huber | l1" + _default("loss.near_surface")),
+        huber_delta: Optional[float] = typer.Option(None, help="Huber delta in metres" + _default("loss.huber_delta")),
+        floor: Optional[str] = typer.Option(None, "--floor", help="Floor segmentation: color | geometric | none"
+                                             + _default("floor.method")),
+        bounds: Optional[str] = typer.Option(None, help="Batch-distance bound: ray | normal | pc" + _default("sampling.bounds")),
         method: Optional[str] = typer.Option(None, "--method", help="neural (default) | tsdf (the TSDF fusion baseline)."),
-        device: Optional[str] = typer.Option(None, help="auto | cpu | cuda."),
-        seed: Optional[int] = typer.Option(None, help="Random seed (CPU runs are bit-for-bit reproducible)."),
-        max_updates: Optional[int] = typer.Option(None, help="Stop after N updates (0: the whole sequence)."),
-        checkpoint_every: Optional[int] = typer.Option(None, help="Checkpoint every N updates."),
-        snapshot_every: Optional[float] = typer.Option(None, help="Snapshot the model every S seconds of replay."),
+        device: Optional[str] = typer.Option(None, help="auto | cpu | cuda" + _default("train.device")),
+        seed: Optional[int] = typer.Option(None, help="Random seed (CPU runs are bit-for-bit reproducible)"
+                                           + _default("train.seed")),
+        max_updates: Optional[int] = typer.Option(None, help="Stop after N updates (0: the whole sequence)"
+                                                   + _default("train.max_updates")),
+        checkpoint_every: Optional[int] = typer.Option(None, help="Checkpoint every N updates"
+                                                       + _default("train.checkpoint_every")),
+        snapshot_every: Optional[float] = typer.Option(None, help="Snapshot the model every S seconds of replay (0: none)"
+                                                    + _default("train.snapshot_every_s")),
         reference: bool = typer.Option(False, "--reference", help="Use the plain autograd path (slow; for checks)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing run folder."),
         rerun: Optional[Path] = typer.Option(None, "--rerun", help="Log live to this Rerun recording (.rrd; view extra)."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ):
         """Train the online neural SDF frame by frame, replaying a dataset under a clock."""
+        from rnbf_cli.presets import resolve_preset
         from rnbf_cli.training import train as train_any
 
-        cfg = None if resume is not None else _config_for(dataset, config, sets, {
+        cfg = None if resume is not None else _config_for(dataset, out, config, sets, {
             "train.clock": clock, "train.rate": rate, "loss.near_surface": loss,
             "loss.huber_delta": huber_delta, "floor.method": floor, "sampling.bounds": bounds,
             "train.device": device, "train.seed": seed, "train.max_updates": max_updates,
@@ -50,34 +66,42 @@ def register(app: typer.Typer) -> None:
             task = bar.add_task("train", total=None, rate="")
             summary = train_any(dataset, out, cfg, resume=resume, device=device, force=force, stop=stop,
                                 on_update=lambda p: _show(bar, task, p),
-                                on_frame=lambda i: bar.update(task, completed=i + 1), rerun=rerun)
+                                on_frame=lambda i: bar.update(task, completed=i + 1), rerun=rerun,
+                                preset=resolve_preset(preset))
         if json_out:
             emit_json(summary)
         else:
             print_summary(summary, out or resume)
 
-    @app.command("dump-config")
-    @handle_errors
-    def dump_config(out: Optional[Path] = typer.Argument(None, help="Write here (default: stdout).")):
-        """Write the default config (the paper's and iSDF's values) as YAML."""
-        import yaml
-
-        from rnbf_cli.config import Config
-        text = yaml.safe_dump(Config().to_dict(), sort_keys=False)
-        if out is None:
-            stdout.print(text, end="", markup=False, highlight=False)
-        else:
-            from rnbf_cli.io import atomic_write_text
-            atomic_write_text(out, text)
+    app.command("dump-config")(handle_errors(dump_config))
 
 
-def _config_for(dataset: Path, config, sets, flags: dict, preset):
+def dump_config(
+    out: Optional[Path] = typer.Argument(None, help="Write here (default: stdout)."),
+    preset: Optional[str] = typer.Option(None, "--preset", help="paper (default) | fast | bare: the "
+                                         "preset `rnbf train --preset` starts from."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT (only an rnbf config file)."),
+):
+    """Write the config `rnbf train` trains with (the default preset, or --preset) as YAML."""
+    from rnbf_cli.config import build_config
+    cfg = build_config(None, None, {}, preset)
+    if out is None:
+        stdout.print(cfg.to_yaml(), end="", markup=False, highlight=False)
+    else:
+        cfg.write_file(out, force)
+
+
+def _config_for(dataset: Path, out: Path | None, config, sets, flags: dict, preset):
     """The run's config, once `dataset` is known to be one: a path that is not gives its one
-    line before the progress bar draws."""
+    line before the progress bar draws. A --config file inside the run it would replace is
+    refused: --force would delete it."""
     from rnbf_cli.config import build_config
     from rnbf_cli.dataset.store import Dataset
+    from rnbf_cli.output import check_not_an_input
     if dataset is not None:  # none given: training.train says what to give
         Dataset(dataset)
+    if out is not None:
+        check_not_an_input(out, (config,))
     return build_config(config, sets, flags, preset)
 
 

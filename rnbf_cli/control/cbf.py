@@ -19,6 +19,8 @@ import numpy as np
 from rnbf_cli.control import qp
 from rnbf_cli.control.unicycle import input_matrix
 
+MAX_RATE_HZ = 1000.0  # past this a check of a recording is millions of QP solves, and no robot runs so fast
+
 
 @dataclass
 class CBFConfig:
@@ -43,6 +45,9 @@ class CBFConfig:
             raise ConfigError("--rate, --margin, --gamma, --lookahead, --gain and the input ranges must be finite")
         if not (self.rate > 0 and self.margin >= 0 and self.gamma > 0 and self.a > 0):
             raise ConfigError("--rate, --gamma and --lookahead must be positive and --margin not negative")
+        if self.rate > MAX_RATE_HZ:
+            raise ConfigError(f"--rate {self.rate:g}: at most {MAX_RATE_HZ:g} Hz (a controller tick per "
+                              f"{1000 / MAX_RATE_HZ:g} ms; the paper's runs at 20)")
         if self.alpha not in ("linear", "quintic") or not self.w_weight > 0:
             raise ConfigError("the CBF's alpha must be linear or quintic and its omega weight positive")
         if not (self.v_min < self.v_max and self.w_min < self.w_max):

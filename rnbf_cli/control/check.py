@@ -35,7 +35,7 @@ TICKS = "ticks.npz"  # every tick of the closed loop and of the recorded replay
 class CheckOptions:
     """What `rnbf cbf-check` asks of a run, besides the controller's own CBFConfig."""
 
-    field: str = FIELD_SOURCES[0]  # the run's snapshots, or its final model
+    field: str = "auto"  # the run's snapshots, or its final model; auto: the snapshots when it has any
     gt: Path | None = None  # true distances from this mesh (default: the dataset's gt_mesh)
     up: str | None = None  # the plane's normal (default: the floor's, else the run's up axis)
     fail_below: float = 0.05  # fail when the closed-loop clearance drops below this (m)
@@ -53,24 +53,30 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
 
     from rnbf_cli.eval.gt import run_ground_truth
     from rnbf_cli.fields.run import Run
-    from rnbf_cli.io import atomic_dir, atomic_write_json
+    from rnbf_cli.io import atomic_write_json
+    from rnbf_cli.output import output_dir
     np.random.seed(opts.seed)
     torch.manual_seed(opts.seed)
     cbf.validate()
     run = Run(run_path)
-    ref, field_at, final = _check_inputs(run, opts)
+    source = opts.field if opts.field != "auto" else (FIELD_SOURCES[0] if run.snapshots else FIELD_SOURCES[1])
+    ref, field_at, final = _check_inputs(run, opts, source)
     mesh = run_ground_truth(run, opts.gt, required=False)
     if mesh is not None:
         truth, truth_name = mesh.full.unsigned_distance, str(mesh.path)
     else:
         truth, truth_name = (lambda p: final.query(p.astype(np.float32))[0]), "final field"
     out = Path(opts.out) if opts.out else run.path / CHECK_DIR
-    with atomic_dir(out, opts.force, marker=REPORT_JSON, kind="cbf-check report", inputs=(run.path,)) as tmp:
+    with output_dir(out, opts.force, marker=REPORT_JSON, kind="cbf-check report", inputs=(run.path, opts.gt)) as tmp:
         tick = progress(ref.ticks(cbf.rate)) if progress else None
         rec = run_check(field_at, ref, cbf, truth, progress=tick)
         summary = summarise(rec, cbf, truth_name, opts.fail_below)
         plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}
-        summary |= {"run": str(run_path), "field": opts.field, "seed": opts.seed, "plane": plane, "report": str(out),
+        warnings = [] if source == opts.field or source == FIELD_SOURCES[0] else [
+            "the final field throughout: the run has no snapshots; train with --snapshot-every S for a check "
+            "of what the controller knew at each moment"]
+        summary |= {"run": str(run_path), "field": source, "warnings": warnings, "seed": opts.seed, "plane": plane,
+                    "report": str(out),
                     "files": {"summary": str(out / REPORT_JSON), "ticks": str(out / TICKS),
                               "trajectory_png": str(out / "trajectory.png"), "barrier_png": str(out / "barrier.png")}}
         np.savez(tmp / TICKS, **rec)
@@ -79,12 +85,12 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
     return summary
 
 
-def _check_inputs(run, opts: CheckOptions):
+def _check_inputs(run, opts: CheckOptions, source: str):
     """(the recorded reference in the robot's plane, t -> field, the final field) of a run."""
     if run.is_tsdf:
         raise InputError(f"{run.path}: a TSDF baseline run has no SDF gradient to filter with; use a neural run")
     final = run.field()
-    field_at = run.field_at(opts.field, final)
+    field_at = run.field_at(source, final)
     ds = run.dataset()
     if len(ds) < 2:
         raise InputError(f"{run.path}: its dataset has {len(ds)} frame(s); a trajectory needs at least 2")

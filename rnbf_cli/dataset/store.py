@@ -23,7 +23,8 @@ from rnbf_cli import __version__
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.poses import pose_problem
-from rnbf_cli.io import atomic_dir, atomic_write_json, resolve_beside
+from rnbf_cli.io import atomic_write_json, resolve_beside
+from rnbf_cli.output import output_dir
 from rnbf_cli.readers.base import DropLog, Frame, Reader
 from rnbf_cli.readers.images import read_image
 
@@ -41,19 +42,20 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
     can hold at `depth_scale` is zeroed and counted.
     """
     max_depth = 65535 / depth_scale
-    with atomic_dir(out, force=force, marker=MANIFEST, kind="dataset", inputs=inputs) as tmp:
+    with output_dir(out, force=force, marker=MANIFEST, kind="dataset", inputs=inputs) as tmp:
         (tmp / "depth").mkdir()
         (tmp / "rgb").mkdir()
-        poses, stamps, intr, has_rgb, clipped = [], [], None, None, 0
+        poses, stamps, intr, has_rgb, clipped, no_rgb = [], [], None, None, 0, None
         for f in frames:
             if intr is None:
                 intr = f.intrinsics.validate(f"{source} (camera of frame {f.name})", InputError)
             if f.depth.shape != (intr.height, intr.width):
                 raise InputError(f"{f.name}: frame {f.index} is {f.depth.shape[1]}x{f.depth.shape[0]}, "
                                  f"earlier frames were {intr.width}x{intr.height} (mixed image sizes)")
-            if stamps and f.timestamp < stamps[-1]:
-                raise InputError(f"{f.name}: frame {f.index} timestamp {f.timestamp:.6f} s is before "
-                                 f"the previous frame's {stamps[-1]:.6f} s (out of order)")
+            if stamps and f.timestamp <= stamps[-1]:
+                how = "repeats" if f.timestamp == stamps[-1] else "is before"
+                raise InputError(f"{f.name}: frame {f.index} timestamp {f.timestamp:.6f} s {how} "
+                                 f"the previous frame's {stamps[-1]:.6f} s")
             depth = f.depth
             too_far = depth > max_depth
             if too_far.any():
@@ -67,6 +69,8 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
                 continue
             k = len(poses)
             _store_frame(tmp, k, depth, f.rgb, depth_scale, color_format)
+            if f.rgb is None and no_rgb is None:
+                no_rgb = f.name  # the first frame without colour: the dataset has none (its manifest says which)
             has_rgb = f.rgb is not None if has_rgb is None else has_rgb and f.rgb is not None
             poses.append(f.pose)
             stamps.append(f.timestamp)
@@ -80,6 +84,10 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
                              drops, clipped)
         if extra:
             manifest.update(extra)
+        if no_rgb is not None and any((tmp / "rgb").iterdir()):  # some frames had colour: say where it ended
+            manifest["color_missing_at"] = no_rgb
+            for p in (tmp / "rgb").iterdir():
+                p.unlink()
         atomic_write_json(tmp / MANIFEST, manifest)
     return manifest
 
@@ -172,8 +180,8 @@ class Dataset(Reader):
             raise InputError(f"{self.root}: poses.npy has {len(self.poses)} poses and timestamps.npy "
                              f"{len(self.timestamps)} stamps, manifest says {self.manifest['frame_count']} frames")
         _check_poses(self.poses, self.root / "poses.npy")
-        if not np.all(np.isfinite(self.timestamps)) or np.any(np.diff(self.timestamps) < 0):
-            raise InputError(f"{self.root / 'timestamps.npy'}: timestamps are not finite and in order")
+        if not np.all(np.isfinite(self.timestamps)) or np.any(np.diff(self.timestamps) <= 0):
+            raise InputError(f"{self.root / 'timestamps.npy'}: timestamps are not finite and strictly increasing")
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -186,11 +194,21 @@ class Dataset(Reader):
         return resolve_beside(self.root, gt) if gt else None
 
     def depth(self, i: int) -> np.ndarray:
+        """Depth frame i in metres; checked against the manifest: 16-bit, one channel, its size."""
         path = self.root / (self.manifest["depth"] % i)
         d = read_image(path, cv2.IMREAD_UNCHANGED)
         if d is None:
             raise InputError(f"{path}: missing or unreadable depth frame {i}")
+        if d.dtype != np.uint16 or d.ndim != 2:
+            raise InputError(f"{path}: depth frame {i} is {d.dtype} with {1 if d.ndim == 2 else d.shape[2]} "
+                             f"channel(s); an rnbf dataset stores 16-bit single-channel depth")
+        self._check_size(path, d, i)
         return d.astype(np.float32) / np.float32(self.depth_scale)
+
+    def _check_size(self, path: Path, img: np.ndarray, i: int) -> None:
+        w, h = self.intrinsics.width, self.intrinsics.height
+        if img.shape[:2] != (h, w):
+            raise InputError(f"{path}: frame {i} is {img.shape[1]}x{img.shape[0]}; the manifest's camera is {w}x{h}")
 
     def rgb(self, i: int) -> np.ndarray | None:
         if not self.manifest.get("color"):
@@ -199,6 +217,7 @@ class Dataset(Reader):
         img = read_image(path, cv2.IMREAD_COLOR)
         if img is None:
             raise InputError(f"{path}: missing or unreadable colour frame {i}")
+        self._check_size(path, img, i)
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def __getitem__(self, i: int) -> Frame:

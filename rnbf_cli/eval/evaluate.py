@@ -166,19 +166,20 @@ def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bo
                   per_frame: int = 400, with_mesh: bool = True, force: bool = False,
                   on_run: Callable[[], None] | None = None) -> dict:
     """Evaluate runs side by side and write the report folder (metrics.json, report.md, plots)."""
-    from rnbf_cli.eval.report import METRICS_JSON, clear_report, error_map_name, write_report
-    from rnbf_cli.io import check_not_an_input, check_output_free
+    from rnbf_cli.eval.report import METRICS_JSON, REPORT_FILES, error_map_name, write_report
+    from rnbf_cli.output import output_dir
     if every < 1 or per_frame < 1:
         raise ConfigError(f"--every and --per-frame must be >= 1 (got {every} and {per_frame})")
-    check_not_an_input(out, runs)
-    check_output_free(out / METRICS_JSON, force)
-    if (out / METRICS_JSON).exists():
-        clear_report(out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for k, r in enumerate(runs):
-        results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame, with_mesh=with_mesh,
-                                    error_map_png=out / error_map_name(k, r)))
-        if on_run:
-            on_run()
-    return {"runs": results, **write_report(results, out)}
+    out = Path(out)
+    with output_dir(out, force, marker=METRICS_JSON, kind="evaluation report", inputs=(*runs, gt),
+                    own=REPORT_FILES) as tmp:
+        results = []
+        for k, r in enumerate(runs):
+            results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame,
+                                        with_mesh=with_mesh, error_map_png=tmp / error_map_name(k, r)))
+            if results[-1].get("error_map"):  # named where the report will lie
+                results[-1]["error_map"] = str(out / error_map_name(k, r))
+            if on_run:
+                on_run()
+        written = write_report(results, tmp, named=out)
+    return {"runs": results, **written}

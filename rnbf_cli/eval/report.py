@@ -8,23 +8,14 @@ from rnbf_cli.io import atomic_path, atomic_write_json, atomic_write_text
 
 METRICS_JSON = "metrics.json"
 REPORT_MD = "report.md"
+REPORT_FILES = (METRICS_JSON, REPORT_MD, "*.png")  # every file a report folder holds (its plots, error maps)
 BY_DISTANCE_PNG = "error_by_distance.png"
 OVER_TIME_PNG = "error_over_time.png"
-REPORT_FILES = (METRICS_JSON, REPORT_MD, BY_DISTANCE_PNG, OVER_TIME_PNG, "error_map_*.png")
 
 
 def error_map_name(k: int, run: Path) -> str:
-    """The k-th run's error map in the report folder (REPORT_FILES' error_map_*.png)."""
+    """The k-th run's error map in the report folder ."""
     return f"error_map_{k}_{Path(run).name}.png"
-
-
-def clear_report(out: Path) -> None:
-    """Remove an earlier report's own files (--force), so that none of them outlives it: an
-    error map of a run that this evaluation does not score, a plot it does not make. Anything
-    else in the folder is left alone."""
-    for pattern in REPORT_FILES:
-        for p in Path(out).glob(pattern):
-            p.unlink()
 
 
 def _cm(v):
@@ -97,12 +88,15 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     return made
 
 
-def write_report(results: list[dict], out: Path) -> dict:
+def write_report(results: list[dict], out: Path, named: Path | None = None) -> dict:
+    """metrics.json, report.md and the plots into `out`; the paths returned name the files as
+    they will lie in `named` (the report folder, when `out` is its temp folder)."""
     out = Path(out)
+    named = Path(named or out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / METRICS_JSON, {"runs": results})
     md = "# Evaluation\n\n" + markdown(results)
-    made = plots(results, out) + [Path(r["error_map"]) for r in results if r.get("error_map")]
-    md += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in made) + "\n"
+    made = [p.name for p in plots(results, out)] + [Path(r["error_map"]).name for r in results if r.get("error_map")]
+    md += "\n" + "\n".join(f"![{Path(p).stem}]({p})" for p in made) + "\n"
     atomic_write_text(out / REPORT_MD, md)
-    return {"metrics": str(out / METRICS_JSON), "report": str(out / REPORT_MD), "plots": [str(p) for p in made]}
+    return {"metrics": str(named / METRICS_JSON), "report": str(named / REPORT_MD), "plots": [str(named / p) for p in made]}

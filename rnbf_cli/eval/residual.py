@@ -15,6 +15,7 @@ import numpy as np
 
 from rnbf_cli.errors import InputError
 
+RESIDUAL_JSON = "residual.json"  # the report folder's marker
 STRIDE = 4  # every 4th pixel along each image axis: ~19k points of a 640x480 frame
 
 
@@ -60,18 +61,22 @@ def residual_run(run_path: Path, holdout) -> dict:
 def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool = False, on_run=None) -> dict:
     """Score each run on the held-out frames; write residual.json, residual.md and a bar chart."""
     from rnbf_cli.dataset.store import Dataset
-    from rnbf_cli.eval.report import save_figure
-    from rnbf_cli.io import atomic_write_json, atomic_write_text, check_not_an_input, check_output_free
-    check_not_an_input(out, runs)
-    check_output_free(out / "residual.json", force)
+    from rnbf_cli.output import output_dir
     holdout = Dataset(holdout_path)
-    results = []
-    for r in runs:
-        results.append(residual_run(r, holdout))
-        if on_run:
-            on_run()
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "residual.json", {"holdout": str(holdout_path), "runs": results})
+    with output_dir(out, force, marker=RESIDUAL_JSON, kind="residual report", inputs=(*runs, holdout_path)) as tmp:
+        results = []
+        for r in runs:
+            results.append(residual_run(r, holdout))
+            if on_run:
+                on_run()
+        _write_residual(tmp, holdout_path, results)
+    return {"runs": results, "report": str(Path(out) / "residual.md")}
+
+
+def _write_residual(out: Path, holdout_path: Path, results: list[dict]) -> None:
+    from rnbf_cli.eval.report import save_figure
+    from rnbf_cli.io import atomic_write_json, atomic_write_text
+    atomic_write_json(out / RESIDUAL_JSON, {"holdout": str(holdout_path), "runs": results})
     lines = ["# Surface residual on held-out frames", "", f"held-out dataset: `{holdout_path}`", "",
              "| run | method | updates | frames | mean abs SDF (cm) | median (cm) | signed (cm) |",
              "|---|---|---|---|---|---|---|"]
@@ -86,4 +91,4 @@ def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool
     fig.tight_layout()
     png = save_figure(fig, out / "residual.png")
     atomic_write_text(out / "residual.md", "\n".join(lines) + f"\n\n![residual]({png.name})\n")
-    return {"runs": results, "report": str(out / "residual.md")}
+

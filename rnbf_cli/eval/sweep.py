@@ -17,8 +17,9 @@ import numpy as np
 
 from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.eval.report import METRICS_JSON
+from rnbf_cli.output import work_dir
 from rnbf_cli.sweep.cell import Cell
-from rnbf_cli.sweep.runner import Progress, raise_if_failed, run_sweep, write_results
+from rnbf_cli.sweep.runner import WORK_MARKER, Progress, raise_if_failed, run_sweep, write_results
 from rnbf_cli.sweep.script import write_script
 
 
@@ -138,7 +139,10 @@ def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> P
         a, b = cand[0], cand[1]
         gap = b["visible_l1"]["mean"] - a["visible_l1"]["mean"]
         spread = max(a["visible_l1"]["std"], b["visible_l1"]["std"])
-        verdict = "clearly" if gap > 2 * spread else "within the seed spread, so not clearly"
+        if min(a["seeds"], b["seeds"]) < 2:  # one seed has no spread to judge the gap by
+            verdict = f"on {min(a['seeds'], b['seeds'])} seed (no spread to judge by), so not clearly"
+        else:
+            verdict = "clearly" if gap > 2 * spread else "within the seed spread, so not clearly"
         lines.append(f"- {key[0]} noise, floor {key[1]}: **{a['loss']}** has the lowest visible-region error "
                      f"({100 * a['visible_l1']['mean']:.2f} cm), {verdict} ahead of {b['loss']} "
                      f"({100 * b['visible_l1']['mean']:.2f} cm).")
@@ -204,11 +208,21 @@ class LossSweep:
             raise ConfigError("--seeds must name at least one seed")
         for ds in self.datasets:
             if not (Path(ds) / MANIFEST).exists():
-                raise ConfigError(f"{ds}: not an rnbf dataset")
+                raise InputError(f"{ds}: not an rnbf dataset (no {MANIFEST})")
 
     @property
     def report_path(self) -> Path:
         return (self.report_dir or self.work / "report").resolve()
+
+    def report_args(self) -> list[str]:
+        """`rnbf compare-losses ... --report-only` for this sweep, every path absolute: what
+        WORK/sweep.sh runs last, from wherever it is started."""
+        args = ["compare-losses", *(str(Path(d).resolve()) for d in self.datasets), "--gt", str(Path(self.gt).resolve()),
+                "--work", str(self.work.resolve()), "--report", str(self.report_path),
+                "--deltas", " ".join(f"{d:g}" for d in self.deltas), "--seeds", " ".join(map(str, self.seeds)),
+                "--floor", self.floor, "--preset", self.preset, "--report-only"]
+        args += [a for s in self.sets for a in ("--set", s)]
+        return args + (["--tsdf"] if self.tsdf else []) + (["--over-time"] if self.over_time else [])
 
     def plan(self) -> tuple[list[Job], list[Cell]]:
         js = plan(self.datasets, self.deltas, FLOOR_CHOICES[self.floor], self.seeds, self.tsdf)
@@ -216,17 +230,22 @@ class LossSweep:
         return js, cells(js, self.work.resolve(), Path(self.gt).resolve(), extra, self.over_time)
 
 
-def compare_losses(sw: LossSweep, executor, report_cmd: str, *, script_only: bool = False,
+def compare_losses(sw: LossSweep, executor, *, script_only: bool = False,
                    report_only: bool = False, on_progress: Progress | None = None) -> dict:
-    """Plan the sweep, write WORK/sweep.sh (which ends with `report_cmd`), run its cells on
+    """Plan the sweep, write WORK/sweep.sh (which ends with the report-only command), run its cells on
     `executor` unless `script_only` (complete cells are skipped), and aggregate the report;
     `report_only` only aggregates what WORK holds."""
     sw.validate()
+    with work_dir(sw.work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(*sw.datasets, sw.gt)):
+        return _compare(sw, executor, script_only, report_only, on_progress)
+
+
+def _compare(sw: LossSweep, executor, script_only: bool, report_only: bool, on_progress: Progress | None) -> dict:
     js, planned = sw.plan()
     out = {"runs": len(js), "script": None, "report": None, "sweep": None}
     if not report_only:
         threads = getattr(executor, "threads", None) or getattr(executor, "cpus_per_task", 1)
-        out["script"] = str(write_script(sw.work, planned, threads, report_cmd))
+        out["script"] = str(write_script(sw.work, planned, threads, sw.report_args()))
         if script_only:
             return out
         outcome = run_sweep(planned, executor, on_progress)

@@ -10,6 +10,7 @@ from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.export.grid import Grid
 
 MESH_FORMATS = ("ply", "obj", "glb")
+OBJ_RECORDS = {"v", "vn", "vt", "f", "o", "g", "s", "l", "mtllib", "usemtl", "vp"}  # what an OBJ file holds
 
 
 def extract_mesh(sdf: np.ndarray, grid: Grid, level: float = 0.0):
@@ -77,17 +78,31 @@ def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
 
 
 def write_mesh(mesh, path: Path, fmt: str) -> None:
-    from rnbf_cli.io import atomic_path
+    """The mesh into `path` (the caller's temp name: output.output_file swaps it in)."""
     if fmt not in MESH_FORMATS:
         raise ConfigError(f"--format must be ply, obj or glb (got '{fmt}')")
-    with atomic_path(Path(path), suffix=f".{fmt}") as tmp:
-        mesh.export(tmp, file_type=fmt)
+    mesh.export(Path(path), file_type=fmt)
+
+
+def is_mesh_file(path: Path, fmt: str) -> bool:
+    """Whether the file at `path` is a mesh of this format, so --force replaces only such files:
+    a PLY or glTF binary by its magic bytes, an OBJ by text lines of its record types."""
+    head = Path(path).read_bytes()[:4096]
+    if fmt == "ply":
+        return head.startswith(b"ply")
+    if fmt == "glb":
+        return head.startswith(b"glTF")
+    try:
+        lines = [l.split(maxsplit=1)[0] for l in head.decode().splitlines()[:-1] if l.strip()]
+    except (UnicodeDecodeError, IndexError):
+        return False
+    return bool(lines) and all(w.startswith("#") or w in OBJ_RECORDS for w in lines)
 
 
 def finish_mesh(mesh, run, field, opts, observed: np.ndarray | None):
     """What export-mesh does after marching cubes: crop to the observed points, simplify, colour
     (by normals, or from the frames seen by the field's time)."""
-    if opts.crop_observed is not None:
+    if opts.crop_observed:
         observed = observed if observed is not None else run.observed_points(until=field.time)
         mesh = crop_to_observed(mesh, observed, opts.crop_observed)
     if opts.simplify_to:

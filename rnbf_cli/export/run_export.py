@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli.errors import ConfigError
-from rnbf_cli.io import check_not_an_input, check_output_free
+from rnbf_cli.errors import ConfigError, InputError
+from rnbf_cli.export import CROP_OBSERVED
+from rnbf_cli.output import check_file_replaceable, output_file
 
 MESH_COLORS = ("none", "normals", "images")
 
@@ -42,7 +43,7 @@ class MeshExport:
     grid: int | None = None  # voxels along the longest side
     region: Region = dataclasses.field(default_factory=Region)
     level: float = 0.0
-    crop_observed: float | None = None
+    crop_observed: float = CROP_OBSERVED  # drop faces farther than this from every observed point; 0: keep all
     at: float | None = None
     snapshot: int | None = None
     simplify_to: int | None = None
@@ -61,8 +62,8 @@ class MeshExport:
             raise ConfigError(f"--out {self.out} does not end in .{self.fmt}; pass --format to match")
         if self.grid is not None and self.grid < 2:
             raise ConfigError(f"--grid must be >= 2 (got {self.grid})")
-        if self.crop_observed is not None and not self.crop_observed > 0:
-            raise ConfigError(f"--crop-observed must be > 0 m (got {self.crop_observed})")
+        if not self.crop_observed >= 0:
+            raise ConfigError(f"--crop-observed must be >= 0 m (got {self.crop_observed}; 0 keeps every face)")
         if self.simplify_to is not None and self.simplify_to < 4:
             raise ConfigError(f"--simplify must be >= 4 faces (got {self.simplify_to})")
 
@@ -70,24 +71,37 @@ class MeshExport:
 def export_mesh(run_path: Path, opts: MeshExport, on_chunk: Callable[[int, int], None] | None = None) -> dict:
     """Marching cubes over the chosen field; writes the mesh and returns a summary."""
     from rnbf_cli.export.grid import Grid, sample_field
-    from rnbf_cli.export.mesh import extract_mesh, finish_mesh, write_mesh
+    from rnbf_cli.export.mesh import extract_mesh, finish_mesh, is_mesh_file, write_mesh
     from rnbf_cli.fields.run import Run
     opts.validate()
     run = Run(run_path)
     field = run.field(snapshot=opts.snapshot, at=opts.at)
     which = "final" if field.time is None else f"t{field.time - run.start_time():.2f}"
     out = Path(opts.out or Path(run_path) / f"mesh_{which}.{opts.fmt}")
-    check_not_an_input(out, (run.path, run.model_file))
-    check_output_free(out, opts.force)
-    out.parent.mkdir(parents=True, exist_ok=True)  # an unwritable place fails now, not after the work
-    lo, hi, pts = opts.region.resolve(run, field.time)
-    resolution = 0.02 if opts.resolution is None and opts.grid is None else opts.resolution
-    g = Grid.from_bounds(lo, hi, resolution, opts.grid, budget=int(opts.max_memory_gb * 2**30))
-    mesh = extract_mesh(sample_field(field, g, on_chunk=on_chunk), g, opts.level)
-    mesh = finish_mesh(mesh, run, field, opts, pts)
-    write_mesh(mesh, out, opts.fmt)
+    with output_file(out, opts.force, kind=f"{opts.fmt} mesh", inputs=(run.path, run.model_file),
+                     accept=lambda p: is_mesh_file(p, opts.fmt)) as tmp:  # an unwritable place fails now
+        lo, hi, pts = opts.region.resolve(run, field.time)
+        if run.is_tsdf:  # the fusion's own surface: marching its re-signed field would add phantom faces
+            g, mesh = None, tsdf_surface(run)
+        else:
+            resolution = 0.02 if opts.resolution is None and opts.grid is None else opts.resolution
+            g = Grid.from_bounds(lo, hi, resolution, opts.grid, budget=int(opts.max_memory_gb * 2**30))
+            mesh = extract_mesh(sample_field(field, g, on_chunk=on_chunk), g, opts.level)
+        mesh = finish_mesh(mesh, run, field, opts, pts)
+        write_mesh(mesh, tmp, opts.fmt)
     return {"mesh": str(out), "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
-            "grid": g.to_dict(), "level": opts.level, "model": field.label}
+            "grid": None if g is None else g.to_dict(), "level": opts.level, "model": field.label}
+
+
+def tsdf_surface(run):
+    """A TSDF baseline run's fused mesh (its zero level, as the fusion extracted it), as trimesh."""
+    import trimesh
+    if not run.tsdf_mesh_file.exists():
+        raise InputError(f"{run.tsdf_mesh_file}: missing; the TSDF run is incomplete, fuse it again with --force")
+    try:
+        return trimesh.load(run.tsdf_mesh_file, force="mesh", process=False)
+    except Exception as err:  # trimesh raises many types for a damaged file
+        raise InputError(f"{run.tsdf_mesh_file}: unreadable mesh ({type(err).__name__})") from None
 
 
 @dataclass
@@ -136,7 +150,7 @@ def export_slices(run_path: Path, opts: SliceExport, on_start: Callable[[int], C
     times = np.arange(0.0, run.snapshots[-1]["time"] - run.start_time() + 1e-9, opts.every)
     anim = out / opts.animation if opts.animation else None
     if anim is not None:
-        check_output_free(anim, opts.force)
+        check_file_replaceable(anim, opts.force, "animation", None)
     tick = on_start(len(times)) if on_start else None
     results = []
     for t in times:

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import ConfigError, InputError
-from rnbf_cli.io import atomic_path, atomic_write_json, check_output_free
+from rnbf_cli.io import atomic_path, atomic_write_json
+from rnbf_cli.output import check_file_replaceable
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -241,7 +242,7 @@ class SliceWriter:
         stem = self.stem(field, t)
         npy, png = self.out / f"{stem}.npy", self.out / f"{stem}.png"
         for p in (npy, png):
-            check_output_free(p, self.opts.force)
+            check_file_replaceable(p, self.opts.force, "slice file", None)
         ft = field.time
         seen = self.traj if ft is None else self.traj[self.stamps <= ft + 1e-9]
         save_slice_arrays(sdf, self.spec, npy, {"model": field.label,

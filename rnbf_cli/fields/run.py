@@ -27,8 +27,8 @@ class Run(RunFolder):
         from rnbf_cli.fields.neural import load_neural_field
         if not file.exists():
             status = self.meta.get("status", "unknown")
-            hint = (f"continue it with: rnbf train --resume {self.path}" if self.checkpoint_file.exists()
-                    else "it has no checkpoint to resume from; train it again")
+            hint = ("train it again with --force" if status == "complete" or not self.checkpoint_file.exists()
+                    else f"continue it with: rnbf train --resume {self.path}")
             raise InputError(f"{file}: missing; the run's status is '{status}' ({hint})")
         state = load_torch_file(file, "model file")
         try:

@@ -40,6 +40,13 @@ class Intrinsics:
         if not ok:
             raise (error or ConfigError)(f"{where}: invalid camera (fx, fy > 0, finite cx, cy, sides up to "
                                          f"{MAX_SIDE} px): {self.to_dict()}")
+        # with the image's size known: a field of view from ~0.5 to ~180 degrees, the principal
+        # point inside the image (a camera off these is a typo: fx in mm, cx of another image)
+        for f, c, side, axis in ((self.fx, self.cx, self.width, "x"), (self.fy, self.cy, self.height, "y")):
+            if side and not (side / 200 <= f <= 100 * side and -0.5 <= c <= side - 0.5):
+                raise (error or ConfigError)(f"{where}: implausible camera along {axis}: f{axis} {f:g}, c{axis} {c:g} "
+                                             f"for a {side} px side (expected {side / 200:g} <= f{axis} <= {100 * side:g}, "
+                                             f"c{axis} inside the image)")
         return self
 
     @classmethod

@@ -71,11 +71,17 @@ class PoseTrack:
     across it would invent the motion), so a reader can drop and count such frames.
     """
 
-    def __init__(self, stamps: np.ndarray, poses: np.ndarray):
+    def __init__(self, stamps: np.ndarray, poses: np.ndarray, where: str = "pose track"):
         order = np.argsort(stamps, kind="stable")
         self.stamps = np.asarray(stamps, dtype=np.float64)[order]
         self.poses = np.asarray(poses, dtype=np.float64)[order]
         keep = np.concatenate([[True], np.diff(self.stamps) > 0])
+        for i in np.nonzero(~keep)[0]:  # a pose republished at its stamp is dropped; two different ones are an error
+            moved = float(np.abs(self.poses[i] - self.poses[i - 1]).max())
+            if moved > 1e-6:
+                from rnbf_cli.errors import InputError
+                raise InputError(f"{where}: two different poses at stamp {self.stamps[i]:.6f} s "
+                                 f"(they differ by up to {moved:.3g}); which one holds is unknown")
         self.stamps, self.poses = self.stamps[keep], self.poses[keep]
         self._slerp = (Slerp(self.stamps, Rotation.from_matrix(self.poses[:, :3, :3]))
                        if len(self.stamps) > 1 else None)

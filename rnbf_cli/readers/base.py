@@ -60,9 +60,17 @@ class ReadOptions:
         for flag, value, ok in checks:
             if not ok:
                 raise ConfigError(f"{flag} {value}: out of range (frames and rates must be positive)")
+        for flag, value in (("--start", self.start), ("--end", self.end)):
+            if value is not None and value < 0:
+                raise ConfigError(f"{flag} {value}: seconds from the first frame, so at least 0")
         if self.start is not None and self.end is not None and self.end < self.start:
             raise ConfigError(f"--end {self.end} is before --start {self.start}")
         return self
+
+    def window_text(self) -> str:
+        """The time window and selection flags given, for a message about an empty selection."""
+        parts = [f"{f} {v:g}" for f, v in (("--start", self.start), ("--end", self.end)) if v is not None]
+        return " ".join(parts + ([f"--every {self.every}"] if self.every > 1 else []))
 
 
 @dataclass
@@ -70,7 +78,7 @@ class DropLog:
     """What a reader dropped and why, for the manifest and the summary."""
 
     dropped: Counter = field(default_factory=Counter)
-    invalid_depth_pixels: int = 0  # NaN / inf / negative values set to 0
+    invalid_depth_pixels: int = 0  # NaN / inf / negative values, and a format's invalid marker, set to 0
 
     def drop(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] += n
@@ -121,12 +129,15 @@ def select_indices(stamps: np.ndarray, opts: ReadOptions) -> np.ndarray:
 
 
 def check_monotonic(stamps, what: str) -> None:
+    """Stamps strictly increasing: one repeated (a duplicated line or message) is as wrong as one
+    out of order, since which of the two a frame would get is arbitrary."""
     stamps = np.asarray(stamps, dtype=np.float64)
     if len(stamps) > 1:
-        bad = np.nonzero(np.diff(stamps) < 0)[0]
+        bad = np.nonzero(np.diff(stamps) <= 0)[0]
         if len(bad):
             i = int(bad[0]) + 1
-            raise InputError(f"{what}: timestamps out of order at entry {i} "
+            how = "repeated" if stamps[i] == stamps[i - 1] else "out of order"
+            raise InputError(f"{what}: timestamp {how} at entry {i} "
                              f"({stamps[i]:.6f} s after {stamps[i - 1]:.6f} s)")
 
 
@@ -138,7 +149,8 @@ class Reader:
     - `lossless_depth_scale`: units per metre that store the source's depth without loss
       (integer sources), or None for float depth (the writer's default applies);
     - `pose_source`: where the poses came from (a TF chain, a topic), when there was a choice;
-    - `distortion`: the camera's distortion coefficients, when the source records them.
+    - `distortion`: the camera's distortion coefficients, when the source records them;
+    - `topics`: which of a bag's topics it read (depth, colour, camera info), for the manifest.
     """
 
     format_name = "?"
@@ -147,6 +159,7 @@ class Reader:
     lossless_depth_scale: float | None = None
     pose_source: str | None = None
     distortion: list[float] | None = None
+    topics: dict[str, str | None] | None = None
 
     def __len__(self) -> int:
         raise NotImplementedError

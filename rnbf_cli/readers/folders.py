@@ -85,8 +85,10 @@ class FolderReader(Reader):
     def __getitem__(self, i: int) -> Frame:
         e = self.entries[i]
         depth = read_depth_file(e.depth, self.depth_scale)
-        if self.depth_invalid is not None:
-            depth[depth == np.float32(self.depth_invalid / self.depth_scale)] = 0.0
+        if self.depth_invalid is not None:  # the format's own "no reading" value: zeroed, and counted
+            invalid = depth == np.float32(self.depth_invalid / self.depth_scale)
+            depth[invalid] = 0.0
+            self.drops.invalid_depth_pixels += int(invalid.sum())
         depth = clean_depth(depth, self.drops)
         rgb = read_color_file(e.color) if e.color is not None else None
         check_image_sizes(depth, rgb, self.intrinsics, str(e.depth), str(e.color), "the sequence is")

@@ -85,6 +85,16 @@ def pose_sample(conn, msg) -> tuple[float, np.ndarray, str, str]:
     return stamp_of(msg), tf_matrix(msg.transform), conn.topic, msg.child_frame_id
 
 
+def _shared_namespace(a: str, b: str) -> int:
+    """How many leading namespace components two topics share (/cam1/color/image, /cam1/depth/image: 1)."""
+    n = 0
+    for x, y in zip(a.strip("/").split("/")[:-1], b.strip("/").split("/")[:-1]):
+        if x != y:
+            break
+        n += 1
+    return n
+
+
 class BagReader(Reader):
     format_name = "rosbag"
 
@@ -100,7 +110,10 @@ class BagReader(Reader):
         self._match_frames(headers)
 
     # -- topic choice ------------------------------------------------------------------------
-    def _pick(self, kind: str, flag: str, wanted: str | None, candidates: list[str], required: bool):
+    def _pick(self, kind: str, flag: str, wanted: str | None, candidates: list[str], required: bool,
+              near: str | None = None):
+        """The topic given, the only candidate, or, beside a chosen depth topic (`near`), the one
+        candidate of the same camera: the longest shared namespace (/cam1/color beside /cam1/depth)."""
         if wanted is not None:
             if wanted not in candidates:
                 raise InputError(f"{self.path}: {kind} topic '{wanted}' not found; candidates: "
@@ -108,6 +121,11 @@ class BagReader(Reader):
             return wanted
         if len(candidates) == 1:
             return candidates[0]
+        if near is not None and len(candidates) > 1:
+            shared = {t: _shared_namespace(t, near) for t in candidates}
+            best = max(shared.values())
+            if best > 0 and sum(v == best for v in shared.values()) == 1:
+                return next(t for t, v in shared.items() if v == best)
         if not candidates and not required:
             return None
         if not candidates:
@@ -139,10 +157,12 @@ class BagReader(Reader):
                              f"'{self.encodings[self.opts.depth_topic]}' (supported: {', '.join(DEPTH_ENCODINGS)}, "
                              f"or compressedDepth)")
         self.depth_topic = self._pick("depth", "--depth-topic", self.opts.depth_topic, depth_like, True)
-        self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False)
+        self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False,
+                                      near=self.depth_topic)
         infos = [t for t, c in conns.items() if c.msgtype == CAMERA_INFO]
-        self.info_topic = self._pick("camera info", "--info-topic", self.opts.info_topic, infos, False) \
-            if self.opts.intrinsics is None else None
+        self.info_topic = self._pick("camera info", "--info-topic", self.opts.info_topic, infos, False,
+                                     near=self.depth_topic) if self.opts.intrinsics is None else None
+        self.topics = {"depth": self.depth_topic, "color": self.color_topic, "camera_info": self.info_topic}
         if self.opts.intrinsics is None and self.info_topic is None:
             raise InputError(f"{self.path}: no CameraInfo topic and no --intrinsics given")
         self.pose_topics = [t for t, c in conns.items() if c.msgtype in POSE_TYPES]
@@ -199,6 +219,10 @@ class BagReader(Reader):
                 continue
             items.append(BagItem(stamp, logtime, color_lt, pose))
         self.items = [items[i] for i in select_indices(np.array([it.stamp for it in items]), self.opts)]
+        if items and not self.items:
+            raise InputError(f"{self.path}: no frame of '{self.depth_topic}' lies in the window "
+                             f"{self.opts.window_text()} ({len(items)} matched frames over "
+                             f"{items[-1].stamp - items[0].stamp:.2f} s)")
         if not self.items:
             raise InputError(f"{self.path}: no depth frame on '{self.depth_topic}' could be matched "
                              f"with colour and pose within --max-dt {self.opts.max_dt} s "
@@ -236,7 +260,7 @@ class BagReader(Reader):
             raise InputError(f"{where}: pose topic '{use_topic}' has no messages")
         check_monotonic([s[0] for s in mine], f"{where} topic {use_topic}")
         extr = self._extrinsic(tree, mine[0][2], camera)
-        track = PoseTrack(np.array([s[0] for s in mine]), np.array([s[1] for s in mine]))
+        track = PoseTrack(np.array([s[0] for s in mine]), np.array([s[1] for s in mine]), f"{where} topic {use_topic}")
         self.pose_source = f"topic:{use_topic}"
         return lambda t: p if isinstance(p := track.at(t, self.opts.max_dt, self.opts.max_pose_gap), PoseMiss) \
             else p @ extr

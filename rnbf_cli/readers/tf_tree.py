@@ -73,7 +73,8 @@ class TfTree:
         for e in edges:
             if e in self.dynamic:
                 ts = self.dynamic[e]
-                parts.append(PoseTrack(np.array([t for t, _ in ts]), np.array([m for _, m in ts])))
+                parts.append(PoseTrack(np.array([t for t, _ in ts]), np.array([m for _, m in ts]),
+                                       f"/tf {e[0]} -> {e[1]}"))
             else:
                 parts.append(self.static[e])
 

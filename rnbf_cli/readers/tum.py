@@ -59,7 +59,7 @@ class TumReader(FolderReader):
         check_monotonic(d_t, str(root / "depth.txt"))
         c_t = np.array([float(r[0]) for r in rgb_rows])
         check_monotonic(c_t, str(root / "rgb.txt"))
-        track = PoseTrack(*read_groundtruth(root / "groundtruth.txt"))
+        track = PoseTrack(*read_groundtruth(root / "groundtruth.txt"), str(root / "groundtruth.txt"))
         entries = []
         for t, row in zip(d_t, depth_rows):
             color = None

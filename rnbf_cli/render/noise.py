@@ -20,6 +20,9 @@ import numpy as np
 
 from rnbf_cli.errors import ConfigError
 
+AXIAL = ("none", "quadratic_offset", "quadratic")
+QUANTISATION = ("none", "mm", "disparity")
+
 
 @dataclass
 class NoiseModel:
@@ -40,6 +43,26 @@ class NoiseModel:
     focal_baseline: float = 0.0  # f (px) * baseline (m) for 'disparity'
     max_depth: float = 10.0
     extra: dict = field(default_factory=dict)
+
+    def validate(self, where: str) -> "NoiseModel":
+        """Every key known, every number finite and in range: a typo must not render noise-free."""
+        choices = {"axial": AXIAL, "quantisation": QUANTISATION}
+        for key, allowed in choices.items():
+            if getattr(self, key) not in allowed:
+                raise ConfigError(f"{where}: {key} '{getattr(self, key)}': expected one of {', '.join(allowed)}")
+        for key in ("a", "b", "z0", "c", "lateral_px", "flying_prob", "edge_jump", "dropout", "holes_per_mpx",
+                    "hole_radius_px", "disparity_step", "focal_baseline", "max_depth"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ConfigError(f"{where}: {key} {v!r}: expected a finite number >= 0")
+        for key in ("flying_prob", "dropout"):
+            if getattr(self, key) > 1:
+                raise ConfigError(f"{where}: {key} {getattr(self, key)}: expected a probability, 0 to 1")
+        if self.quantisation == "disparity" and not (self.disparity_step > 0 and self.focal_baseline > 0):
+            raise ConfigError(f"{where}: quantisation 'disparity' needs disparity_step and focal_baseline > 0")
+        if not self.max_depth > 0:
+            raise ConfigError(f"{where}: max_depth {self.max_depth}: expected a number > 0")
+        return self
 
     def sigma(self, z):
         z = np.asarray(z, np.float64)
@@ -147,6 +170,7 @@ def load_noise(spec: str) -> NoiseModel:
     import yaml
     try:
         d = yaml.safe_load(p.read_text()) or {}
-        return NoiseModel(**({"name": p.stem} | d))
-    except (TypeError, yaml.YAMLError) as err:
+        model = NoiseModel(**({"name": p.stem} | d))
+    except (TypeError, yaml.YAMLError, UnicodeDecodeError) as err:
         raise ConfigError(f"{p}: not a noise model ({str(err).splitlines()[0]})") from None
+    return model.validate(str(p))

@@ -69,8 +69,9 @@ def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,
             r = renderer.render(P[i], intr)
             yield Frame(k, float(stamps[i]), model.apply(r.depth, rng), P[i], intr, r.rgb, name=f"pose {i}")
 
+    noise_file = [Path(opts.noise)] if Path(opts.noise).is_file() else []  # an input too: never replaced
     return write_dataset(frames(), out, source=str(mesh), source_format="render", drops=DropLog(),
-                         depth_scale=5000.0, force=opts.force, inputs=(mesh, poses_file),
+                         depth_scale=5000.0, force=opts.force, inputs=(mesh, poses_file, *noise_file),
                          extra={"gt_mesh": str(Path(mesh).resolve()), "poses_file": str(Path(poses_file).resolve()),
                                 "pose_indices": idx.tolist(), "noise": model.to_dict(), "noise_seed": opts.seed},
                          on_frame=on_start(len(idx)) if on_start else None)

@@ -286,7 +286,13 @@ class OnlineSDF:
             torch.save(self.state() | (extra or {}), tmp)
 
     def restore(self, state: dict, frame_source) -> None:
-        """Continue from a saved state; `frame_source(i)` gives dataset frame i back."""
+        """Continue from a saved state; `frame_source(i)` gives dataset frame i back. The frames
+        are rebuilt under the run's matmul precision, as `add_frame` built them: under `medium`
+        a float32 product may round otherwise, and the resumed run would drift from the original."""
+        with compute_settings(self.cfg.train.matmul_precision, self.device):
+            self._restore(state, frame_source)
+
+    def _restore(self, state: dict, frame_source) -> None:
         self.model.load_state_dict(state["model"])
         if self.average is not None:
             self.average.load_state_dict(state["served"])

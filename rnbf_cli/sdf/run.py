@@ -26,6 +26,7 @@ from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.errors import InputError, Interrupted, RnbfError
 from rnbf_cli.geometry.up import resolve_up
+from rnbf_cli.output import locked
 from rnbf_cli.runfolder import SNAPSHOTS, RunLogs, RunWriter
 from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock, Tick, WallClock
 from rnbf_cli.sdf.online import OnlineSDF
@@ -104,7 +105,7 @@ class TrainingJob:
     """One run: the dataset, the trainer, its clock, its state and the folder it writes."""
 
     def __init__(self, ds: Dataset, writer: RunWriter, cfg: Config, resume: bool,
-                 observer: TrainingObserver | None = None):
+                 observer: TrainingObserver | None = None, preset: str | None = None):
         self.ds, self.writer, self.cfg = ds, writer, cfg
         self.observer = observer or TrainingObserver()
         self.up = writer.read().up_axis(ds.poses) if resume else resolve_up(cfg.floor.up, ds.poses)
@@ -120,14 +121,16 @@ class TrainingJob:
                      "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
                      "dataset": str(ds.root.resolve()), "frames_in_dataset": len(ds), "device": str(self.sdf.device),
                      "seed": cfg.train.seed, "clock": cfg.train.clock, "rate_hz": cfg.train.rate,
-                     "up": [float(v) for v in self.up]}
+                     "up": [float(v) for v in self.up],
+                     # the preset the config was built on (None: a config given whole, e.g. by a test)
+                     "preset": writer.read().meta.get("preset") if resume else preset}
 
     def _restore(self) -> None:
         saved = self.writer.load_checkpoint()
         try:
             self.sdf.restore(saved, self.ds.__getitem__)
         except (KeyError, ValueError) as err:  # e.g. an optimiser of another layout: another rnbf wrote it
-            raise InputError(f"{self.writer.path}: its checkpoint does not fit this rnbf's trainer ({err}); "
+            raise InputError(f"{self.writer.target}: its checkpoint does not fit this rnbf's trainer ({err}); "
                              f"train the run again with --force") from None
         self.state = RunState(**saved["run"])
         self.writer.truncate_logs(self.state.update)
@@ -263,8 +266,9 @@ class TrainingJob:
     def _interrupted(self) -> dict:
         self._checkpoint()
         self.writer.write_meta(self.meta | {"status": "interrupted", "updates": self.state.update})
-        raise Interrupted(f"{self.writer.path}: interrupted after update {self.state.update}; checkpoint written. "
-                          f"Continue with: rnbf train --resume {self.writer.path}")
+        kept = " (the run it replaces is kept until it completes)" if self.writer.path != self.writer.target else ""
+        raise Interrupted(f"{self.writer.target}: interrupted after update {self.state.update}; checkpoint written{kept}. "
+                          f"Continue with: rnbf train --resume {self.writer.target}")
 
     def _finish(self) -> dict:
         st, cfg = self.state, self.cfg
@@ -290,11 +294,15 @@ class TrainingJob:
 
 def train_run(dataset_path: Path, out: Path, cfg: Config, *, resume: bool = False, force: bool = False,
               stop: StopFlag | None = None, on_update: Callable[[RunProgress], None] | None = None,
-              observer: TrainingObserver | None = None) -> dict:
-    """Train frame by frame in replay; returns the summary. Raises Interrupted when stopped."""
+              observer: TrainingObserver | None = None, preset: str | None = None) -> dict:
+    """Train frame by frame in replay; returns the summary. Raises Interrupted when stopped.
+    `preset` names the preset `cfg` was built on, for run.json."""
     ds = Dataset(dataset_path)
-    writer = RunWriter.reopen(out) if resume else RunWriter.create(out, force, inputs=(Path(dataset_path),))
-    return TrainingJob(ds, writer, cfg, resume, observer).run(stop or StopFlag(), on_update)
+    with locked(Path(out)):  # one command writes a run at a time
+        writer = RunWriter.reopen(out) if resume else RunWriter.create(out, force, inputs=(Path(dataset_path),))
+        summary = TrainingJob(ds, writer, cfg, resume, observer, preset).run(stop or StopFlag(), on_update)
+        writer.commit()
+    return summary
 
 
 def resume_target(run: Path, device: str | None = None) -> tuple[Path, Config]:

@@ -17,7 +17,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from rnbf_cli.errors import ConfigError, OutputExistsError
+from rnbf_cli.errors import ConfigError
 from rnbf_cli.sim.trial import LEARNED, METHODS, TrialOptions
 
 SIM_JSON = "sim.json"
@@ -79,35 +79,29 @@ def plan(c: Campaign, names: dict[Path, str]):
     return cells
 
 
-def prepare_out(out: Path, force: bool) -> None:
-    """SIM is rnbf's own work folder: resumed when it is one, cleared with --force, and never a
-    folder of something else."""
-    import shutil
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        if not (out / MARKER).exists():
-            raise OutputExistsError(f"{out}: exists and is not an rnbf simulation folder (no {MARKER}); "
-                                    "choose another --out")
-        if force:
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).touch()
-
-
 def simulate(c: Campaign, executor, on_progress=None) -> dict:
-    from rnbf_cli.io import atomic_write_json
     from rnbf_cli.sim.scenario import load_scenario
-    from rnbf_cli.sweep.runner import raise_if_failed, run_sweep
     c.validate()
     scenarios = {p: load_scenario(p) for p in c.scenarios}
     names = {p: s.name for p, s in scenarios.items()}
     if len(set(names.values())) < len(names):
         raise ConfigError("two scenarios share a name; give each scenario file its own 'name'")
+    # SIM is rnbf's own work folder: resumed when it is one, cleared with --force, never a folder of
+    # something else, and no scenario file or scene mesh may lie in it (--force would delete it)
+    from rnbf_cli.output import check_not_an_input, work_dir
+    inputs = [*c.scenarios, *(Path(s.scene) for s in scenarios.values() if Path(s.scene).is_absolute())]
+    check_not_an_input(c.out, inputs)
     for p, sc in scenarios.items():  # refuse a bad start or goal before any trial runs
         from rnbf_cli.sim.scenes import load_scene
         from rnbf_cli.sim.world import World, check_scenario
         check_scenario(World(load_scene(sc.scene, sc.up, sc.floor_height, where=str(p)), sc))
-    prepare_out(c.out, c.force)
+    with work_dir(c.out, c.force, marker=MARKER, kind="simulation folder", inputs=inputs):
+        return _run_campaign(c, executor, scenarios, names, on_progress)
+
+
+def _run_campaign(c: Campaign, executor, scenarios: dict, names: dict, on_progress) -> dict:
+    from rnbf_cli.io import atomic_write_json
+    from rnbf_cli.sweep.runner import raise_if_failed, run_sweep
     cells = plan(c, names)
     start = time.perf_counter()
     outcome = run_sweep(cells, executor, on_progress)
@@ -145,7 +139,7 @@ def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = Fa
     scene = load_scene(sc.scene, sc.up, sc.floor_height, where=str(scenario_path))
     world = World(scene, sc)
     check_scenario(world)
-    from rnbf_cli.io import check_replaceable
+    from rnbf_cli.output import check_replaceable
     from rnbf_cli.sim.outputs import TRIAL_JSON
     check_replaceable(out, force, TRIAL_JSON, "simulation trial", "pass --force to overwrite it")
     live = None

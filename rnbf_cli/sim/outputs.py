@@ -25,9 +25,10 @@ SCENE_PLY = "scene.ply"
 def write_trial(out: Path, summary: dict, ticks: dict, frames: list, learned, scene, force: bool = False) -> dict:
     """`scene` (sim/scenes.Scene) is the learned trial's ground truth: a generated scene is
     written beside the dataset as scene.ply, a mesh file is named where it lies."""
-    from rnbf_cli.io import atomic_dir, atomic_write_json
+    from rnbf_cli.io import atomic_write_json
+    from rnbf_cli.output import output_dir
     out = Path(out)
-    with atomic_dir(out, force, marker=TRIAL_JSON, kind="simulation trial") as tmp:
+    with output_dir(out, force, marker=TRIAL_JSON, kind="simulation trial") as tmp:
         np.savez(tmp / TICKS, **ticks)
         files = {"ticks": str(out / TICKS)}
         if learned is not None and frames:

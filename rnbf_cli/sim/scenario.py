@@ -92,6 +92,8 @@ def load_scenario(path: Path) -> Scenario:
         d = yaml.safe_load(path.read_text())
     except OSError as err:
         raise ConfigError(f"{path}: cannot read the scenario ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (a scenario is YAML)") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from None
     if not isinstance(d, dict):
@@ -113,7 +115,12 @@ def load_scenario(path: Path) -> Scenario:
         up = tuple(float(v) for v in parse_up(str(d.get("up", "z"))))
     except (ConfigError, TypeError, ValueError):
         raise ConfigError(f"{path}: up: expected x, y, z, -x, -y, -z or three numbers") from None
-    sc = Scenario(name=str(d.get("name", path.stem)), path=path, scene=scene, up=up,
+    events = d.get("events") or []
+    if not isinstance(events, list):
+        raise ConfigError(f"{path}: events: expected a list of {{at_s: T, add_box: ...}} entries, got {events!r}")
+    from rnbf_cli.output import safe_name
+    name = safe_name(d["name"] if "name" in d else path.stem, "name", str(path))  # a folder of SIM/trials
+    sc = Scenario(name=name, path=path, scene=scene, up=up,
                   floor_height=None if d.get("floor_height") is None else _number(path, "floor_height",
                                                                                   d["floor_height"]),
                   start=(start[0], start[1], math.radians(start[2])), goal=tuple(goal),
@@ -122,11 +129,13 @@ def load_scenario(path: Path) -> Scenario:
                   wait_s=_number(path, "wait_s", d.get("wait_s", 2.0), lo=0.0, hi=600),
                   robot=_section(path, "robot", d.get("robot"), Robot),
                   camera=_section(path, "camera", d.get("camera"), CameraMount),
-                  events=tuple(_event(path, i, e) for i, e in enumerate(d.get("events") or [])))
+                  events=tuple(_event(path, i, e) for i, e in enumerate(events)))
     c = sc.camera
     if not (8 <= c.width <= 1280 and 8 <= c.height_px <= 1024 and 10 <= c.hfov_deg < 170
             and 10 <= c.vfov_deg < 170 and c.rate > 0):
         raise ConfigError(f"{path}: camera: sides 8-1280 px, fields of view 10-170 deg and a positive rate")
+    if not 0 < c.height < 10:
+        raise ConfigError(f"{path}: camera.height: {c.height} m; the camera must be above the floor (0-10 m)")
     if not (sc.robot.radius > 0 and sc.robot.height > 0 and sc.robot.a > 0 and sc.robot.speed > 0):
         raise ConfigError(f"{path}: robot: radius, height, a and speed must be positive")
     return sc
@@ -161,6 +170,8 @@ def _section(path, key, value, cls):
     out = {}
     for k, v in value.items():
         n = _number(path, f"{key}.{k}", v)
+        if kinds[k] is int and n != int(n):
+            raise ConfigError(f"{path}: {key}.{k}: expected a whole number, got {v!r}")
         out[k] = int(n) if kinds[k] is int else n
     return cls(**out)
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rnbf_cli.io import atomic_write_json
+from rnbf_cli.output import replace_own_folder
 
 CELL_JSON = "cell.json"
 CELL_LOG = "log.txt"
@@ -105,9 +105,8 @@ class Supervisor:
 def run_cell(cell: Cell, threads: int, supervisor: Supervisor | None = None) -> dict:
     """Run the cell's steps from scratch and record the outcome. Never raises for a failed step:
     the outcome says which step failed, with its exit code and its last line of output."""
-    if cell.folder.exists():
-        shutil.rmtree(cell.folder)  # died mid-way, failed, or planned differently: start over
-    cell.folder.mkdir(parents=True)
+    # died mid-way, failed, or planned differently: start over, in a folder only a cell ever wrote
+    replace_own_folder(cell.folder, (CELL_LOG, CELL_JSON), "sweep cell")
     log_path = cell.folder / CELL_LOG
     start = time.perf_counter()
     with open(log_path, "w") as log:

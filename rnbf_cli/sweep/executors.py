@@ -56,10 +56,11 @@ class LocalExecutor:
 class RayExecutor:
     """One Ray task per cell, each asking for `cpus_per_task` CPUs (and a GPU with cuda).
 
-    With `address` it joins that cluster (`auto`: the one running on this machine); without, it
-    starts a new Ray on this machine, bound to the loopback interface, even when another is
-    running, and shuts it down at the end. Cells must see the same paths
-    (a shared file system) and the same rnbf version on every node."""
+    With `address` (or else RAY_ADDRESS) it joins that cluster (`auto`: the one running on this
+    machine), after checking within CONNECT_TIMEOUT_S that the address answers; without, it starts
+    a new Ray on this machine, bound to the loopback interface, even when another is running, and
+    shuts it down at the end. Cells must see the same paths (a shared file system) and the same
+    rnbf version on every node. `describe` says which cluster ran the cells, once they ran."""
 
     cpus_per_task: int = 1
     gpus_per_task: float = 0.0
@@ -69,14 +70,19 @@ class RayExecutor:
     def __post_init__(self):
         if self.cpus_per_task < 1:
             raise ConfigError(f"--cpus-per-task must be >= 1 (got {self.cpus_per_task})")
+        self.address = self.address or os.environ.get("RAY_ADDRESS") or None
+        self.cluster: dict = {}  # what ray.init connected to (set in run)
 
     def describe(self) -> dict:
         return {"executor": "ray", "address": self.address or "local", "cpus_per_task": self.cpus_per_task,
-                "gpus_per_task": self.gpus_per_task}
+                "threads_per_cell": self.cpus_per_task, "gpus_per_task": self.gpus_per_task, **self.cluster}
 
     def run(self, cells: list[Cell], running: Running) -> Iterator[dict]:
         ray = _import_ray()
         self._connect(ray)
+        self.cluster = {"cluster": "joined" if self.address else "started here",
+                        "gcs_address": ray.get_runtime_context().gcs_address,
+                        "cluster_cpus": int(ray.cluster_resources().get("CPU", 0))}
         refs = []
         try:
             task = ray.remote(num_cpus=self.cpus_per_task, num_gpus=self.gpus_per_task)(run_cell)
@@ -96,6 +102,8 @@ class RayExecutor:
         import signal
         handler = signal.getsignal(signal.SIGTERM)  # ray.init installs its own; keep rnbf's clean stop
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        if self.address:
+            check_reachable(self.address)
         try:
             if self.address:
                 ray.init(address=self.address, logging_level=logging.WARNING, log_to_driver=False)
@@ -110,6 +118,26 @@ class RayExecutor:
             signal.signal(signal.SIGTERM, handler)
 
 
+CONNECT_TIMEOUT_S = 10.0
+
+
+def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """A Ray address (host:port, ray://host:port) must answer a TCP connection within `timeout`:
+    ray.init would otherwise retry a closed port for minutes. `auto` is Ray's own lookup."""
+    import socket
+    if address == "auto" or address.startswith("local"):
+        return
+    hostport = address.split("://", 1)[-1].rstrip("/")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray-address {address}: expected host:port, ray://host:port or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as err:
+        raise ConfigError(f"--ray-address {address}: no Ray answers there within {timeout:g} s "
+                          f"({err.strerror or type(err).__name__}); is the cluster up?") from None
+
+
 def _import_ray():
     try:
         import ray
@@ -120,6 +148,8 @@ def _import_ray():
 
 def make_executor(name: str, jobs: int = 1, cpus_per_task: int = 1, ray_address: str | None = None,
                   device: str = "cpu") -> LocalExecutor | RayExecutor:
+    if cpus_per_task < 1:
+        raise ConfigError(f"--cpus-per-task must be >= 1 (got {cpus_per_task})")
     if name == "local":
         return LocalExecutor(jobs=jobs)
     if name == "ray":

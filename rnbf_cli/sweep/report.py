@@ -38,14 +38,22 @@ def row_values(result: dict) -> dict:
     return out
 
 
-def write_report(work: Path, outcome: SweepOutcome) -> Path:
+def describe_executor(d: dict) -> str:
+    """Where the cells ran and with how many threads each: CPU results depend on the thread count."""
+    where = (f"Ray, {d.get('cluster', '')} at {d.get('gcs_address', d.get('address'))}, {d.get('cluster_cpus', '?')} CPUs"
+             if d.get("executor") == "ray" else f"the local pool, {d.get('jobs')} at a time")
+    return f"Ran on {where}; {d.get('threads_per_cell')} torch thread(s) per cell."
+
+
+def write_report(work: Path, outcome: SweepOutcome, executor: dict | None = None) -> Path:
     recs = outcome.records
     params = list(dict.fromkeys(k for r in recs for k in r.get("params", {})))
     done = [r for r in recs if r.get("status") == "done"]
     columns = EVAL_COLUMNS if done and "runs" in done[0]["result"] else RUN_COLUMNS
     head = ["cell", *params, "status", *(c[0] for c in columns)]
     lines = ["# Sweep", "", f"{outcome.total} cells: {len(done)} done, {len(outcome.failed)} failed in this run, "
-             f"{outcome.skipped} were complete before it. Every cell's record: results.json.", "",
+             f"{outcome.skipped} were complete before it. Every cell's record: results.json."
+             + (f" {describe_executor(executor)}" if executor else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in recs:
         vals = row_values(r["result"]) if r.get("status") == "done" else {}

@@ -17,6 +17,7 @@ from rnbf_cli.io import atomic_write_json
 from rnbf_cli.sweep.cell import DONE, Cell
 
 RESULTS_JSON = "results.json"
+WORK_MARKER = ".rnbf-sweep"  # a work folder a sweep made: rerunning into it resumes; no other folder is taken
 Progress = Callable[[int, int, int, int], None]  # (finished, running, failed, total)
 
 

@@ -23,7 +23,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rnbf_cli.errors import ConfigError
+from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.runfolder import RUN_JSON
 from rnbf_cli.sweep.cell import Cell
 
@@ -49,6 +49,8 @@ class SweepSpec:
             raw = yaml.safe_load(path.read_text())
         except (OSError, yaml.YAMLError) as e:
             raise ConfigError(f"{path}: cannot read the sweep spec: {str(e).splitlines()[0]}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path}: not a text file (a sweep spec is YAML)") from None
         if not isinstance(raw, dict):
             raise ConfigError(f"{path}: a sweep spec is a mapping with {', '.join(SPEC_KEYS)}")
         unknown = sorted(set(raw) - set(SPEC_KEYS))
@@ -71,9 +73,9 @@ class SweepSpec:
             raise ConfigError(f"{where}: 'datasets' names no dataset")
         for ds in self.datasets:
             if not (ds / MANIFEST).exists():
-                raise ConfigError(f"{where}: {ds} is not an rnbf dataset (no {MANIFEST})")
+                raise InputError(f"{where}: {ds} is not an rnbf dataset (no {MANIFEST})")
         if self.gt is not None and not self.gt.is_file():
-            raise ConfigError(f"{where}: gt {self.gt} does not exist")
+            raise InputError(f"{where}: gt {self.gt} does not exist")
         for key, values in self.grid.items():
             if not isinstance(values, list) or not values:
                 raise ConfigError(f"{where}: grid '{key}' must list at least one value")
@@ -110,7 +112,11 @@ class SweepSpec:
 
 
 def cell_name(parts) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", "__".join(map(str, parts)))
+    """A cell's folder name from its parameters: only letters, digits and . _ -, never starting
+    with a dot (output.safe_name), so it can never leave WORK/cells."""
+    from rnbf_cli.output import safe_name
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", "__".join(map(str, parts)))
+    return safe_name(re.sub(r"^\.+", "_", name)[:128], "cell name", "the sweep")
 
 
 def _under(base: Path, p) -> Path:

@@ -24,7 +24,7 @@ class LiveRecorder(TrainingObserver):
 
     def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0,
                  flush_every: int = 50):
-        self.rec = R.Recorder(path, name=f"train-{Path(path).stem}")
+        self.rec = R.Recorder(path, name=f"train-{Path(path).stem}", live=True)
         self.t0 = float(dataset.timestamps[0])
         self.up = np.asarray(up, float)
         self.lo, self.hi = _camera_box(dataset.poses)

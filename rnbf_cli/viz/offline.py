@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rnbf_cli.errors import ConfigError, InputError
-from rnbf_cli.io import check_output_free
+from rnbf_cli.output import check_file_output
 from rnbf_cli.runfolder import CHECK_DIR, LOG, PROBE, RECORDING, SNAPSHOTS, VIEW_CACHE
 from rnbf_cli.viz import recording as R
 from rnbf_cli.viz.scene import coarse_mesh, slice_plane, slice_values
@@ -56,7 +56,8 @@ def record_run(run_path: Path, opts: ViewOptions, on_step: Callable[[str, int], 
     if run.is_tsdf:
         raise InputError(f"{run.path}: a TSDF baseline run has no training to view")
     out = Path(opts.out or run.path / RECORDING)
-    check_output_free(out, opts.force)
+    check_file_output(out, opts.force, kind="Rerun recording", inputs=(run.path / LOG, run.model_file),
+                      accept=R.is_recording)
     R.import_rerun()
     ds = run.dataset()
     logs, probes = read_jsonl(run.path / LOG), read_jsonl(run.path / PROBE)

@@ -43,13 +43,15 @@ def import_rerun():
 
 
 class Recorder:
-    """A Rerun recording written to `path` (via a temp name, renamed in `close`)."""
+    """A Rerun recording written to `path`: via a temp name renamed in `close`, or with `live`
+    straight to `path`, so a viewer can follow the file as it grows (what was recorded stays,
+    also when the run is interrupted)."""
 
-    def __init__(self, path: Path, name: str):
+    def __init__(self, path: Path, name: str, live: bool = False):
         self.rr = rr = import_rerun()
-        self.path = Path(path)
+        self.path, self.live = Path(path), live
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.tmp = self.path if live else self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         self.rec = rr.RecordingStream("rnbf", recording_id=name)
         self.rec.save(str(self.tmp))
         self.keyframe_positions: list[np.ndarray] = []
@@ -126,12 +128,21 @@ class Recorder:
     def close(self) -> Path:
         self.rec.flush()
         self.rec.disconnect()
-        os.replace(self.tmp, self.path)
+        if not self.live:
+            os.replace(self.tmp, self.path)
         return self.path
 
     def abandon(self) -> None:
         self.rec.disconnect()
-        self.tmp.unlink(missing_ok=True)
+        if not self.live:
+            self.tmp.unlink(missing_ok=True)
+
+
+def is_recording(path: Path) -> bool:
+    """Whether the file at `path` is a Rerun recording (its magic bytes), so --force replaces
+    only such files."""
+    with open(path, "rb") as fh:
+        return fh.read(3) == b"RRF"
 
 
 class ScalarColumns:

@@ -21,7 +21,7 @@ SERIES = ("h", "v", "w", "v_nom", "w_nom", "clearance")
 
 class SimRecorder:
     def __init__(self, path: Path, name: str, scene_mesh, image_every_s: float = 1.0, flush_every: int = 100):
-        self.rec = R.Recorder(path, name=name)
+        self.rec = R.Recorder(path, name=name, live=True)
         self.image_every_s, self.flush_every = image_every_s, flush_every
         self.next_image = -np.inf
         self.frames = self.images = self.ticks = 0
