@@ -1,5 +1,6 @@
-"""Seeded fuzzing of every file rnbf reads: mutated bags, manifests, pose files, models and
-snapshots end in exit 0 (a harmless mutation, e.g. in pixel data), 2 or 3 with one error line;
+"""Seeded fuzzing of every file rnbf reads: mutated bags, image folders, manifests, pose files,
+models, snapshots, scenarios, sweep specs, configs and noise models end in exit 0 (a harmless
+mutation, e.g. in pixel data), 2 or 3 with one error line;
 never exit 1, a traceback or a crash. The worker runs in its own process, so a native crash
 shows up as its exit code here."""
 
@@ -13,8 +14,8 @@ from collections import Counter
 
 from conftest import ROOT
 
-MIN_CASES = 300
-DEADLINE_S = 420  # the worker stops here even if it has not reached MIN_CASES (the test then fails)
+MIN_CASES = 1000
+DEADLINE_S = 600  # the worker stops here even if it has not reached MIN_CASES (the test then fails)
 
 
 def test_mutated_inputs_never_crash(tmp_path):

@@ -203,7 +203,7 @@ def test_force_never_deletes_an_input_kept_inside_the_output(cli, tmp_path, fixt
     assert "noise.yaml" in line and digest(ds) == before
     check = tmp_path / "check"
     check.mkdir()
-    (check / "report.json").write_text("{}")  # an earlier cbf-check report
+    (check / "cbf_check.json").write_text("{}")  # an earlier cbf-check report
     shutil.copy(FIXTURES / "scene_mesh.ply", check / "mesh.ply")
     before = digest(check)
     line = error_line(cli("cbf-check", trained_fixture_run, "--out", check, "--gt", check / "mesh.ply", "--force",

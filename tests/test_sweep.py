@@ -186,6 +186,8 @@ def test_a_failed_cell_is_reported_and_the_others_finish(cli, fixture_dataset, t
     assert all(c["exit_code"] == 3 and str(bad) in c["error"] and Path(c["log"]).exists() for c in failed)
     report = (tmp_path / "w" / "report.md").read_text()
     assert report.count("| done |") == 2 and "failed (exit 3)" in report
+    # where the cells ran and how many torch threads each had: CPU results depend on it
+    assert "Ran on the local pool, 2 at a time; 1 torch thread(s) per cell." in report
 
 
 @pytest.mark.parametrize("text, words", [

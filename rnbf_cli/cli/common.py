@@ -98,7 +98,9 @@ def log_line(task) -> str:
     """One task's progress as a line: count (of total), rate, elapsed and remaining time."""
     def clock(s):
         return "-:--:--" if s is None else str(datetime.timedelta(seconds=int(s)))
-    done = f"{task.completed:g}" + ("" if task.total is None else f"/{task.total:g}")
+    def count(x):
+        return f"{x:,.0f}" if float(x).is_integer() else f"{x:,.1f}"
+    done = count(task.completed) + ("" if task.total is None else f"/{count(task.total)}")
     speed = f"{task.speed:.2f}/s" if task.speed else "-/s"
     extra = str(task.fields.get("rate", "")).strip()
     return (f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(task.time_remaining)}"

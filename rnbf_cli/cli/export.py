@@ -52,10 +52,14 @@ def export_mesh(
     with progress() as bar:
         task = bar.add_task("query", total=None, rate="")
         summary = export(run, opts, on_chunk=lambda j, n: bar.update(task, completed=j, total=n))
+    emit_json(summary) if json_out else print_mesh(summary)
+
+
+def print_mesh(summary: dict) -> None:
     g = summary["grid"]
-    emit_json(summary) if json_out else stdout.print(
-        f"wrote {summary['mesh']}: {summary['vertices']} vertices, {summary['faces']} faces "
-        f"({'x'.join(map(str, g['shape']))} grid at {g['voxel']:g} m, {summary['model']})")
+    made = "the TSDF's fused surface" if g is None else f"{'x'.join(map(str, g['shape']))} grid at {g['voxel']:g} m"
+    stdout.print(f"wrote {summary['mesh']}: {summary['vertices']} vertices, {summary['faces']} faces "
+                 f"({made}, {summary['model']})")
 
 
 def export_slice(

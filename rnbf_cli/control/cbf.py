@@ -73,11 +73,9 @@ class PlanarFrame:
 
     @classmethod
     def from_up(cls, up, origin) -> "PlanarFrame":
-        up = np.asarray(up, float) / np.linalg.norm(up)
-        seed = np.eye(3)[int(np.argmin(np.abs(up)))]
-        e1 = seed - (seed @ up) * up
-        e1 /= np.linalg.norm(e1)
-        return cls(np.asarray(origin, float), e1, np.cross(up, e1))
+        from rnbf_cli.geometry.up import plane_axes
+        e1, e2 = plane_axes(up)
+        return cls(np.asarray(origin, float), e1, e2)
 
     @property
     def up(self) -> np.ndarray:

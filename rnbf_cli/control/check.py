@@ -199,20 +199,25 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
     import matplotlib.pyplot as plt
 
     from rnbf_cli.io import atomic_path
-    xy = np.concatenate([np.stack([rec["x"], rec["y"]], 1), ref.xi])
+    # drawn in the top-down frame of the slices and eval's error map: world points projected on
+    # the plane's axes (for a z-up world, world x and y), not relative to the plane's origin
+    f = ref.frame
+    off = np.array([f.origin @ f.e1, f.origin @ f.e2])
+    path, done = ref.xi + off, np.stack([rec["x"], rec["y"]], 1) + off
+    xy = np.concatenate([done, path])
     lo, hi = xy.min(0) - 1.0, xy.max(0) + 1.0
     n = 160
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
-    s, _ = field.query(ref.frame.to_world(np.stack([gx.ravel(), gy.ravel()], 1)).astype(np.float32))
+    s, _ = field.query(f.to_world(np.stack([gx.ravel(), gy.ravel()], 1) - off).astype(np.float32))
     h = s.reshape(n, n) - cfg.margin
     fig, ax = plt.subplots(figsize=(7, 6))
     m = ax.pcolormesh(gx, gy, h, cmap="RdBu", vmin=-1, vmax=1, shading="auto")
     fig.colorbar(m, ax=ax, label="h = SDF - margin (m), final field")
     ax.contour(gx, gy, h, levels=[0.0], colors="k", linewidths=1.2)
-    ax.plot(ref.xi[:, 0], ref.xi[:, 1], "--", color="0.3", label="recorded")
-    ax.plot(rec["x"], rec["y"], "-", color="tab:green", label="CBF-QP closed loop")
+    ax.plot(path[:, 0], path[:, 1], "--", color="0.3", label="recorded")
+    ax.plot(done[:, 0], done[:, 1], "-", color="tab:green", label="CBF-QP closed loop")
     act = rec["active"] > 0
-    ax.plot(rec["x"][act], rec["y"][act], ".", color="tab:orange", ms=3, label="filter active")
+    ax.plot(done[act, 0], done[act, 1], ".", color="tab:orange", ms=3, label="filter active")
     ax.set_aspect("equal")
     ax.set_xlabel("plane x (m)")
     ax.set_ylabel("plane y (m)")

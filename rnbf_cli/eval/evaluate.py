@@ -95,24 +95,23 @@ def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: f
     from rnbf_cli.eval.report import save_figure
     from rnbf_cli.export.grid import observed_bounds
     from rnbf_cli.export.slice import SliceSpec
-    k = int(np.argmax(np.abs(up)))
     cams = ds.poses[frames, :3, 3]
     lo, hi = observed_bounds(cams, 2.0)
-    spec = SliceSpec.make("xyz"[k], float(cams[:, k].mean()), lo, hi, voxel)
+    height = float((cams @ (np.asarray(up, float) / np.linalg.norm(up))).mean())
+    spec = SliceSpec.on_plane(up, 0.0, height, lo, hi, voxel)  # the top-down frame of slices and cbf-check
     pts = spec.points()
     lab = label_volume(gt, pts, ds.poses[frames][:: max(1, len(frames) // 30)], ds.intrinsics)
     true = lab * gt.observed(ds.poses[frames], ds.intrinsics).unsigned_distance(pts)
     err = np.where(lab != 0, np.abs(field.query(pts)[0] - true), np.nan).reshape(spec.shape)
-    a, b = spec.axis_names
     ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * voxel, spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * voxel]
     fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
     im = ax.imshow(100 * err.T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=20)
     fig.colorbar(im, ax=ax, label="|SDF error| (cm); blank = unobserved")
     tr = spec.project(cams)
     ax.plot(tr[:, 0], tr[:, 1], "-", color="cyan", lw=1)
-    ax.set_xlabel(f"{a} (m)")
-    ax.set_ylabel(f"{b} (m)")
-    ax.set_title(f"error map, {spec.axis} = {spec.at:.2f} m (camera height)")
+    ax.set_xlabel("plane x (m)")
+    ax.set_ylabel("plane y (m)")
+    ax.set_title(f"error map at the cameras' mean height ({height:.2f} m along up)")
     fig.tight_layout()
     save_figure(fig, png)
 

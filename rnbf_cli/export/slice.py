@@ -38,11 +38,12 @@ class SliceSpec:
 
     @property
     def lo(self) -> np.ndarray:
-        """In-plane coordinates of index (0, 0): world coordinates for axis-aligned slices."""
+        """In-plane coordinates of index (0, 0): world coordinates for axis-aligned slices, the
+        world point's projection on (u, v) for a plane (what cbf-check's paths are drawn in)."""
         if self.axis is not None:
             a, b = self.plane_axes
             return np.array([self.origin[a], self.origin[b]])
-        return np.zeros(2)
+        return np.array([self.origin @ self.u, self.origin @ self.v])
 
     @property
     def plane_axes(self) -> tuple[int, int]:
@@ -52,7 +53,7 @@ class SliceSpec:
     @property
     def axis_names(self) -> tuple[str, str]:
         if self.axis is None:
-            return "u", "v"
+            return "plane x", "plane y"
         a, b = self.plane_axes
         return "xyz"[a], "xyz"[b]
 
@@ -98,12 +99,10 @@ class SliceSpec:
     def on_plane(cls, normal, offset: float, height: float, lo3, hi3, voxel: float,
                  max_cells: int = 25_000_000) -> "SliceSpec":
         """The plane normal . p + offset = height, clipped to the box [lo3, hi3]."""
+        from rnbf_cli.geometry.up import plane_axes
         n = np.asarray(normal, float) / np.linalg.norm(normal)
         lo3, hi3 = np.asarray(lo3, float), np.asarray(hi3, float)
-        helper = np.eye(3)[int(np.argmin(np.abs(n)))]
-        u = np.cross(helper, n)
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
+        u, v = plane_axes(n)  # the frame every top-down figure uses
         c = (lo3 + hi3) / 2
         p0 = c - (n @ c + offset - height) * n
         corners = np.array([[x, y, z] for x in (lo3[0], hi3[0]) for y in (lo3[1], hi3[1]) for z in (lo3[2], hi3[2])])

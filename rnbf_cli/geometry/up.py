@@ -30,6 +30,17 @@ def parse_up(text: str) -> np.ndarray | None:
     return v / np.linalg.norm(v)
 
 
+def plane_axes(up) -> tuple[np.ndarray, np.ndarray]:
+    """The two in-plane axes of every top-down view (slices above the floor, cbf-check's paths,
+    eval's error map), so their figures share one frame: e1 is the world axis least aligned with
+    `up`, projected into the plane (x for a z-up world), e2 = up x e1 (then y)."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    e1 = seed - (seed @ up) * up
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(up, e1)
+
+
 def guess_up(poses: np.ndarray, snap_deg: float = 35.0) -> np.ndarray:
     """World up from camera poses: cameras are held roughly level, so up is about -y_camera.
 

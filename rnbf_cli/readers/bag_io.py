@@ -49,10 +49,11 @@ def open_bag(path: Path):
     try:
         reader = AnyReader([path], default_typestore=None if is_ros1(path) else ros2_typestore())
         reader.open()
+        messages = sum(int(c.msgcount) for c in reader.connections)  # a damaged metadata.yaml may hold anything
     except Exception as err:  # rosbags raises several types for truncated or corrupt files
         msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise InputError(f"{path}: cannot read bag ({msg})") from None
-    if not reader.connections or sum(c.msgcount for c in reader.connections) == 0:
+    if not reader.connections or messages == 0:
         reader.close()
         raise InputError(f"{path}: bag is empty (no messages)")
     return reader

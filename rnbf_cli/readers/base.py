@@ -132,6 +132,9 @@ def check_monotonic(stamps, what: str) -> None:
     """Stamps strictly increasing: one repeated (a duplicated line or message) is as wrong as one
     out of order, since which of the two a frame would get is arbitrary."""
     stamps = np.asarray(stamps, dtype=np.float64)
+    if not np.all(np.isfinite(stamps)):
+        i = int(np.nonzero(~np.isfinite(stamps))[0][0])
+        raise InputError(f"{what}: timestamp {stamps[i]} at entry {i} is not a finite number")
     if len(stamps) > 1:
         bad = np.nonzero(np.diff(stamps) <= 0)[0]
         if len(bad):

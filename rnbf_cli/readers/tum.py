@@ -18,11 +18,17 @@ def read_list(path: Path, ncols: int) -> list[list[str]]:
     """Non-comment rows of a TUM list file, each with at least `ncols` fields."""
     if not path.exists():
         raise InputError(f"{path}: missing (TUM layout needs rgb.txt, depth.txt, groundtruth.txt)")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not a text list (byte {err.start} is not UTF-8)") from None
     rows = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
+        if "\x00" in line:
+            raise InputError(f"{path}:{n}: a NUL byte in the line (a damaged file)")
         parts = line.split()
         if len(parts) < ncols:
             raise InputError(f"{path}:{n}: expected {ncols} fields, got {len(parts)}")
@@ -30,15 +36,26 @@ def read_list(path: Path, ncols: int) -> list[list[str]]:
     return rows
 
 
+def list_stamps(rows: list[list[str]], path: Path) -> np.ndarray:
+    """A list file's first column as timestamps: numbers, finite, strictly increasing."""
+    try:
+        stamps = np.array([float(r[0]) for r in rows], np.float64)
+    except ValueError as err:
+        raise InputError(f"{path}: a timestamp that is not a number ({err})") from None
+    check_monotonic(stamps, str(path))
+    return stamps
+
+
 def read_groundtruth(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A TUM trajectory ('t tx ty tz qx qy qz qw' per line): stamps (N,) and poses (N, 4, 4)."""
     rows = read_list(path, 8)
+    if not rows:
+        raise InputError(f"{path}: no poses in the trajectory")
+    stamps = list_stamps(rows, path)
     try:
-        stamps = np.array([float(r[0]) for r in rows])
         poses = np.array([pose_from_tq([float(v) for v in r[1:4]], [float(v) for v in r[4:8]]) for r in rows])
     except ValueError as err:
         raise InputError(f"{path}: not a TUM trajectory ({err})") from None
-    check_monotonic(stamps, str(path))
     return stamps, poses.reshape(-1, 4, 4)
 
 
@@ -55,10 +72,8 @@ class TumReader(FolderReader):
         drops = DropLog()
         depth_rows = read_list(root / "depth.txt", 2)
         rgb_rows = read_list(root / "rgb.txt", 2) if (root / "rgb.txt").exists() else []
-        d_t = np.array([float(r[0]) for r in depth_rows])
-        check_monotonic(d_t, str(root / "depth.txt"))
-        c_t = np.array([float(r[0]) for r in rgb_rows])
-        check_monotonic(c_t, str(root / "rgb.txt"))
+        d_t = list_stamps(depth_rows, root / "depth.txt")
+        c_t = list_stamps(rgb_rows, root / "rgb.txt")
         track = PoseTrack(*read_groundtruth(root / "groundtruth.txt"), str(root / "groundtruth.txt"))
         entries = []
         for t, row in zip(d_t, depth_rows):
