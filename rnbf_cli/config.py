@@ -272,7 +272,7 @@ class Config:
         with --force, and only when it is an rnbf config already (output.output_file)."""
         from rnbf_cli.output import output_file
         with output_file(path, force, kind="config file", accept=is_config_file) as tmp:
-            tmp.write_text(self.to_yaml())
+            tmp.write_text(self.to_yaml(), errors="surrogateescape")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":

@@ -40,7 +40,9 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
+    """UTF-8; a path that is not UTF-8 (held by Python as surrogate escapes) is written back as its
+    own bytes, so a script or report naming it names the same file."""
+    atomic_write_bytes(path, text.encode("utf-8", "surrogateescape"))
 
 
 def atomic_write_json(path: Path, obj) -> None:

@@ -66,10 +66,17 @@ def load_torch_file(path: Path, what: str = "model file") -> dict:
     return state
 
 
+class WriteError(InputError):
+    """The file system refused a run's file (a full disk, a file-size limit): exit 3, one line."""
+
+
 def save_torch_file(path: Path, state: dict) -> None:
     import torch
-    with atomic_path(Path(path)) as tmp:
-        torch.save(state, tmp)
+    try:
+        with atomic_path(Path(path)) as tmp:
+            torch.save(state, tmp)
+    except (OSError, RuntimeError) as err:  # torch reports a failed write as a RuntimeError
+        raise WriteError(f"{path}: could not be written ({str(err).strip().splitlines()[0][:120]})") from None
 
 
 class RunFolder:
@@ -80,8 +87,9 @@ class RunFolder:
         if not (self.path / RUN_JSON).is_file():
             raise InputError(f"{self.path}: not a run folder (no {RUN_JSON}); train one with 'rnbf train'")
         self.meta = _read_json(self.path / RUN_JSON, "run metadata")
-        if not isinstance(self.meta, dict) or "dataset" not in self.meta:
-            raise InputError(f"{self.path / RUN_JSON}: not rnbf run metadata")
+        if not isinstance(self.meta, dict) or not isinstance(self.meta.get("dataset"), str) \
+                or not self.meta["dataset"]:
+            raise InputError(f"{self.path / RUN_JSON}: not rnbf run metadata (no dataset path)")
         idx = self.path / SNAPSHOT_INDEX
         self.snapshots: list[dict] = _read_json(idx, "snapshot index") if idx.exists() else []
         floor = self.path / FLOOR

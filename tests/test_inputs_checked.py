@@ -193,3 +193,58 @@ def test_train_help_names_every_default(cli):
     for flag, value in (("--huber-delta", preset_values(None)["loss.huber_delta"]), ("--rate", 10.0)):
         assert f"default {value}" in text, flag
     assert f"(preset {DEFAULT_PRESET})" in text
+
+
+@pytest.mark.parametrize("command", ["export-mesh", "export-slice", "cbf-check", "eval"])
+def test_run_metadata_without_a_dataset_path_is_one_line(cli, tmp_path, trained_fixture_run, command):
+    run = tmp_path / "run"
+    shutil.copytree(trained_fixture_run, run)
+    meta = json.loads((run / "run.json").read_text()) | {"dataset": 5}
+    (run / "run.json").write_text(json.dumps(meta))
+    extra = {"export-slice": ["--at", "0.5"], "eval": ["--gt", FIXTURES / "scene_mesh.ply", "--out", tmp_path / "e"]}
+    line = error_line(cli(command, run, *extra.get(command, []), expect=EXIT_INPUT))
+    assert "run.json" in line and "dataset" in line
+
+
+def test_a_full_disk_during_training_is_one_line_and_marks_the_run(tmp_path, fixture_dataset):
+    """A file-size limit (as a full disk) met by a checkpoint: exit 3, one line naming the file,
+    and run.json says failed, not running."""
+    import subprocess
+    import sys
+    script = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000)); "
+              "from rnbf_cli.cli.main import main; sys.argv = ['rnbf'] + sys.argv[1:]; main()")
+    run = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-c", script, "train", str(fixture_dataset), "--out", str(run),
+                        "--preset", "bare", "--max-updates", "3"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == EXIT_INPUT, r.stderr[-2000:]
+    lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+    assert len(lines) == 1 and "could not be written" in lines[0] and "Traceback" not in r.stderr
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["status"] == "failed" and "could not be written" in meta["reason"]
+
+
+@pytest.mark.parametrize("command", ["simulate", "sweep"])
+def test_a_path_that_is_not_utf8_works(tmp_path, fixture_dataset, command):
+    """Linux paths are bytes: a file named \\xff.yaml is read, and its outputs name it."""
+    import os
+    import subprocess
+    import sys
+    base = os.fsencode(str(tmp_path))
+    name = base + b"/sc\xff"
+    os.mkdir(name)
+    if command == "simulate":
+        sc = yaml.safe_load((ROOT / "scenarios" / "box.yaml").read_text()) | {"timeout_s": 1.0, "name": "box"}
+        spec = name + b"/box.yaml"
+        args = [b"simulate", spec, b"--out", name + b"/sim", b"--method", b"nominal"]
+    else:
+        sc = {"datasets": [str(fixture_dataset)], "seeds": [0], "train": [*TINY, "--max-updates", "1"]}
+        spec = name + b"/spec.yaml"
+        args = [b"sweep", spec, b"--work", name + b"/w", b"--script-only"]
+    with open(spec, "w") as fh:
+        fh.write(yaml.safe_dump(sc))
+    r = subprocess.run([os.fsencode(sys.executable), b"-m", b"rnbf_cli.cli.main", *args], cwd=ROOT,
+                       capture_output=True, timeout=600)
+    assert r.returncode == 0, r.stderr.decode(errors="replace")[-2000:]
+    out = name + (b"/sim/sim.json" if command == "simulate" else b"/w/sweep.sh")
+    assert os.path.exists(out)

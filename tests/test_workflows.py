@@ -27,7 +27,7 @@ def test_ingest_train_cbf_check_export_mesh_chain_with_no_other_flag(tmp_path):
     ds, run = tmp_path / "ds", tmp_path / "run"
     for args in (["ingest", str(FIXTURES / "scene.bag"), str(ds)], ["train", str(ds), "--out", str(run)],
                  ["cbf-check", str(run)], ["export-mesh", str(run)]):
-        r = subprocess.run(RNBF + args, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+        r = subprocess.run(RNBF + args, cwd=ROOT, capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, (args[0], r.stderr[-3000:])
     check = json.loads((run / "cbf-check" / "cbf_check.json").read_text())
     assert check["passed"] and check["field"] == "final" and "no snapshots" in check["warnings"][0]
@@ -60,19 +60,19 @@ def test_train_in_a_batch_log_shows_its_progress(fixture_dataset, tmp_path):
 
 def test_a_live_recording_is_at_its_name_while_the_run_trains(fixture_dataset, tmp_path):
     need("rerun")
-    rrd = tmp_path / "live.rrd"
-    proc = subprocess.Popen(RNBF + ["train", str(fixture_dataset), "--out", str(tmp_path / "run"), *TINY,
+    rrd, run = tmp_path / "live.rrd", tmp_path / "run"
+    proc = subprocess.Popen(RNBF + ["train", str(fixture_dataset), "--out", str(run), *TINY, "--clock", "every-frame",
                                     "--rerun", str(rrd)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    seen_while_running = False
+    seen = None
     deadline = time.time() + 300
     while proc.poll() is None and time.time() < deadline:
-        if rrd.exists() and rrd.stat().st_size > 0 and (tmp_path / "run" / "log.jsonl").exists():
-            seen_while_running = proc.poll() is None
+        if (run / "checkpoints" / "latest.pt").exists():  # the first update is done, hundreds are to come
+            seen = rrd.exists() and json.loads((run / "run.json").read_text())["status"] == "running"
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err.decode()
-    assert seen_while_running, "the viewer had no file to follow while the run trained"
+    assert seen, "the viewer had no file to follow while the run trained"
     with open(rrd, "rb") as fh:
         assert fh.read(3) == b"RRF"
 

@@ -27,7 +27,7 @@ from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.errors import InputError, Interrupted, RnbfError
 from rnbf_cli.geometry.up import resolve_up
 from rnbf_cli.output import locked
-from rnbf_cli.runfolder import SNAPSHOTS, RunLogs, RunWriter
+from rnbf_cli.runfolder import SNAPSHOTS, RunLogs, RunWriter, WriteError
 from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock, Tick, WallClock
 from rnbf_cli.sdf.online import OnlineSDF
 
@@ -155,6 +155,10 @@ class TrainingJob:
         except RnbfError as err:  # bad input met on the way: keep what was learnt, say why it stopped
             self._failed(err)
             raise
+        except OSError as err:  # the file system refused a log line or run.json: a full disk, a size limit
+            failed = WriteError(f"{err.filename or self.writer.target}: could not be written ({err.strerror or err})")
+            self._failed(failed)
+            raise failed from None
 
     def _replay(self, logs: RunLogs, stop: StopFlag, on_update, started: float, wall0: float) -> bool:
         """The loop; True when it was stopped before the sequence ended."""
@@ -258,10 +262,15 @@ class TrainingJob:
         self.writer.save_checkpoint(self.sdf.state() | {"run": dataclasses.asdict(self.state)})
 
     def _failed(self, err: Exception) -> None:
-        """Mark the run failed, with the reason; checkpoint unless the weights themselves went bad."""
-        if self.sdf.has_frames and not isinstance(err, Diverged):
-            self._checkpoint()
-        self.writer.write_meta(self.meta | {"status": "failed", "reason": str(err), "updates": self.state.update})
+        """Mark the run failed, with the reason; checkpoint unless the weights themselves went bad
+        or the file system refused the checkpoint. A file system that refuses run.json too leaves
+        it as it was: the reason is in the error line."""
+        try:
+            if self.sdf.has_frames and not isinstance(err, (Diverged, WriteError)):
+                self._checkpoint()
+            self.writer.write_meta(self.meta | {"status": "failed", "reason": str(err), "updates": self.state.update})
+        except (OSError, WriteError):
+            pass
 
     def _interrupted(self) -> dict:
         self._checkpoint()

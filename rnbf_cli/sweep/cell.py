@@ -109,7 +109,7 @@ def run_cell(cell: Cell, threads: int, supervisor: Supervisor | None = None) -> 
     replace_own_folder(cell.folder, (CELL_LOG, CELL_JSON), "sweep cell")
     log_path = cell.folder / CELL_LOG
     start = time.perf_counter()
-    with open(log_path, "w") as log:
+    with open(log_path, "w", errors="surrogateescape") as log:  # a path that is not UTF-8 is logged as its bytes
         for i, step in enumerate(cell.steps):
             log.write(f"$ rnbf {' '.join(step)}\n")
             log.flush()
