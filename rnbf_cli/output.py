@@ -193,17 +193,19 @@ def check_file_output(path: Path, force: bool, *, kind: str, inputs: Iterable = 
 
 
 @contextmanager
-def work_dir(out: Path, force: bool, *, marker: str, kind: str, inputs: Iterable = ()) -> Iterator[Path]:
+def work_dir(out: Path, force: bool, *, marker: str, kind: str, inputs: Iterable = (),
+             adopt: Callable[[Path], bool] | None = None) -> Iterator[Path]:
     """A folder that a command fills over time and resumes (a sweep's or a simulation's): taken
-    only when it is empty or rnbf's own (its marker), cleared with --force, locked while in use.
-    No input may lie inside it: --force would delete it."""
+    only when it is empty or rnbf's own (its marker; or `adopt` recognises one an earlier rnbf
+    wrote before it had a marker), cleared with --force, locked while in use. No input may lie
+    inside it: --force would delete it."""
     out = Path(out)
     check_not_an_input(out, inputs)
     with locked(out):
         if (out.exists() or out.is_symlink()) and (out.is_symlink() or not out.is_dir()):
             raise OutputExistsError(f"{out}: exists and is not a folder; choose another output")
         if out.exists() and any(out.iterdir()):
-            if not (out / marker).is_file():
+            if not (out / marker).is_file() and not (adopt is not None and adopt(out)):
                 raise OutputExistsError(f"{out}: exists and is not an rnbf {kind} (no {marker}); "
                                         f"choose another output")
             if force:

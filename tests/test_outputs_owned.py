@@ -138,6 +138,12 @@ def test_sweep_takes_only_an_empty_folder_or_its_own(cli, tmp_path, fixture_data
     line = error_line(cli("sweep", spec_file(tmp_path / "sp2.yaml", [kept]), "--work", work, expect=EXIT_USAGE))
     assert "input" in line
     assert digest(kept) == before
+    # a work folder an earlier rnbf wrote before the marker (its cells hold the runner's records) resumes
+    earlier = tmp_path / "earlier"
+    (earlier / "cells" / "c").mkdir(parents=True)
+    (earlier / "cells" / "c" / "cell.json").write_text("{}")
+    cli("sweep", spec, "--work", earlier, "--script-only")
+    assert (earlier / ".rnbf-sweep").is_file()
 
 
 def test_a_cell_never_clears_a_folder_it_did_not_write(tmp_path):

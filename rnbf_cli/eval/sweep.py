@@ -19,7 +19,7 @@ from rnbf_cli.errors import ConfigError, InputError
 from rnbf_cli.eval.report import METRICS_JSON
 from rnbf_cli.output import work_dir
 from rnbf_cli.sweep.cell import Cell
-from rnbf_cli.sweep.runner import WORK_MARKER, Progress, raise_if_failed, run_sweep, write_results
+from rnbf_cli.sweep.runner import WORK_MARKER, Progress, is_earlier_sweep, raise_if_failed, run_sweep, write_results
 from rnbf_cli.sweep.script import write_script
 
 
@@ -236,7 +236,8 @@ def compare_losses(sw: LossSweep, executor, *, script_only: bool = False,
     `executor` unless `script_only` (complete cells are skipped), and aggregate the report;
     `report_only` only aggregates what WORK holds."""
     sw.validate()
-    with work_dir(sw.work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(*sw.datasets, sw.gt)):
+    with work_dir(sw.work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(*sw.datasets, sw.gt),
+                  adopt=is_earlier_sweep):
         return _compare(sw, executor, script_only, report_only, on_progress)
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from rnbf_cli.output import work_dir
 from rnbf_cli.sweep.report import write_report
-from rnbf_cli.sweep.runner import WORK_MARKER, Progress, raise_if_failed, run_sweep, write_results
+from rnbf_cli.sweep.runner import WORK_MARKER, Progress, is_earlier_sweep, raise_if_failed, run_sweep, write_results
 from rnbf_cli.sweep.script import write_script
 from rnbf_cli.sweep.spec import SweepSpec
 
@@ -16,7 +16,8 @@ def run_spec(spec_path: Path, work: Path, executor, on_progress: Progress | None
     spec = SweepSpec.load(spec_path)
     if device:
         spec.train_args += ["--device", device]
-    with work_dir(work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(spec_path, *spec.datasets, spec.gt)):
+    with work_dir(work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(spec_path, *spec.datasets, spec.gt),
+                  adopt=is_earlier_sweep):
         return _run(spec, work, executor, on_progress, script_only)
 
 

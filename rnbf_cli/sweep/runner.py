@@ -18,6 +18,12 @@ from rnbf_cli.sweep.cell import DONE, Cell
 
 RESULTS_JSON = "results.json"
 WORK_MARKER = ".rnbf-sweep"  # a work folder a sweep made: rerunning into it resumes; no other folder is taken
+
+
+def is_earlier_sweep(work: Path) -> bool:
+    """A work folder of an rnbf before the marker: its cells hold the runner's own records."""
+    from rnbf_cli.sweep.cell import CELL_JSON
+    return any(Path(work).glob(f"cells/*/{CELL_JSON}"))
 Progress = Callable[[int, int, int, int], None]  # (finished, running, failed, total)
 
 
