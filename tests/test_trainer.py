@@ -283,10 +283,11 @@ RESUME_RUNS = {"fast": 60, "paper": 30}  # updates in all; the signal comes afte
 
 @pytest.mark.slow(minutes=2)
 @pytest.mark.parametrize("preset, sig", [("fast", "SIGINT"), ("fast", "SIGTERM"), ("fast", "SIGKILL"),
-                                         ("paper", "SIGTERM"), ("paper", "SIGKILL")])
+                                         ("paper", "SIGKILL")])
 def test_resume_after_a_signal_is_bit_exact_for_every_preset(fixture_dataset, tmp_path, preset, sig):
     """Stopped by Ctrl-C, SIGTERM (a checkpoint at the stop) or SIGKILL (the last periodic one),
-    `--resume` ends with the weights, served field and logs of the run never stopped."""
+    `--resume` ends with the weights, served field and logs of the run never stopped. Ctrl-C and
+    SIGTERM take one path (cli/common.stop_on_signals), so paper runs the kill that differs."""
     exe = [sys.executable, "-m", "rnbf_cli.cli.main", "train", str(fixture_dataset), "--preset", preset,
            "--set", "train.warmup_iters=6", "--max-updates", str(RESUME_RUNS[preset]), "--checkpoint-every", "4"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
