@@ -171,11 +171,10 @@ def output_file(path: Path, force: bool = False, *, kind: str, inputs: Iterable 
     """Yield a temp path beside a single-file output (for writers that open the file themselves:
     numpy, trimesh, cv2, torch, rerun) and rename it onto `path` when the block succeeds."""
     path = Path(path)
-    check_not_an_input(path, inputs)
-    check_file_replaceable(path, force, kind, accept)
+    check_file_output(path, force, kind=kind, inputs=inputs, accept=accept)
     with locked(path):
         remove_stale_partials(path)
-        check_file_replaceable(path, force, kind, accept)
+        check_file_replaceable(path, force, kind, accept)  # again: another command may have finished meanwhile
         tmp = _aside(path, folder=False)
         try:
             yield tmp
