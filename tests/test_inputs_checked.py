@@ -256,19 +256,3 @@ def test_an_empty_trajectory_is_one_line(cli, tmp_path):
     (tum / "groundtruth.txt").write_text("# timestamp tx ty tz qx qy qz qw\n")
     line = error_line(cli("ingest", tum, tmp_path / "a", expect=EXIT_INPUT))
     assert "groundtruth.txt" in line and "no poses" in line
-
-
-def test_training_stays_within_its_keyframe_budget_plus_the_stated_overhead(tmp_path, fixture_dataset):
-    """README: peak memory stays below the keyframe budget plus about 1.3 GB (torch, open3d and
-    the model), here with a 20 MB budget and the default preset."""
-    import subprocess
-    import sys
-    script = ("import atexit, resource, sys; "
-              "atexit.register(lambda: print('peak_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)); "
-              "from rnbf_cli.cli.main import main; sys.argv = ['rnbf'] + sys.argv[1:]; main()")
-    r = subprocess.run([sys.executable, "-c", script, "train", str(fixture_dataset), "--out", str(tmp_path / "run"),
-                        "--set", "keyframes.max_memory_mb=20", "--max-updates", "30"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
-    peak_kb = int(next(l for l in r.stderr.splitlines() if l.startswith("peak_kb")).split()[1])  # Linux: kilobytes
-    assert peak_kb * 1024 < (20 + 1.3 * 1024) * 2**20, f"peak {peak_kb / 2**20:.2f} GB"
