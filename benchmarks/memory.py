@@ -5,9 +5,11 @@ keyframe store bounded by `keyframes.max_memory_mb`. Writes docs/bench/memory.js
 
 7-Scenes redkitchen (640 x 480, 200 frames) is written `--loops` times in a row, each loop's
 stamps after the last, so the camera revisits the same places: iSDF's keyframe test keeps adding
-frames, and an unbounded store grows with the recording. Each run is its own process (peak RSS,
-ru_maxrss, is per process), with the CPU preset network (memory is the frames', not the MLP's)
+frames, and an unbounded store grows with the recording. Each run is its own process, with the
+CPU preset network (memory is the frames', not the MLP's)
 and the default simulated 10 Hz clock: 10 loops of the 33 s recording give 3,000 updates.
+The peak is VmHWM (/proc/self/status), not ru_maxrss: Linux carries ru_maxrss over fork and exec,
+so a child reports its parent's peak whenever that was higher.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import rnbf_cli  # noqa: F401  (the OpenMP spin policy, before torch loads)
 # isort: split
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -55,7 +56,13 @@ def one_run(ds: Path, out: Path, updates: int, budget_mb: float) -> dict:
     s = train_run(ds, out, cfg)
     return {"budget_mb": budget_mb, "updates": s["updates"], "keyframes": s["keyframes"],
             "keyframes_evicted": s["keyframes_evicted"], "keyframe_mb": s["keyframe_mb"],
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "wall_s": time.perf_counter() - t}
+            "peak_rss_mb": peak_resident_mb(), "wall_s": time.perf_counter() - t}
+
+
+def peak_resident_mb() -> float:
+    """This process's peak resident memory since its exec (Linux's VmHWM, in kB)."""
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) for l in f if l.startswith("VmHWM:")) / 1024
 
 
 def main() -> None:
@@ -69,8 +76,10 @@ def main() -> None:
     if args.child:
         print(json.dumps(one_run(Path(args.child[0]), Path(args.child[1]), args.updates, float(args.child[2]))))
         return
+    from bench import machine
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     res = {"command": "python benchmarks/memory.py " + " ".join(sys.argv[1:]), "loops": args.loops,
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "runs": []}
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": machine(), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         ds = looped_dataset(Path(tmp) / "looped", args.loops)
         for b in args.budget_mb:
