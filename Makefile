@@ -16,7 +16,7 @@ space := $(empty) $(empty)
 comma := ,
 extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun eval accuracy sim fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun bench-floor results eval accuracy sim fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -64,6 +64,7 @@ test: setup lint $(VENV)/.test-extras
 
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(PY) scripts/check_layers.py
 
 # Reformat in place with ruff's formatter (not enforced by CI: the code predates it).
 format: setup
@@ -100,13 +101,14 @@ eval: setup
 	$(VENV)/bin/rnbf compare-losses $(EVAL_WORK)/replica_d435 --gt $(REPLICA)/mesh.ply \
 	  --work $(EVAL_WORK)/sweep --report docs/eval --deltas 0.05 --floor on --seeds "0 1 2" --tsdf \
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
+	$(PY) benchmarks/results_page.py --record eval --command "make eval"
 
 # The presets on Replica office0 (full resolution, D435 noise): each at 100, 300 and 1000
 # updates with --floor none and at 300 with the default floor; the
 # TSDF beside them; the 7-Scenes surface residual on held-out frames. Two trainings at a time on
 # one thread each (benchmarks/accuracy.py --jobs): 50 min on a 2-core AMD EPYC, 40.7 of it the
 # trainings. Complete runs of the same recipe are kept (a rerun re-scores). Writes docs/accuracy
-# and BENCHMARKS.md's table.
+# and its section of BENCHMARKS.md.
 accuracy: setup
 	$(PY) benchmarks/accuracy.py
 
@@ -123,6 +125,15 @@ sim: setup
 	  scenarios/hospital-3-door.yaml scenarios/hospital-4-bedside.yaml --out $(SIM_WORK) \
 	  --method rnbf,isdf,parametric,nominal --trials 5 --jobs 2 $(SIM_PRESET)
 	$(PY) scripts/publish_sim.py $(SIM_WORK) docs/sim
+	$(PY) benchmarks/results_page.py --record sim --command "make sim"
+
+# The floor segmenters against the meshes' floor faces: the fixture and Replica office0 (~2 min).
+bench-floor: setup
+	$(PY) benchmarks/floor.py
+
+# BENCHMARKS.md rewritten from the result files, without measuring anything.
+results: setup
+	$(PY) benchmarks/results_page.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

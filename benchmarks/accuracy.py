@@ -19,7 +19,7 @@ Repository tooling, not part of the installed package. Everything goes through t
    release (PREVIOUS_DEFAULT) and the TSDF.
 
 A run folder that is already complete is kept, so a second `make accuracy` only re-scores.
-Writes docs/accuracy/accuracy.json and the table between the ACCURACY markers of BENCHMARKS.md.
+Writes docs/accuracy/accuracy.json and its section of BENCHMARKS.md (results_page.py).
 `--fast-rates` and `--floor-presets` choose the set (the table says which rows exist).
 """
 
@@ -34,7 +34,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from results import update_section, when, write_result
+from results import record, when, write_result
 
 from rnbf_cli.config import parse_set
 from rnbf_cli.presets import preset_values
@@ -46,7 +46,7 @@ KITCHEN = SHARED / "7scenes-redkitchen"
 PRESETS = ("paper", "fast")
 RATES = (10, 30, 100)
 RECIPE = "recipe.json"  # beside each run folder: what it was trained from
-# The default before issue 14 (its code without the front-1 changes), as config keys.
+# iSDF's own schedule and loss without this project's additions (no warm-up, clamp, cloud, band or average), as config keys.
 PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
     "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
     "keyframes.test_model=current", "sampling.window_latest=2", "sampling.window_recent_keyframe=false",
@@ -200,29 +200,6 @@ def score_kitchen(work: Path, jobs: list[tuple]) -> list[dict]:
     return report["runs"]
 
 
-def markdown(office: list[dict], kitchen: list[dict], wall: float, cmd: str, jobs: int) -> str:
-    pace = ("one training at a time" if jobs <= 1 else
-            f"{jobs} trainings at a time, so s / update and the real-time factors are of a run beside another")
-    lines = [f"Command: `{cmd}`, {when()}, {wall / 60:.1f} min, {pace}. Replica office0 poses 0-299, 1200x680, "
-             "D435 noise; scored on the observed surfaces (points along the rays of every 5th frame).", "",
-             "| run | updates | L1 (cm) | signed (cm) | over by >5 cm, 0.2-1 m (%) | grad cos dist | F-score | "
-             "s / update | memory (MB) | frame cloud (MB) |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in office:
-        f = "" if r["f_score"] is None else f"{r['f_score']:.3f}"
-        cloud = "" if r.get("cloud_mb") is None else f"{r['cloud_mb']:.1f}"
-        lines.append(f"| {r['name']} | {r['updates'] or ''} | {100 * r['l1']:.2f} | {100 * r['signed']:+.2f} | "
-                     f"{100 * r['overestimated_5cm']:.1f} | {r['grad_cosine_distance']:.3f} | {f} | "
-                     f"{r['s_per_update']:.3f} | {r['memory_mb']:.1f} | {cloud} |")
-    lines += ["", "7-Scenes redkitchen: trained on even frames, scored on the odd ones (`rnbf eval --holdout`).", "",
-              "| run | updates | mean abs SDF at held-out depth (cm) | signed (cm) | real-time factor |",
-              "|---|---|---|---|---|"]
-    for r in kitchen:
-        rtf = "" if r.get("real_time_factor") is None else f"{r['real_time_factor']:.2f}"
-        lines.append(f"| {Path(r['run']).name} | {r['updates'] or ''} | {100 * r['mean_abs']:.2f} | "
-                     f"{100 * r['signed']:+.2f} | {rtf} |")
-    return "\n".join(lines) + "\n"
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
@@ -240,8 +217,7 @@ def main(argv=None) -> None:
     wall = time.perf_counter() - t0
     write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
                                                                  "kitchen": kitchen})
-    cmd = "python benchmarks/accuracy.py " + " ".join(argv) if argv else "make accuracy"
-    update_section(ROOT / "BENCHMARKS.md", "ACCURACY", markdown(office, kitchen, wall, cmd, args.jobs))
+    record("accuracy", "python benchmarks/accuracy.py " + " ".join(argv) if argv else "make accuracy")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """`make bench`: speed figures, each fast path against the plain reference in the same run.
 
 Repository tooling, not part of the installed package: it times rnbf's public API on the
-repository's fixtures and ../shared/data, and writes docs/bench/bench.json and the table between
-the BENCH markers in BENCHMARKS.md. Run on an idle machine: medians of several repetitions,
+repository's fixtures and ../shared/data, and writes docs/bench/bench.json and its section of
+BENCHMARKS.md (results_page.py). Run on an idle machine: medians of several repetitions,
 ratios from the same process.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -19,27 +18,15 @@ import tempfile
 import time
 from pathlib import Path
 
-import rnbf_cli  # noqa: F401  (sets the OpenMP spin policy before torch loads: rnbf_cli/__init__.py)
+from rnbf_cli.process import configure_process
 
-# isort: split
+PROCESS = configure_process()  # the CLI's settings (the OpenMP spin above all), before torch loads
+
 import numpy as np
 import torch
+from results import machine, record
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def machine() -> dict:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "torch": torch.__version__, "python": platform.python_version(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
 def timed(fn, reps: int, warm: int = 1, sync=None) -> list[float]:
@@ -58,9 +45,9 @@ def timed(fn, reps: int, warm: int = 1, sync=None) -> list[float]:
 
 
 def _fixture_dataset(tmp: Path) -> Path:
+    from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
-    from rnbf_cli.readers.registry import open_source
     reader = open_source(ROOT / "fixtures" / "tum", None, ReadOptions())
     write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
     return tmp / "ds"
@@ -183,7 +170,8 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
     filter step (SDF + gradient at the robot's point, constraint, QP) at the paper's size."""
     from rnbf_cli.config import Config
     from rnbf_cli.control import qp
-    from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
+    from rnbf_cli.control.cbf import CBFConfig, SafetyFilter
+    from rnbf_cli.control.plane import PlanarFrame
     from rnbf_cli.fields.neural import NeuralField
     from rnbf_cli.sdf.model import SDFModel
     cfg = CBFConfig()
@@ -206,9 +194,9 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
 
 
 def bench_ingest(tmp: Path) -> list[dict]:
+    from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
-    from rnbf_cli.readers.registry import open_source
     out = []
     for label, src in (("ROS2 mcap bag (fixture, 160x120)", ROOT / "fixtures" / "scene_mcap"),
                        ("7-Scenes folder (640x480, 200 frames)", ROOT.parent / "shared" / "data" / "7scenes-redkitchen")):
@@ -263,7 +251,7 @@ def main(argv=None) -> None:
     ap.add_argument("--reps", type=int, default=11)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-e2e", action="store_true", help="skip the 7-Scenes end-to-end run (minutes)")
-    ap.add_argument("--no-markdown", action="store_true")
+    ap.add_argument("--no-markdown", action="store_true", help="leave BENCHMARKS.md as it is")
     args = ap.parse_args(argv)
     cmd = "make bench" if not argv else "python benchmarks/bench.py " + " ".join(argv)
     res = {"machine": machine(), "command": cmd, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -298,63 +286,8 @@ def main(argv=None) -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
-    md = markdown(res)
-    print(md)
     if not args.no_markdown:
-        update_benchmarks_md(md)
-
-
-def markdown(res: dict) -> str:
-    m = res["machine"]
-    lines = [f"Machine: {m['cpu']}, {m['cores']} cores ({m['torch_threads']} torch threads), torch {m['torch']}, "
-             f"device {res['device']}{' (' + m['cuda'] + ')' if m.get('cuda') and res['device'] == 'cuda' else ''}. "
-             f"Command: `{res['command']}`, {res['date']}.", "",
-             "| what | reference (median) | fast (median) | ratio | notes |", "|---|---|---|---|---|"]
-    for key in ("train_paper", "train_fast_preset", "train_cpu_preset"):
-        r = res.get(key)
-        if not r:
-            continue
-        f = r["fast"]["median_s"]
-        lines.append(f"| {r['name']} | {r['reference_default']['median_s']:.3f} s (default torch settings) | "
-                     f"{f:.3f} s = {1 / f:.2f} updates/s, {r['fast_points_per_s']:,.0f} points/s | "
-                     f"{r['ratio_vs_reference_default']:.2f}x | slowest of {len(r['fast']['runs_s'])}: "
-                     f"{r['fast']['max_s']:.3f} s ({r['fast']['max_s'] / f:.2f}x the median) |")
-        if "reference_flushed" in r:
-            lines.append(f"| same, reference with flushed denormals | {r['reference_flushed']['median_s']:.3f} s | "
-                         f"{f:.3f} s | {r['ratio_vs_reference_flushed']:.2f}x | |")
-    for key, what in (("train_paper_shares", "paper-size"), ("train_fast_shares", "fast-preset")):
-        sh = res.get(key)
-        if sh:
-            lines.append(f"| share of a {what} update (fast path) | | " + ", ".join(
-                f"{k.replace('_', ' ')} {v['share'] * 100:.0f} %" for k, v in sh.items()) + " | | |")
-    b = res.get("busy_neighbour")
-    if b:
-        lines.append(f"| {b['name']} | {b['idle_mean_s']:.3f} s idle (mean) | {b['busy_mean_s']:.3f} s beside it (mean) "
-                     f"| {b['ratio_mean']:.2f}x slower | GOMP_SPINCOUNT={b['gomp_spincount']} (rnbf's default); "
-                     f"must be <= 3x |")
-    for q in res.get("query", []):
-        lines.append(f"| {q['name']} | {q['reference_ms']:.3f} ms (autograd) | {q['fast_ms']:.3f} ms "
-                     f"(numpy small-batch {q['numpy_small_batch_ms']:.3f}, torch fused {q['torch_fused_ms']:.3f}) | "
-                     f"{q['ratio']:.2f}x | |")
-    for g in res.get("ingest", []):
-        lines.append(f"| {g['name']} | | {g['frames_per_s']:.1f} frames/s ({g['frames']} frames) | | no reference |")
-    e = res.get("end_to_end")
-    if e:
-        lines.append(f"| {e['name']} | | {e['wall_s']:.0f} s for a {e['sequence_s']:.1f} s sequence "
-                     f"({e['updates']} updates, {e['train_updates_per_s']:.2f} updates/s) | | real-time factor "
-                     f"{e['real_time_factor']:.1f} |")
-    for c in res.get("cbf", []):
-        if "reference_ms" in c:
-            lines.append(f"| {c['name']} | {c['reference_ms']:.3f} ms ({c['reference']}) | {c['fast_ms'] * 1e3:.1f} us "
-                         f"(closed form) | {c['ratio']:.0f}x | same solutions to 1e-6 (tests/test_control.py) |")
-        else:
-            lines.append(f"| {c['name']} | | {c['fast_ms']:.3f} ms = {c['rate_hz']:,.0f} Hz | | the paper asks >= 20 Hz |")
-    return "\n".join(lines) + "\n"
-
-
-def update_benchmarks_md(md: str) -> None:
-    from results import update_section
-    update_section(ROOT / "BENCHMARKS.md", "BENCH", md)
+        record("bench", cmd)
 
 
 if __name__ == "__main__":

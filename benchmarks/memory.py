@@ -14,9 +14,10 @@ so a child reports its parent's peak whenever that was higher.
 
 from __future__ import annotations
 
-import rnbf_cli  # noqa: F401  (the OpenMP spin policy, before torch loads)
+from rnbf_cli.process import configure_process
 
-# isort: split
+PROCESS = configure_process()  # the CLI's settings (the OpenMP spin above all), before torch loads
+
 import argparse
 import json
 import subprocess
@@ -32,9 +33,9 @@ PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "s
 
 
 def looped_dataset(out: Path, loops: int) -> Path:
+    from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import DropLog, Frame, ReadOptions
-    from rnbf_cli.readers.registry import open_source
     src = open_source(SEVEN, None, ReadOptions())
     span = src.entries[-1].stamp - src.entries[0].stamp + 1 / 30
 
@@ -76,10 +77,8 @@ def main() -> None:
     if args.child:
         print(json.dumps(one_run(Path(args.child[0]), Path(args.child[1]), args.updates, float(args.child[2]))))
         return
-    from bench import machine
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    res = {"command": "python benchmarks/memory.py " + " ".join(sys.argv[1:]), "loops": args.loops,
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": machine(), "runs": []}
+    command = "python benchmarks/memory.py " + " ".join(sys.argv[1:]) if sys.argv[1:] else "make bench-memory"
+    res = {"command": command, "loops": args.loops, "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         ds = looped_dataset(Path(tmp) / "looped", args.loops)
         for b in args.budget_mb:
@@ -88,6 +87,9 @@ def main() -> None:
             res["runs"].append(json.loads(r.stdout.strip().splitlines()[-1]))
             print(res["runs"][-1], flush=True)
     Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+    if Path(args.out).resolve() == (ROOT / "docs" / "bench" / "memory.json").resolve():
+        from results import record
+        record("memory", command)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from results import when, write_result
+from results import record, when, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ["--clock", "every-frame", "--snapshot-every", "1", "--set", "model.hidden_layers=3",
@@ -66,6 +66,7 @@ def main() -> None:
            "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
            "when": when()}
     write_result(a.out, out)
+    record("rerun", "make bench-rerun")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import yaml
-from results import when, write_result
+from results import record, when, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"seeds": [0, 1], "grid": {"loss.near_surface": ["l1", "huber"]}}
@@ -84,6 +84,7 @@ def main() -> None:
                          "command": f"python benchmarks/sweep.py --sweeps {name} --repeat {a.repeat}",
                          "when": when()}
     write_result(a.out, out)
+    record("sweep", "make bench-sweep")
 
 
 if __name__ == "__main__":

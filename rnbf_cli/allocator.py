@@ -10,9 +10,9 @@ page. With blocks of up to 256 MB taken from the heap, and up to 512
 MB of free top kept, they are reused as they are: on a 2-core AMD EPYC a training update faulted
 40-70 times instead of 8,000 (fast preset) or 65,000 (paper) and took 8-10 % less time; the
 grid's own passes over 4,096-point chunks took 1.5-2.4x as long with glibc's defaults
-(BENCHMARKS.md, "Page faults and the grid's corner pieces").
+(see D8).
 
-Set once, at the package's first import, through mallopt (glibc reads its MALLOC_* variables
+Set by the CLI (process.configure_process), through mallopt (glibc reads its MALLOC_* variables
 only when the process starts). A user's own MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_
 is kept, and RNBF_KEEP_FREED_MEMORY=0 leaves glibc's defaults. Elsewhere than glibc, nothing.
 """

@@ -116,7 +116,7 @@ class OptimConfig:
     grid_lr: float = spec(0.01, gt=0)  # the feature grid's table (no weight decay): it is local, like a map
     # the output layer's learning rate over `lr`: Adam moves each of its 256 weights by about lr a
     # step whatever the gradient's size, so together they move the field's overall level the most.
-    # At 0.1 the level's update-to-update jumps stayed (BENCHMARKS.md, "The served average")
+    # At 0.1 the level's update-to-update jumps stayed (see D6)
     out_lr_scale: float = spec(1.0, gt=0)
 
 
@@ -132,7 +132,7 @@ class KeyframeConfig:
     render_samples: int = spec(64, ge=1, le=4096)
     # which model renders the test rays: the model as it is ("current"), or iSDF's copy frozen
     # when the frame after a keyframe arrives ("frozen"): far better on office0 at --rate 30 and
-    # 100, worse at --rate 10 and on 7-Scenes (BENCHMARKS.md, "Accuracy")
+    # 100, worse at --rate 10 and on 7-Scenes (see D14)
     test_model: str = spec("current", choices=("frozen", "current"))
     # with "frozen": the copy is taken once the newest keyframe has had this many updates (iSDF
     # trains a keyframe 60 iterations before it); the training model tests until then
@@ -346,7 +346,7 @@ class Config:
         if not m.concat_layer < m.hidden_layers:
             raise ConfigError(f"model.concat_layer {m.concat_layer}: expected an integer that indexes a hidden "
                               f"layer, 0 to {m.hidden_layers - 1} (model.hidden_layers - 1)")
-        if m.encoding == "grid" and not m.grid_fine_cell <= m.grid_coarse_cell:
+        if not m.grid_fine_cell <= m.grid_coarse_cell:
             raise ConfigError(f"model.grid_fine_cell {m.grid_fine_cell}: expected a number at most "
                               f"model.grid_coarse_cell ({m.grid_coarse_cell})")
         if s.cloud_rays > 0 and s.bound_frame_points == 0:

@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from rnbf_cli.fixtures.configs import FIXTURE_CONFIG
+from rnbf_cli.process import configure_process
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "fixtures"
@@ -21,6 +22,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # in the commands the tests start, so the workers do not oversubscribe the machine.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
+configure_process()  # as the CLI's main() does, before the tests import torch
 
 
 def need(module: str):
@@ -104,7 +106,7 @@ def built_once(tmp_path_factory, name: str, build) -> Path:
     builds under a lock in the session's shared temp folder; the others wait and reuse it."""
     from filelock import FileLock
     base = tmp_path_factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # popen-gwN's parent: this session's
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # popen-gwN's parent: the test run's
     path, done = root / name, root / f"{name}.done"
     with FileLock(str(root / f"{name}.lock")):
         if not done.exists():

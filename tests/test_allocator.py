@@ -15,7 +15,10 @@ from conftest import ROOT
 # 30 times a 40 MB tensor (past glibc's own largest mmap threshold, 32 MB), every page written,
 # after as many to let the heap grow to that working size
 _PROBE = """
-import json, resource, rnbf_cli, torch
+import json, resource
+from rnbf_cli.process import configure_process
+applied = configure_process()['keeps_freed_memory']
+import torch
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 n = 40 << 18
 for _ in range(30):  # the heap grows to its working size
@@ -23,7 +26,7 @@ for _ in range(30):  # the heap grows to its working size
 f0 = faults()
 for _ in range(30):
     torch.empty(n).fill_(1.0)
-print(json.dumps({"applied": rnbf_cli.KEEPS_FREED_MEMORY, "faults": faults() - f0}))
+print(json.dumps({"applied": applied, "faults": faults() - f0}))
 """
 _FRESH = 30 * (40 << 20) // 4096  # faults if every allocation were new 4 KB pages
 

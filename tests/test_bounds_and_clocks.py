@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from rnbf_cli.sdf.bounds import compute_bounds, nearest_surface, nearest_surface_brute
+from rnbf_cli.sdf.bounds import compute_bounds
+from rnbf_cli.sdf.nearest import nearest_surface, nearest_surface_brute
 from rnbf_cli.sdf.sampling import RayBatch
 
 

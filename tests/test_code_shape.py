@@ -41,3 +41,16 @@ def test_cli_commands_hold_no_library_logic():
             assert not loops or printing, f"{path.name}:{f.lineno} {f.name} loops outside a print helper"
             calls = {n.func.attr for n in ast.walk(f) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}
             assert not calls & {"write_text", "write_bytes", "mkdir", "unlink", "rmtree"}, f"{path.name}:{f.name}"
+
+
+def test_only_the_encoding_module_chooses_between_the_encodings():
+    """sdf/encoding.py maps `model.encoding` to a class; everywhere else asks the encoding what
+    it can do (its fused form, its own parameters, `numpy_query`), never which one it is."""
+    import re
+    switch = re.compile(r"encoding\s*(==|!=|\bin\b|\bnot in\b)|isinstance\([^)]*(GridEncoding|PositionalEmbedding)"
+                        r"|[\"'](grid|pe)[\"']\s*(==|!=)|(==|!=)\s*[\"'](grid|pe)[\"']")
+    found = [f"{p.relative_to(ROOT)}:{i}: {line.strip()}"
+             for p in sorted((ROOT / "rnbf_cli").rglob("*.py"))
+             if p.name != "encoding.py" and p.parent.name not in ("readers", "fixtures")  # there: images' encodings
+             for i, line in enumerate(p.read_text().splitlines(), 1) if switch.search(line)]
+    assert found == []

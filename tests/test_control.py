@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from rnbf_cli.control import qp
-from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
+from rnbf_cli.control.cbf import CBFConfig, SafetyFilter
+from rnbf_cli.control.plane import PlanarFrame
 from rnbf_cli.control.unicycle import input_matrix, step, tracking_input
 from rnbf_cli.fields.analytic import PlaneField, SphereField
 

@@ -67,6 +67,16 @@ def test_identical_meshes_give_f_score_1():
     assert mesh_metrics(shifted, m, 0.05, 20000)["f_score"] < 0.5
 
 
+# The depth error's std on a flat wall, from the sensors' published models (render/noise.py's
+# docstring), worked out here by hand: axial noise and quantisation (a uniform rounding error,
+# step / sqrt 12) add in quadrature.
+# - kinect (Nguyen et al. 2012): sigma = 1.2 mm + 1.9 mm (z - 0.4)^2, and a 1/8 px disparity step at
+#   f b = 580 px x 75 mm, a depth step of z^2 / 348 m: 1.88 and 2.87 mm at 1 m; 14.04 and 25.86 mm at 3 m.
+# - d435 (Intel's D400 RMS formula): z^2 x 0.08 / (430 px x 50 mm): 3.72 mm at 1 m, 33.49 mm at 3 m; a 1 mm step.
+PUBLISHED_STD_M = {("kinect", 1.0): 2.059e-3, ("kinect", 3.0): 15.90e-3,
+                   ("d435", 1.0): 3.732e-3, ("d435", 3.0): 33.49e-3}
+
+
 @pytest.mark.parametrize("preset", ["kinect", "d435"])
 def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
     from rnbf_cli.render.noise import load_noise
@@ -78,8 +88,8 @@ def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
         noisy = model.apply(clean, rng)
         ok = noisy > 0
         std = float((noisy[ok] - z).std())
-        assert std == pytest.approx(float(model.expected_std(z)), rel=0.10), (preset, z, std)
-        assert abs(float((noisy[ok] - z).mean())) < 0.1 * float(model.expected_std(z)) + 1e-4
+        assert std == pytest.approx(PUBLISHED_STD_M[preset, z], rel=0.10), (preset, z, std)
+        assert abs(float((noisy[ok] - z).mean())) < 0.1 * PUBLISHED_STD_M[preset, z] + 1e-4
         assert (~ok).mean() == pytest.approx(model.dropout, abs=0.003)
 
 

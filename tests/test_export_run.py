@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -77,9 +78,23 @@ def test_slice_above_floor_and_final(cli, trained_fixture_run, tmp_path):
     assert "no fitted floor" in line  # this run kept the floor (floor.method none)
     r = json.loads(cli("export-slice", trained_fixture_run, "--at", 0.3, "--out", tmp_path, "--quiver",
                        "--json").stdout)
-    assert r["outputs"][0]["model"] == "final"
+    out = r["outputs"][0]
+    assert out["model"] == "final"
+    # the sidecar's index_to_world puts each cell where the final field has the cell's value
+    side = json.loads(Path(out["npy"]).with_suffix(".json").read_text())
+    arr = np.load(out["npy"])
+    assert list(arr.shape) == side["shape"] and side["axis"] == "z" and side["at"] == 0.3
+    i, j = np.meshgrid(np.arange(arr.shape[0]), np.arange(arr.shape[1]), indexing="ij")
+    o, u, v = (np.asarray(side[k]) for k in ("origin", "u", "v"))
+    pts = o + (i * side["voxel"])[..., None] * u + (j * side["voxel"])[..., None] * v
+    from rnbf_cli.fields.run import Run
+    np.testing.assert_allclose(arr, Run(trained_fixture_run).field().query(pts.reshape(-1, 3))[0].reshape(arr.shape),
+                               atol=1e-5)
+    # the heat map shows both signs: red (inside, negative) and blue (free space) pixels
     import cv2
-    assert cv2.imread(r["outputs"][0]["png"]) is not None
+    img = cv2.imread(out["png"]).astype(int)  # BGR
+    b, rd = img[..., 0], img[..., 2]
+    assert arr.min() < 0 < arr.max() and (rd - b > 80).mean() > 0.01 and (b - rd > 80).mean() > 0.01
 
 
 def test_export_errors(cli, trained_fixture_run, tmp_path):

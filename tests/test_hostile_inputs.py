@@ -403,7 +403,7 @@ def test_keyframe_memory_stays_within_its_budget(tmp_path, fixture_dataset):
 
 
 def test_rnbf_sets_a_short_openmp_spin_unless_the_user_chose_one():
-    code = "import os, rnbf_cli; print(os.environ['GOMP_SPINCOUNT'])"
+    code = "import os; from rnbf_cli.process import configure_process; configure_process(); print(os.environ['GOMP_SPINCOUNT'])"
     env = {k: v for k, v in os.environ.items() if k != "GOMP_SPINCOUNT"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
     assert out.stdout.strip() == "1000"

@@ -189,9 +189,9 @@ def test_tum_without_poses(cli, tmp_path, missing):
 
 def test_interrupted_ingest_leaves_nothing(tmp_path, monkeypatch):
     """A failure mid-write (here: a KeyboardInterrupt after 3 frames) leaves no OUT behind."""
+    from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
-    from rnbf_cli.readers.registry import open_source
     reader = open_source(FIXTURES / "tum", None, ReadOptions())
 
     def boom(k):

@@ -78,8 +78,8 @@ def test_every_start_end_max_frames(tmp_path, cli):
 
 
 def test_random_access_honours_the_index():
+    from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.readers.base import ReadOptions
-    from rnbf_cli.readers.registry import open_source
     reader = open_source(FIXTURES / "scene_mcap", None, ReadOptions())
     streamed = list(reader)
     for i in (17, 3, 39):

@@ -256,3 +256,26 @@ def test_an_empty_trajectory_is_one_line(cli, tmp_path):
     (tum / "groundtruth.txt").write_text("# timestamp tx ty tz qx qy qz qw\n")
     line = error_line(cli("ingest", tum, tmp_path / "a", expect=EXIT_INPUT))
     assert "groundtruth.txt" in line and "no poses" in line
+
+
+def test_training_stays_within_its_keyframe_budget_plus_the_stated_overhead(tmp_path, fixture_dataset):
+    """README: the peak resident memory of `rnbf train` is its keyframe budget plus at most
+    1.2 GB, here with a 20 MB budget and the default preset. The peak is the process's own
+    (VmHWM): ru_maxrss would carry over the pytest worker's peak through fork and exec."""
+    import subprocess
+    import sys
+    script = ("import atexit, sys\n"
+              "def peak():\n"
+              "    with open('/proc/self/status') as f:\n"
+              "        kb = next(int(l.split()[1]) for l in f if l.startswith('VmHWM:'))\n"
+              "    print('peak_kb', kb, file=sys.stderr)\n"
+              "atexit.register(peak)\n"
+              "from rnbf_cli.cli.main import main\n"
+              "sys.argv = ['rnbf'] + sys.argv[1:]\n"
+              "main()\n")
+    r = subprocess.run([sys.executable, "-c", script, "train", str(fixture_dataset), "--out", str(tmp_path / "run"),
+                        "--set", "keyframes.max_memory_mb=20", "--max-updates", "30"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    peak_kb = int(next(line for line in r.stderr.splitlines() if line.startswith("peak_kb")).split()[1])
+    assert peak_kb * 1024 < (20 + 1.2 * 1024) * 2**20, f"peak {peak_kb / 2**20:.2f} GB"

@@ -284,11 +284,16 @@ def test_grid_fused_corners_are_the_references_bit_for_bit(wide):
 
 
 def test_grid_memory_is_the_configured_bound():
+    """The table's bound (grid_memory_mb, what config validation and the README quote) is what the
+    model allocates: counted from its parameters' storage, and the README's 8 MB for the fast
+    preset's 8 levels x 4 features x 2^16 rows."""
     from rnbf_cli.config import ModelConfig
     from rnbf_cli.sdf.grid import grid_memory_mb
-    model = SDFModel(ModelConfig(encoding="grid", grid_levels=4, grid_features=2, grid_log2_table=12))
-    assert model.embed.table_bytes == 4 * 2 * 4096 * 4
-    assert grid_memory_mb(4, 2, 12) == pytest.approx(model.embed.table_bytes / 2**20)
+    for levels, features, log2 in ((4, 2, 12), (8, 4, 16)):
+        model = SDFModel(ModelConfig(encoding="grid", grid_levels=levels, grid_features=features, grid_log2_table=log2))
+        allocated = sum(p.untyped_storage().nbytes() for p in model.embed.parameters())
+        assert grid_memory_mb(levels, features, log2) * 2**20 == allocated
+    assert grid_memory_mb(8, 4, 16) == 8.0
 
 
 @pytest.mark.parametrize("preset", ["paper", "fast"])

@@ -201,8 +201,10 @@ def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
 
 
 def test_the_fast_preset_trains_and_answers_small_batches(fixture_dataset, tmp_path):
-    """A grid run end to end: trains, saves, loads as a field; its few-point queries (the
-    controller's) equal its large-batch ones."""
+    """A grid run end to end: trains, saves, loads as a field; its answers to a controller's few
+    points and to a large batch are plain autograd's (the reference path) at the same points."""
+    import torch
+
     from rnbf_cli.fields.run import Run
     from rnbf_cli.sdf.run import train_run
     cfg = build_config(None, ["model.grid_log2_table=12", "floor.method=none", "train.max_updates=20",
@@ -210,10 +212,11 @@ def test_the_fast_preset_trains_and_answers_small_batches(fixture_dataset, tmp_p
     train_run(fixture_dataset, tmp_path / "g", cfg)
     field = Run(tmp_path / "g").field()
     pts = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
-    s_big, g_big = field.query(pts)
-    s_small, g_small = field.query(pts[:5])
-    np.testing.assert_allclose(s_small, s_big[:5], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(g_small, g_big[:5], rtol=1e-4, atol=1e-6)
+    for batch in (pts[:5], pts):
+        s, g = field.query(batch)
+        s_ref, g_ref = field.model.sdf_and_grad_reference(torch.from_numpy(batch), create_graph=False)
+        np.testing.assert_allclose(s, s_ref.detach().numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-4, atol=1e-6)
     assert float(field.model.embed.table.detach().abs().max()) > 1e-3
 
 

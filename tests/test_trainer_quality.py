@@ -47,8 +47,8 @@ def test_the_paper_presets_huber_also_below_5cm(fixture_dataset, tmp_path):
 
 
 # The fast-against-reference comparison trains 6 runs: a 2 x 32 network and 60 rays a step keep it
-# to a fifth of the fixture config's time (161 s for the test on the AMD EPYC of the fourteenth
-# session, against 612 s with it); the paths, not the accuracy, are under test.
+# to a fifth of the fixture config's time (161 s for the test on a 2-core AMD EPYC,
+# against 612 s with it); the paths, not the accuracy, are under test.
 SMALL = {"model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4}, "sampling": {"rays_per_frame": 60}}
 
 

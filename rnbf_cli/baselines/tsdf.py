@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli import __version__
 from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.errors import InputError, Interrupted
 from rnbf_cli.geometry.up import resolve_up
 from rnbf_cli.output import locked
 from rnbf_cli.runfolder import RunWriter
+from rnbf_cli.version import __version__
 
 TRUNC_VOXELS = 8.0  # open3d's default truncation: 8 voxels
 BLOCK_RESOLUTION = 16  # voxels along a block's edge
@@ -30,10 +30,10 @@ class TsdfFusion:
     """The voxel grid and the frames' floor-masked depth integrated into it."""
 
     def __init__(self, cfg: Config, intrinsics, up: np.ndarray, voxel: float, block_count: int = 60000):
-        import open3d as o3d
-        import open3d.core as o3c
-
         from rnbf_cli.perception.floor import make_floor
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
+        o3c = o3d.core
         self.o3d, self.o3c, self.cfg, self.intr, self.voxel = o3d, o3c, cfg, intrinsics, voxel
         self.floor = make_floor(cfg.floor, cfg.train.seed, up)
         self.floor_up = np.asarray(up, float)

@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
                                          "else its up axis): x, -y, 'a b c' ..."),
         fail_below: float = typer.Option(0.05, "--fail-below", help="Exit 5 when the closed-loop robot comes closer "
                                          "than this (m) to the true surface."),
-        seed: int = typer.Option(0, help="Seeds numpy and torch; the check itself draws no random numbers."),
+        seed: int = typer.Option(0, help="Recorded in the report; the check draws no random numbers."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ):

@@ -77,8 +77,8 @@ def info(
     json_out: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
 ):
     """Show what a source holds: topics, TF tree and duration for bags; frames and intrinsics for folders."""
+    from rnbf_cli.dataset.sources import describe_source
     from rnbf_cli.readers.base import ReadOptions
-    from rnbf_cli.readers.registry import describe_source
     desc = describe_source(src, fmt, ReadOptions(intrinsics=parse_intrinsics(intrinsics)))
     emit_json(desc) if json_out else print_source(desc)
 

@@ -9,8 +9,9 @@ import traceback  # the handler below imports nothing: it may run in the middle 
 
 import typer
 
-from rnbf_cli import __version__
 from rnbf_cli.cli import control, evaluate, export, ingest, render, simulate, sweep, train, view
+from rnbf_cli.process import configure_process
+from rnbf_cli.version import __version__
 
 app = typer.Typer(name="rnbf", rich_markup_mode="rich", no_args_is_help=True, add_completion=False,
                   help="Real-time RGB-D neural barrier functions from recorded datasets.\n\n"
@@ -50,6 +51,7 @@ def _interrupt(signum, frame):
 
 
 def main() -> None:
+    configure_process()  # before any command imports torch
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGINT, _interrupt)
     app()

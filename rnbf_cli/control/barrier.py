@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rnbf_cli.control.cbf import PlanarFrame
+from rnbf_cli.control.plane import PlanarFrame
 
 BARRIERS = ("point", "body", "rnbf-code")
 

@@ -4,7 +4,7 @@ constraint on the shifted unicycle's input.
     h(xi) = SDF(xi) - margin             (margin: at least the camera-to-robot-centre distance)
     h' = grad h . G(theta) u >= -gamma h  (a linear extended class-K function)
 
-The robot moves in a plane: `PlanarFrame` maps planar points and headings to the world frame
+The robot moves in a plane: `PlanarFrame` (plane.py) maps planar points and headings to the world frame
 of the field, which need not be z-up (7-Scenes' world is its first camera's frame), and takes
 the in-plane part of the 3-D SDF gradient.
 """
@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rnbf_cli.control import qp
+from rnbf_cli.control.barrier import PointBarrier
+from rnbf_cli.control.plane import PlanarFrame
 from rnbf_cli.control.unicycle import input_matrix
 
 MAX_RATE_HZ = 1000.0  # past this a check of a recording is millions of QP solves, and no robot runs so fast
@@ -64,41 +66,6 @@ class CBFConfig:
 
 
 @dataclass
-class PlanarFrame:
-    """The robot's plane: a world point on it and two orthonormal in-plane axes."""
-
-    origin: np.ndarray  # (3,)
-    e1: np.ndarray  # (3,) heading 0
-    e2: np.ndarray  # (3,) heading pi/2; e1 x e2 is the up axis
-
-    @classmethod
-    def from_up(cls, up, origin) -> "PlanarFrame":
-        from rnbf_cli.geometry.up import plane_axes
-        e1, e2 = plane_axes(up)
-        return cls(np.asarray(origin, float), e1, e2)
-
-    @property
-    def up(self) -> np.ndarray:
-        return np.cross(self.e1, self.e2)
-
-    def to_world(self, xi) -> np.ndarray:
-        xi = np.asarray(xi, float).reshape(-1, 2)
-        return self.origin + xi[:, :1] * self.e1 + xi[:, 1:] * self.e2
-
-    def to_plane(self, points) -> np.ndarray:
-        d = np.asarray(points, float).reshape(-1, 3) - self.origin
-        return np.stack([d @ self.e1, d @ self.e2], axis=1)
-
-    def vector_to_plane(self, vecs) -> np.ndarray:
-        v = np.asarray(vecs, float).reshape(-1, 3)
-        return np.stack([v @ self.e1, v @ self.e2], axis=1)
-
-    def heading(self, forward) -> float:
-        f = self.vector_to_plane(forward)[0]
-        return math.atan2(f[1], f[0])
-
-
-@dataclass
 class FilterStep:
     u: np.ndarray  # the filtered input (v, omega)
     h: float  # barrier value at the robot's point
@@ -113,7 +80,6 @@ class SafetyFilter:
     cfg.margin (control/barrier.py has the robot-shaped ones)."""
 
     def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig, barrier=None):
-        from rnbf_cli.control.barrier import PointBarrier
         self.field, self.frame, self.cfg = field, frame, cfg
         self._barrier = barrier if barrier is not None else PointBarrier(frame, 0.0, cfg.margin)
 

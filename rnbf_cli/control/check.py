@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rnbf_cli.control.cbf import CBFConfig, PlanarFrame, SafetyFilter
+from rnbf_cli.control.cbf import CBFConfig, SafetyFilter
+from rnbf_cli.control.plane import PlanarFrame
 from rnbf_cli.control.unicycle import input_matrix, step, tracking_input
 from rnbf_cli.errors import InputError
 from rnbf_cli.runfolder import CHECK_DIR, FIELD_SOURCES
@@ -49,14 +50,11 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
     """Run the check on a trained run and write its report folder; returns the summary.
 
     `progress(total)` may return a callable that is called once per controller tick."""
-    import torch
 
     from rnbf_cli.eval.gt import run_ground_truth
     from rnbf_cli.fields.run import Run
     from rnbf_cli.io import atomic_write_json
     from rnbf_cli.output import output_dir
-    np.random.seed(opts.seed)
-    torch.manual_seed(opts.seed)
     cbf.validate()
     run = Run(run_path)
     source = opts.field if opts.field != "auto" else (FIELD_SOURCES[0] if run.snapshots else FIELD_SOURCES[1])
@@ -194,11 +192,7 @@ def summarise(rec: dict, cfg: CBFConfig, truth_name: str, fail_below: float) -> 
 
 def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_time: Path) -> None:
     """The paths over the final field's barrier on the robot's plane; h and inputs over time."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from rnbf_cli.io import atomic_path
+    from rnbf_cli.plots import save_png, subplots
     # drawn in the top-down frame of the slices and eval's error map: world points projected on
     # the plane's axes (for a z-up world, world x and y), not relative to the plane's origin
     f = ref.frame
@@ -210,7 +204,7 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
     s, _ = field.query(f.to_world(np.stack([gx.ravel(), gy.ravel()], 1) - off).astype(np.float32))
     h = s.reshape(n, n) - cfg.margin
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig, ax = subplots(figsize=(7, 6))
     m = ax.pcolormesh(gx, gy, h, cmap="RdBu", vmin=-1, vmax=1, shading="auto")
     fig.colorbar(m, ax=ax, label="h = SDF - margin (m), final field")
     ax.contour(gx, gy, h, levels=[0.0], colors="k", linewidths=1.2)
@@ -223,10 +217,8 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
     ax.set_ylabel("plane y (m)")
     ax.legend(loc="best", fontsize=8)
     ax.set_title("cbf-check: paths on the robot's plane")
-    with atomic_path(png_traj) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    save_png(fig, png_traj, dpi=110, bbox_inches="tight")
+    fig, axs = subplots(3, 1, figsize=(8, 7), sharex=True)
     t = rec["t"]
     axs[0].plot(t, rec["h"], label="h closed loop (field at the time)")
     axs[0].plot(t, rec["rec_h"], "--", label="h at the recorded pose")
@@ -240,6 +232,4 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
         axs[i + 1].set_ylabel(name)
         axs[i + 1].legend(fontsize=8)
     axs[2].set_xlabel("replay time (s)")
-    with atomic_path(png_time) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    save_png(fig, png_time, dpi=110, bbox_inches="tight")

@@ -32,9 +32,9 @@ def ingest(src: Path, out: Path, read: ReadOptions, opts: IngestOptions,
            on_start: Callable[[int], Callable[[int], None]] | None = None) -> dict:
     """Read `src` and write the dataset `out`; returns the manifest, with "warnings" for a person.
     `on_start(n)` may return a callable told of each frame written."""
+    from rnbf_cli.dataset.sources import guess_format, open_source
     from rnbf_cli.dataset.store import MANIFEST, write_dataset
     from rnbf_cli.output import check_not_an_input, check_replaceable
-    from rnbf_cli.readers.registry import guess_format, open_source
     opts.validate()
     check_not_an_input(out, (src, *opts.inputs))  # before the (possibly long) read: fail fast
     check_replaceable(out, opts.force, MANIFEST, "dataset", "pass --force to overwrite it")

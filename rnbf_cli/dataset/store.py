@@ -16,17 +16,17 @@ import tokenize
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from rnbf_cli import __version__
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.camera import Intrinsics
 from rnbf_cli.geometry.poses import pose_problem
 from rnbf_cli.io import atomic_write_json, resolve_beside
+from rnbf_cli.opencv import cv2
 from rnbf_cli.output import output_dir
 from rnbf_cli.readers.base import DropLog, Frame, Reader
 from rnbf_cli.readers.images import read_image
+from rnbf_cli.version import __version__
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"

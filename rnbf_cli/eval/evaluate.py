@@ -88,13 +88,9 @@ def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 10
 
 def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: float = 0.04) -> None:
     """|SDF error| on a horizontal slice at the cameras' mean height, over observed space only."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from rnbf_cli.eval.report import save_figure
     from rnbf_cli.export.grid import observed_bounds
     from rnbf_cli.export.slice import SliceSpec
+    from rnbf_cli.plots import save_png, subplots
     cams = ds.poses[frames, :3, 3]
     lo, hi = observed_bounds(cams, 2.0)
     height = float((cams @ (np.asarray(up, float) / np.linalg.norm(up))).mean())
@@ -104,7 +100,7 @@ def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: f
     true = lab * gt.observed(ds.poses[frames], ds.intrinsics).unsigned_distance(pts)
     err = np.where(lab != 0, np.abs(field.query(pts)[0] - true), np.nan).reshape(spec.shape)
     ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * voxel, spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * voxel]
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
+    fig, ax = subplots(figsize=(6, 5), dpi=110)
     im = ax.imshow(100 * err.T, origin="lower", extent=ext, cmap="magma", vmin=0, vmax=20)
     fig.colorbar(im, ax=ax, label="|SDF error| (cm); blank = unobserved")
     tr = spec.project(cams)
@@ -113,7 +109,7 @@ def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: f
     ax.set_ylabel("plane y (m)")
     ax.set_title(f"error map at the cameras' mean height ({height:.2f} m along up)")
     fig.tight_layout()
-    save_figure(fig, png)
+    save_png(fig, png)
 
 
 def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = False, every: int = 5,

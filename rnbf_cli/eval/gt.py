@@ -22,7 +22,8 @@ from rnbf_cli.render.raycast import MeshRenderer, load_mesh
 
 class MeshGT:
     def __init__(self, mesh_path: Path):
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
         self.path = Path(mesh_path)
         self.mesh = load_mesh(mesh_path)
         self.full = MeshRenderer(self.mesh)

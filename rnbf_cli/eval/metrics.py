@@ -56,7 +56,8 @@ def mesh_metrics(ours, gt, threshold: float = 0.05, n: int = 200_000, crop=None,
     `ours` and `gt` are trimesh meshes; point-to-mesh distances (open3d) over `n` area samples of
     each. `crop(points) -> bool` keeps only samples in the observed region.
     """
-    import open3d as o3d
+    from rnbf_cli.thirdparty import open3d
+    o3d = open3d()
 
     from rnbf_cli.render.raycast import MeshRenderer
 

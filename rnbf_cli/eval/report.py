@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rnbf_cli.io import atomic_path, atomic_write_json, atomic_write_text
+from rnbf_cli.io import atomic_write_json, atomic_write_text
 
 METRICS_JSON = "metrics.json"
 REPORT_MD = "report.md"
@@ -46,22 +46,12 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(lines + bins) + "\n"
 
 
-def save_figure(fig, path: Path) -> Path:
-    """Write a matplotlib figure atomically as PNG and close it."""
-    import matplotlib.pyplot as plt
-    with atomic_path(Path(path)) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
-    return Path(path)
-
-
 def plots(results: list[dict], out: Path) -> list[Path]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    from rnbf_cli.plots import save_png, subplots
     made = []
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    fig, ax = subplots(figsize=(7, 4), dpi=110)
     nb = len(results[0]["visible"]["observed"]["bins"])
     w = 0.8 / max(len(results), 1)
     for k, r in enumerate(results):
@@ -74,9 +64,9 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     ax.set_ylabel("mean |SDF error| (cm)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    made.append(save_figure(fig, out / BY_DISTANCE_PNG))
+    made.append(save_png(fig, out / BY_DISTANCE_PNG))
     if any(r.get("over_time") for r in results):
-        fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+        fig, ax = subplots(figsize=(7, 4), dpi=110)
         for r in results:
             s = r.get("over_time") or []
             ax.plot([x["time_s"] for x in s], [100 * x["l1"] for x in s], "o-", label=Path(r["run"]).name)
@@ -84,7 +74,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
         ax.set_ylabel("visible-region L1, observed (cm)")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        made.append(save_figure(fig, out / OVER_TIME_PNG))
+        made.append(save_png(fig, out / OVER_TIME_PNG))
     return made
 
 

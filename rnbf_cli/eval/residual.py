@@ -74,7 +74,6 @@ def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool
 
 
 def _write_residual(out: Path, holdout_path: Path, results: list[dict]) -> None:
-    from rnbf_cli.eval.report import save_figure
     from rnbf_cli.io import atomic_write_json, atomic_write_text
     atomic_write_json(out / RESIDUAL_JSON, {"holdout": str(holdout_path), "runs": results})
     lines = ["# Surface residual on held-out frames", "", f"held-out dataset: `{holdout_path}`", "",
@@ -83,12 +82,12 @@ def _write_residual(out: Path, holdout_path: Path, results: list[dict]) -> None:
     lines += [f"| {Path(r['run']).name} | {r['method']}{'/' + r['encoding'] if r['encoding'] else ''} | {r['updates']} | "
               f"{r['frames']} | {100 * r['mean_abs']:.2f} | {100 * r['median_abs']:.2f} | {100 * r['signed']:+.2f} |"
               for r in results]
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(results)), 3))
+    from rnbf_cli.plots import save_png, subplots
+    fig, ax = subplots(figsize=(max(4, 1.2 * len(results)), 3))
     ax.bar([Path(r["run"]).name for r in results], [100 * r["mean_abs"] for r in results])
     ax.set_ylabel("mean |SDF| at held-out depth (cm)")
     ax.tick_params(axis="x", rotation=30)
     fig.tight_layout()
-    png = save_figure(fig, out / "residual.png")
+    png = save_png(fig, out / "residual.png")
     atomic_write_text(out / "residual.md", "\n".join(lines) + f"\n\n![residual]({png.name})\n")
 

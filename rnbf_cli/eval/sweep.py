@@ -157,22 +157,19 @@ def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> P
 
 
 def _plot(rows, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from rnbf_cli.plots import save_png, subplots
 
-    from rnbf_cli.eval.report import save_figure
     rows = sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"]))
     labels = [f"{r['noise']}\n{r['floor']}\n{r['loss']}" for r in rows]
     mean = [100 * (r["visible_l1"]["mean"] or np.nan) for r in rows]
     std = [100 * (r["visible_l1"]["std"] or 0) for r in rows]
-    fig, ax = plt.subplots(figsize=(max(6, len(rows) * 0.9), 4), dpi=110)
+    fig, ax = subplots(figsize=(max(6, len(rows) * 0.9), 4), dpi=110)
     ax.bar(range(len(rows)), mean, yerr=std, capsize=3,
            color=["tab:gray" if r["loss"] == "tsdf" else "tab:blue" if r["loss"] == "l1" else "tab:orange" for r in rows])
     ax.set_xticks(range(len(rows)), labels, fontsize=7)
     ax.set_ylabel("visible-region L1, observed (cm)")
     fig.tight_layout()
-    save_figure(fig, path)
+    save_png(fig, path)
 
 
 FLOOR_CHOICES = {"on": ["geometric"], "off": ["none"], "both": ["geometric", "none"]}

@@ -36,7 +36,8 @@ def crop_to_observed(mesh, observed: np.ndarray, max_dist: float):
 
 def simplify(mesh, faces: int):
     """Quadric decimation to about `faces` triangles (open3d)."""
-    import open3d as o3d
+    from rnbf_cli.thirdparty import open3d
+    o3d = open3d()
     import trimesh
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices),
                                   o3d.utility.Vector3iVector(mesh.faces))

@@ -139,15 +139,15 @@ def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 
                trajectory: np.ndarray | None = None, current: np.ndarray | None = None,
                vmax: float | None = None, title: str = "") -> None:
     """Heat map (diverging, centred on 0, colour bar in metres) with the zero and margin contours."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
+    from matplotlib.lines import Line2D
+
+    from rnbf_cli.plots import save_png, subplots
     na, nb = spec.axis_names
     ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * spec.voxel,
            spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * spec.voxel]
     vmax = vmax or max(float(np.abs(sdf).max()), 1e-3)
-    fig, ax = plt.subplots(figsize=(7, 6), dpi=110)
+    fig, ax = subplots(figsize=(7, 6), dpi=110)
     im = ax.imshow(sdf.T, origin="lower", extent=ext, cmap="RdBu",
                    norm=TwoSlopeNorm(vmin=-vmax, vcenter=0.0, vmax=vmax), interpolation="nearest")
     fig.colorbar(im, ax=ax, label="signed distance (m)")
@@ -168,9 +168,9 @@ def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 
     if current is not None:
         cp = spec.project(np.asarray(current)[None])[0]
         ax.plot([cp[0]], [cp[1]], "o", color="magenta", ms=7, label="camera now")
-    handles = [plt.Line2D([], [], color="k", lw=1.5, label="zero level")]
+    handles = [Line2D([], [], color="k", lw=1.5, label="zero level")]
     if margin:
-        handles.append(plt.Line2D([], [], color="orange", ls="--", label=f"margin {margin:g} m"))
+        handles.append(Line2D([], [], color="orange", ls="--", label=f"margin {margin:g} m"))
     ax.legend(handles=handles + ax.get_legend_handles_labels()[0], loc="upper right", fontsize=8)
     ax.set_xlabel(f"{na} (m)")
     ax.set_ylabel(f"{nb} (m)")
@@ -179,9 +179,7 @@ def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])
     fig.tight_layout()
-    with atomic_path(Path(png)) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_png(fig, png)
 
 
 def assemble_animation(pngs: list[Path], out: Path, fps: float = 2.0) -> None:
@@ -197,8 +195,7 @@ def assemble_animation(pngs: list[Path], out: Path, fps: float = 2.0) -> None:
         import shutil
         import tempfile
 
-        import cv2
-
+        from rnbf_cli.opencv import cv2
         from rnbf_cli.readers.images import read_image
         first = read_image(pngs[0], cv2.IMREAD_COLOR)
         h, w = first.shape[:2]

@@ -11,7 +11,8 @@ import numpy as np
 
 class SignedMeshField:
     def __init__(self, mesh, delta: float = 0.01, label: str = "mesh"):
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
         if isinstance(mesh, (str, Path)):
             from rnbf_cli.render.raycast import load_mesh
             mesh = load_mesh(mesh)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from rnbf_cli.sdf.model import denormals_flushed
+
 
 class NeuralField:
     SMALL = 64  # up to this many points, the numpy path (sdf/query.py) is faster than torch
@@ -17,9 +19,12 @@ class NeuralField:
 
     def query(self, points, chunk: int = 65536):
         """SDF and gradient; a controller's few points go through the small-batch path."""
-        pts = np.asarray(points, np.float32).reshape(-1, 3)
-        small = self.model.cfg.encoding == "pe" and next(self.model.parameters()).device.type == "cpu"
-        if len(pts) <= self.SMALL and small:  # the numpy path implements the paper's embedding
+        with denormals_flushed():
+            return self._query(np.asarray(points, np.float32).reshape(-1, 3), chunk)
+
+    def _query(self, pts: np.ndarray, chunk: int):
+        small = self.model.embed.numpy_query and next(self.model.parameters()).device.type == "cpu"
+        if len(pts) <= self.SMALL and small:  # the numpy path, where it implements the encoding
             if self._small is None:  # the weights of a loaded run never change: copy them once
                 from rnbf_cli.sdf.query import SmallBatchQuery
                 self._small = SmallBatchQuery(self.model)
@@ -32,15 +37,14 @@ class NeuralField:
         """Values only (the fused value pass): what marching cubes needs, 4x cheaper than with gradients."""
         dev = next(self.model.parameters()).device
         pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
-        return torch.cat([self.model.values(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
+        with denormals_flushed():
+            return torch.cat([self.model.values(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
 
 
 def load_neural_field(state: dict, label: str, time: float | None) -> NeuralField:
     """A saved model state (runfolder.load_torch_file) as a field, on the CPU."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.model import SDFModel
-    from rnbf_cli.sdf.online import configure_cpu
-    configure_cpu()
-    model = SDFModel(Config.from_dict(state["config"]).model)
+    model = SDFModel(Config.from_dict(state["config"]).model, seed=0)  # seeded: the weights are loaded next
     model.load_state_dict(state.get("served", state["model"]))  # a run's model.pt: the weights it serves
     return NeuralField(model, time, label)

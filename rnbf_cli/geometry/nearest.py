@@ -13,7 +13,8 @@ import numpy as np
 
 class NearestPoints:
     def __init__(self, points: np.ndarray):
-        import open3d.core as o3c
+        from rnbf_cli.thirdparty import open3d
+        o3c = open3d().core
         self._o3c = o3c
         pts = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 3))
         if not len(pts):

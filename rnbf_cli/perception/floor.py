@@ -8,13 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from rnbf_cli.config import FloorConfig
 from rnbf_cli.errors import ConfigError
 from rnbf_cli.geometry.camera import cached_directions
 from rnbf_cli.geometry.up import guess_up
+from rnbf_cli.opencv import cv2
 
 
 @dataclass

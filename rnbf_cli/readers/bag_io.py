@@ -78,25 +78,3 @@ def reading(path: Path) -> Iterator:
 def options_hint(flag: str, topics) -> str:
     """Candidates as ready-to-paste options: '--depth-topic /a --depth-topic /b'."""
     return " ".join(f"{flag} {t}" for t in topics)
-
-
-def read_tf_tree(reader):
-    """The TF tree of an opened bag, from every /tf and /tf_static message."""
-    from rnbf_cli.readers.tf_tree import TfTree
-    tree = TfTree()
-    tf_conns = [c for c in reader.connections if c.msgtype == TF]
-    if not tf_conns:  # (an empty list would make rosbags yield every message)
-        return tree
-    for conn, _, raw in reader.messages(connections=tf_conns):
-        tree.add(reader.deserialize(raw, conn.msgtype), conn.topic.endswith("tf_static"))
-    return tree
-
-
-def inspect_bag(path: Path) -> dict:
-    """What `rnbf info` shows for a bag: topics, types, counts, duration and the TF tree."""
-    with reading(path) as reader:
-        return {"format": "ros1" if is_ros1(path) else "ros2", "path": str(path),
-                "duration_s": round((reader.end_time - reader.start_time) * 1e-9, 6),
-                "topics": [{"topic": c.topic, "type": c.msgtype, "count": c.msgcount}
-                           for c in sorted(reader.connections, key=lambda c: c.topic)],
-                "tf_tree": read_tf_tree(reader).describe()}

@@ -22,7 +22,6 @@ from rnbf_cli.readers.bag_io import (
     IMAGE,
     POSE_TYPES,
     TF,
-    inspect_bag,
     is_ros1,
     options_hint,
     reading,
@@ -39,7 +38,7 @@ from rnbf_cli.readers.base import (
     select_indices,
 )
 from rnbf_cli.readers.images import DEPTH_ENCODINGS, ros_color, ros_depth
-from rnbf_cli.readers.tf_tree import TfTree, frame_id, tf_matrix
+from rnbf_cli.readers.tf_tree import TfTree, frame_id, inspect_bag, tf_matrix
 
 
 def _pose_matrix(p) -> np.ndarray:

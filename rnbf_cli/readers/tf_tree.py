@@ -1,14 +1,17 @@
 """The TF tree of a recording: static and time-varying edges parent -> child, and the chain
-from a world frame down to the camera, composed into a pose at any time."""
+from a world frame down to the camera, composed into a pose at any time; and a bag's summary
+for `rnbf info`, which shows its tree."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from rnbf_cli.errors import InputError
 from rnbf_cli.geometry.poses import PoseMiss, PoseTrack, pose_from_tq
+from rnbf_cli.readers.bag_io import TF, is_ros1, reading, stamp_of
 
 
 def frame_id(name: str) -> str:
@@ -28,7 +31,6 @@ class TfTree:
     dynamic: dict = field(default_factory=dict)  # (parent, child) -> list[(t, 4x4)]
 
     def add(self, msg, is_static: bool) -> None:
-        from rnbf_cli.readers.bag_io import stamp_of
         for ts in msg.transforms:
             key = (frame_id(ts.header.frame_id), frame_id(ts.child_frame_id))
             if is_static:
@@ -100,3 +102,24 @@ class TfTree:
             T = self.static[(p, node)] @ T
             node = p
         return T if node == child else None
+
+
+def read_tf_tree(reader):
+    """The TF tree of an opened bag, from every /tf and /tf_static message."""
+    tree = TfTree()
+    tf_conns = [c for c in reader.connections if c.msgtype == TF]
+    if not tf_conns:  # (an empty list would make rosbags yield every message)
+        return tree
+    for conn, _, raw in reader.messages(connections=tf_conns):
+        tree.add(reader.deserialize(raw, conn.msgtype), conn.topic.endswith("tf_static"))
+    return tree
+
+
+def inspect_bag(path: Path) -> dict:
+    """What `rnbf info` shows for a bag: topics, types, counts, duration and the TF tree."""
+    with reading(path) as reader:
+        return {"format": "ros1" if is_ros1(path) else "ros2", "path": str(path),
+                "duration_s": round((reader.end_time - reader.start_time) * 1e-9, 6),
+                "topics": [{"topic": c.topic, "type": c.msgtype, "count": c.msgcount}
+                           for c in sorted(reader.connections, key=lambda c: c.topic)],
+                "tf_tree": read_tf_tree(reader).describe()}

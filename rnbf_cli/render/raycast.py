@@ -25,7 +25,8 @@ class Rendering:
 
 def load_mesh(path: Path):
     """An open3d legacy TriangleMesh, or an InputError naming the file."""
-    import open3d as o3d
+    from rnbf_cli.thirdparty import open3d
+    o3d = open3d()
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: mesh file not found")
@@ -37,7 +38,8 @@ def load_mesh(path: Path):
 
 class MeshRenderer:
     def __init__(self, mesh):
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
         if isinstance(mesh, (str, Path)):
             mesh = load_mesh(mesh)
         self.vertices = np.asarray(mesh.vertices, dtype=np.float64)
@@ -49,7 +51,8 @@ class MeshRenderer:
                                  o3d.core.Tensor(self.triangles.astype(np.uint32)))
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict:
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
         rays = np.concatenate([np.broadcast_to(origins, dirs.shape), dirs], -1).astype(np.float32)
         ans = self.scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6)))
         return {k: v.numpy().reshape(dirs.shape[:-1] + tuple(v.shape[1:])) for k, v in ans.items()}
@@ -70,6 +73,7 @@ class MeshRenderer:
                          np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8), normals, tri)
 
     def unsigned_distance(self, points: np.ndarray) -> np.ndarray:
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
         d = self.scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32)))
         return d.numpy().astype(np.float64)

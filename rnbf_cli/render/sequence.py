@@ -49,8 +49,8 @@ def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,
     """Render, add noise, write the dataset; returns its manifest. `on_start(n)` may return a
     callable that is told of each frame written."""
     from rnbf_cli.dataset.store import write_dataset
+    from rnbf_cli.dataset.trajectory import load_trajectory
     from rnbf_cli.readers.base import DropLog, Frame
-    from rnbf_cli.readers.pose_files import load_trajectory
     from rnbf_cli.render.noise import load_noise
     from rnbf_cli.render.raycast import MeshRenderer
     opts.validate()

@@ -1,7 +1,8 @@
 """iSDF's positional embedding: project on 21 icosahedron directions, then sin/cos octaves.
 
-Size 2 * 21 * (n + 1) + 3: 297 dims for n = 6. The fast path (sdf/fused.py) applies the
-embedding's Jacobian analytically; this module is the reference.
+Size 2 * 21 * (n + 1) + 3: 297 dims for n = 6. `PositionalEmbedding` is the reference; its
+fused form `PEFused` applies the embedding's Jacobian analytically (sdf/fused.py's passes). The
+encodings' common interface is described in sdf/encoding.py.
 """
 
 from __future__ import annotations
@@ -9,6 +10,9 @@ from __future__ import annotations
 import math
 
 import torch
+
+from rnbf_cli.config import ModelConfig
+from rnbf_cli.sdf.fused import CPU_CHUNK
 
 
 def icosahedron_directions() -> torch.Tensor:
@@ -35,6 +39,12 @@ def icosahedron_directions() -> torch.Tensor:
 
 
 class PositionalEmbedding(torch.nn.Module):
+    numpy_query = True  # sdf/query.py's small-batch path implements it
+
+    @classmethod
+    def from_config(cls, cfg: ModelConfig) -> "PositionalEmbedding":
+        return cls(cfg.embed_freqs, cfg.scale_input)
+
     def __init__(self, n_freqs: int, scale_input: float):
         super().__init__()
         self.n_freqs = n_freqs
@@ -49,3 +59,52 @@ class PositionalEmbedding(torch.nn.Module):
         arg = (proj[:, None, :] * self.freqs[None, :, None]).reshape(x.shape[0], -1)  # (N, F*21)
         return torch.cat([torch.sin(arg), torch.cos(arg), xs], dim=-1)
 
+    def fused(self) -> "PEFused":
+        return PEFused(self)
+
+
+class PEFused:
+    """The positional embedding for the fused pass (no parameters): [sin(arg), cos(arg), xs]
+    with arg = freqs (xs . dirs), xs = scale (x - origin), and its Jacobian applied directly."""
+
+    params: list = []
+
+    @staticmethod
+    def loss_chunk() -> int:
+        """Rows per chunk of the fused loss on a CPU: the fused passes' own CPU_CHUNK."""
+        return CPU_CHUNK
+
+    def __init__(self, emb):
+        self.dirs, self.freqs, self.scale = emb.dirs, emb.freqs, float(emb.scale)
+        self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
+        self.E = 2 * self.FD + 3
+        # d(arg)/d(xs) as one (FD, 3) matrix: arg[:, f * 21 + d] = freqs[f] * (xs . dirs[:, d])
+        self.J_arg = (self.freqs[:, None, None] * self.dirs.T[None, :, :]).reshape(self.FD, 3)
+
+    def embed(self, xr: torch.Tensor):
+        """(emb, ctx) of origin-relative points, written into one buffer."""
+        n = xr.shape[0]
+        xs = xr.mul_(self.scale)
+        arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
+        emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
+        torch.sin(arg, out=emb[:, :self.FD])
+        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
+        emb[:, 2 * self.FD:] = xs
+        return emb, emb
+
+    def input_grad(self, emb, g_emb: torch.Tensor) -> torch.Tensor:
+        FD = self.FD
+        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        q = torch.mul(g_emb[:, :FD], cs).addcmul_(g_emb[:, FD:2 * FD], sn, value=-1.0)  # ds/d(arg)
+        return torch.addmm(g_emb[:, 2 * FD:], q, self.J_arg).mul_(self.scale)
+
+    def grad_adjoint(self, emb, grad_bar: torch.Tensor) -> torch.Tensor:
+        """d(grad . grad_bar)/d(g_emb)."""
+        FD = self.FD
+        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
+        ge_bar = torch.empty(emb.shape[0], self.E, dtype=emb.dtype, device=emb.device)
+        torch.mul(q_bar, cs, out=ge_bar[:, :FD])
+        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
+        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
+        return ge_bar

@@ -20,7 +20,7 @@ Notation (layer l = 0..L-1, c = the layer that takes the embedding again, K = hi
   g_l  = ds/dh_l;  g_{L-1} = so w;  u_l = g_l * sp'(z_l);  ds/d(in_l) = u_l W_l
   grad = J_emb^T (ds/d(in_0) + ds/d(emb part of in_c))
 Layer c's weight is used as two column blocks (h part, embedding part), so its input is never
-concatenated. The encoding supplies emb, J_emb^T and its adjoint: `PEFused` below for the
+concatenated. The encoding supplies emb, J_emb^T and its adjoint: sdf/embedding.PEFused for the
 positional embedding, sdf/grid.GridFused for the feature grid (which also takes d/d(emb) into
 its table's gradient).
 """
@@ -35,9 +35,9 @@ import torch
 
 # Rows per chunk on a CPU (4 MB per 256-wide activation; the grid's model has its own, in
 # sdf/grid.py); on a GPU the batch is one chunk. Each chunk runs a few dozen OpenMP regions, and
-# with rnbf's short spin (GOMP_SPINCOUNT=1000, rnbf_cli/__init__.py) every region wakes a sleeping
+# with rnbf's short spin (GOMP_SPINCOUNT=1000, see D7) every region wakes a sleeping
 # thread: 4096 rows halve those wake-ups against 2048 (paper preset 0.45 -> 0.40 s, float32
-# 0.80 -> 0.72 s; BENCHMARKS.md, "Speed").
+# 0.80 -> 0.72 s; see D11).
 CPU_CHUNK = 4096
 
 
@@ -128,68 +128,13 @@ def _act(z: torch.Tensor, beta: float, relu: bool):
     return h, d1
 
 
-class PEFused:
-    """The positional embedding for the fused pass (no parameters): [sin(arg), cos(arg), xs]
-    with arg = freqs (xs . dirs), xs = scale (x - origin), and its Jacobian applied directly."""
-
-    params: list = []
-
-    @staticmethod
-    def loss_chunk() -> int:
-        """Rows per chunk of the fused loss on a CPU: the module's CPU_CHUNK."""
-        return CPU_CHUNK
-
-    def __init__(self, emb):
-        self.dirs, self.freqs, self.scale = emb.dirs, emb.freqs, float(emb.scale)
-        self.FD = self.freqs.numel() * self.dirs.shape[1]  # sin (and cos) columns of the embedding
-        self.E = 2 * self.FD + 3
-        # d(arg)/d(xs) as one (FD, 3) matrix: arg[:, f * 21 + d] = freqs[f] * (xs . dirs[:, d])
-        self.J_arg = (self.freqs[:, None, None] * self.dirs.T[None, :, :]).reshape(self.FD, 3)
-
-    def embed(self, xr: torch.Tensor):
-        """(emb, ctx) of origin-relative points, written into one buffer."""
-        n = xr.shape[0]
-        xs = xr.mul_(self.scale)
-        arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
-        emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
-        torch.sin(arg, out=emb[:, :self.FD])
-        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
-        emb[:, 2 * self.FD:] = xs
-        return emb, emb
-
-    def input_grad(self, emb, g_emb: torch.Tensor) -> torch.Tensor:
-        FD = self.FD
-        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
-        q = torch.mul(g_emb[:, :FD], cs).addcmul_(g_emb[:, FD:2 * FD], sn, value=-1.0)  # ds/d(arg)
-        return torch.addmm(g_emb[:, 2 * FD:], q, self.J_arg).mul_(self.scale)
-
-    def grad_adjoint(self, emb, grad_bar: torch.Tensor) -> torch.Tensor:
-        """d(grad . grad_bar)/d(g_emb)."""
-        FD = self.FD
-        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
-        q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
-        ge_bar = torch.empty(emb.shape[0], self.E, dtype=emb.dtype, device=emb.device)
-        torch.mul(q_bar, cs, out=ge_bar[:, :FD])
-        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
-        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
-        return ge_bar
-
-
-def fused_encoding(model):
-    """The model's encoding in its fused form (sdf/grid.py holds the grid's)."""
-    if model.cfg.encoding == "grid":
-        from rnbf_cli.sdf.grid import GridFused
-        return GridFused(model.embed)
-    return PEFused(model.embed)
-
-
 class FusedNet:
     """The model's parameters as the fused passes use them (views, no copies; with bfloat16
     operands, the weights' bfloat16 copies for the products); the MLP's parameters first, then
     the encoding's (a grid's table; none for the embedding). `bf16` None: `bf16_operands` decides."""
 
     def __init__(self, model, bf16: bool | None = None):
-        self.enc = fused_encoding(model)
+        self.enc = model.embed.fused()  # the encoding's fused form (sdf/encoding.py)
         self.Ws = [lin.weight for lin in model.layers]
         self.bs = [lin.bias for lin in model.layers]
         self.w_out, self.b_out = model.out.weight, model.out.bias

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import torch
 
+from rnbf_cli.config import ModelConfig
+
 _PRIMES = (1, 2654435761, 805459861)  # Instant-NGP's spatial hash
 # Rows per chunk of the fused loss on a CPU with the grid (sdf/fused.py's CPU_CHUNK is 4096, for
 # the paper's 256-wide layers). Over the grid's 64-wide MLP a 4096-row activation is 1 MB, and the
 # few dozen small passes each chunk runs cost more than the cache saves: 16384 rows took the
-# fast preset's 7-Scenes run from 41.7-42.5 s to 37.7-39.8 s (BENCHMARKS.md, "Larger chunks").
+# fast preset's 7-Scenes run from 41.7-42.5 s to 37.7-39.8 s (see D11).
 CPU_CHUNK = 16384
 _CORNERS = torch.tensor([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=torch.long)  # (8, 3)
 
@@ -41,6 +43,13 @@ def level_cells(coarse: float, fine: float, levels: int) -> list[float]:
 
 
 class GridEncoding(torch.nn.Module):
+    numpy_query = False  # sdf/query.py's small-batch path implements only the embedding
+
+    @classmethod
+    def from_config(cls, cfg: ModelConfig) -> "GridEncoding":
+        return cls(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_coarse_cell, cfg.grid_fine_cell,
+                   cfg.scale_input)
+
     def __init__(self, levels: int, features: int, log2_table: int, coarse: float, fine: float, scale_input: float):
         super().__init__()
         self.levels, self.features, self.rows = levels, features, 2**log2_table
@@ -48,6 +57,9 @@ class GridEncoding(torch.nn.Module):
         self.register_buffer("inv_cell", torch.tensor([1.0 / c for c in level_cells(coarse, fine, levels)]))
         self.table = torch.nn.Parameter(torch.empty(levels, self.rows, features).uniform_(-1e-4, 1e-4))
         self.out_dim = levels * features + 3
+
+    def fused(self) -> "GridFused":
+        return GridFused(self)
 
     @property
     def table_bytes(self) -> int:
@@ -99,7 +111,7 @@ class GridFused:
     Every tensor is laid out point-last, (..., L, n), so that each elementwise pass runs along
     the n points of the chunk: laid out (n, L, 8) the innermost dimensions hold 2-8 values, torch
     cannot vectorise them, and the encoding of a 4,096-point chunk with its Jacobian took 35-53 ms
-    against 17 here (one thread of a 2-core AMD EPYC; BENCHMARKS.md, "The fast preset"). The
+    against 17 here (one thread of a 2-core AMD EPYC). The
     table is read and written one feature at a time through 1-d index_select / index_add_ on its
     flat view, rows * F + f.
     """
@@ -131,7 +143,7 @@ class GridFused:
         chunk takes ~20 tensor ops, not 8 times a dozen), and the hash runs in int32: the table
         reads only its low log2_table bits, and those of a product wrapped to 32 bits are those
         of the exact one. The same indices and weights, bit for bit, as one corner at a time in
-        int64, at a third of the time (BENCHMARKS.md, "Page faults and the grid's corner pieces")."""
+        int64, at a third of the time."""
         enc = self.enc
         n, L = xr.shape[0], enc.levels
         inv = enc.inv_cell[:, None, None]

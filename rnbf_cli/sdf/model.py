@@ -13,12 +13,15 @@ Both compute the same function, value and gradient (see tests/test_model.py).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from rnbf_cli.config import ModelConfig
 from rnbf_cli.sdf.architecture import Architecture
-from rnbf_cli.sdf.embedding import PositionalEmbedding
+from rnbf_cli.sdf.encoding import make_encoding
 
 _warmed_up = False
 
@@ -43,19 +46,39 @@ def warm_up_math_kernels() -> None:
     _warmed_up = True
 
 
-def make_encoding(cfg: ModelConfig) -> torch.nn.Module:
-    """The input encoding the config names: the paper's embedding or the feature grid."""
-    if cfg.encoding == "grid":
-        from rnbf_cli.sdf.grid import GridEncoding
-        return GridEncoding(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_coarse_cell,
-                            cfg.grid_fine_cell, cfg.scale_input)
-    return PositionalEmbedding(cfg.embed_freqs, cfg.scale_input)
+_TINY, _SMALL = np.float32(1e-30), np.float32(1e-9)
+
+
+@contextmanager
+def denormals_flushed():
+    """Denormal floats flushed to zero on this thread while the block runs, then the caller's mode
+    again. Why: Softplus(beta) makes many, and on x86 CPUs each costs 3-12x a normal float's
+    time; results change only at the 1e-38 level. torch can set the mode but not report it, so it
+    is read from a product (the mode is the CPU's, for numpy too): 1e-30 x 1e-9 is a denormal
+    float32, zero when flushed. 0.2 us, where torch's own product would take 5 (a query's few points)."""
+    flushing = float(_TINY * _SMALL) == 0.0
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if not flushing:
+            torch.set_flush_denormal(False)
 
 
 class SDFModel(torch.nn.Module):
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, seed: int | None = None):
+        """With a seed, the initial weights are drawn from it and torch's global generator is left
+        as it was; without one, from the global generator, as torch's own modules do."""
         super().__init__()
         warm_up_math_kernels()
+        if seed is None:
+            self._build(cfg)
+            return
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self._build(cfg)
+
+    def _build(self, cfg: ModelConfig) -> None:
         self.cfg = cfg
         self.embed = make_encoding(cfg)
         self.arch = arch = Architecture.from_config(cfg, self.embed.out_dim)  # what all three passes follow

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import os
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from functools import partial
 from pathlib import Path
 
@@ -30,9 +30,10 @@ from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
 from rnbf_cli.sdf.fused import fused_loss
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss, total_loss_grads
-from rnbf_cli.sdf.model import SDFModel
+from rnbf_cli.sdf.model import SDFModel, denormals_flushed
 from rnbf_cli.sdf.sampling import floor_free_space, pixel_points, sample_rays
 from rnbf_cli.sdf.surface_cloud import FrameCloud, SurfaceCloud
+from rnbf_cli.thirdparty import load_torch_dynamo
 
 
 def resolve_device(name: str) -> torch.device:
@@ -58,24 +59,20 @@ def compute_settings(precision: str, device: torch.device):
     indexed backward add with atomics on CUDA, in an order that changes from run to run, so the
     same seed would train a different field. torch's deterministic mode sorts the indices first;
     where an op has no deterministic form it warns (warn_only) rather than stopping the run. A
-    CPU run is deterministic already and keeps its faster kernels."""
+    CPU run is deterministic already and keeps its faster kernels; there denormals are flushed
+    (model.denormals_flushed)."""
     old = torch.get_float32_matmul_precision()
     old_det, old_warn = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
     torch.set_float32_matmul_precision(precision)
     if device.type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
     try:
-        yield
+        with denormals_flushed() if device.type == "cpu" else nullcontext():
+            yield
     finally:
         torch.set_float32_matmul_precision(old)
         if device.type == "cuda":
             torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
-
-
-def configure_cpu() -> None:
-    """Flush denormals: Softplus(beta=100) makes many, and on x86 CPUs they cost 3-12x time.
-    Results change only at the 1e-38 level."""
-    torch.set_flush_denormal(True)
 
 
 class OnlineSDF:
@@ -84,11 +81,8 @@ class OnlineSDF:
         self.cfg = config
         self.intr = intrinsics
         self.device = resolve_device(config.train.device)
-        if self.device.type == "cpu":
-            configure_cpu()
         seed = int(config.train.seed)
-        torch.manual_seed(seed)  # the weight init
-        self.model = SDFModel(config.model).to(self.device)
+        self.model = SDFModel(config.model, seed).to(self.device)
         self.optim = make_optimizer(self.model, config)
         # the served field: an average of the trained weights (train.served_average), or the model
         self.average = copy.deepcopy(self.model).requires_grad_(False) if config.train.served_average > 0 else None
@@ -344,19 +338,21 @@ class OnlineSDF:
 
 
 def make_optimizer(model: SDFModel, cfg: Config) -> torch.optim.Optimizer:
-    """AdamW on the MLP; a feature grid's table gets its own learning rate and no weight decay
-    (decay would pull unvisited cells, which hold the map, towards zero).
+    """AdamW on the MLP; an encoding's own parameters (a feature grid's table) get their own
+    learning rate and no weight decay (decay would pull unvisited cells, which hold the map,
+    towards zero).
 
     torch's fused kernel (one pass per tensor, CPU and CUDA): the default multi-tensor step makes
     about ten passes over each parameter, and over the fast preset's 8 MB table that was 15 ms an
     update against 1 ms fused (2-core AMD EPYC). The same update to float rounding."""
     o = cfg.optim
-    grid = [p for n, p in model.named_parameters() if n.startswith("embed.")]
+    encoding = list(model.embed.parameters())
     out = [p for n, p in model.named_parameters() if n.startswith("out.")]
     mlp = [p for n, p in model.named_parameters() if not n.startswith(("embed.", "out."))]
     groups = [{"params": mlp}, {"params": out, "lr": o.lr * o.out_lr_scale}]
-    groups += [{"params": grid, "lr": o.grid_lr, "weight_decay": 0.0}] if grid else []
+    groups += [{"params": encoding, "lr": o.grid_lr, "weight_decay": 0.0}] if encoding else []
     fused = all(p.dtype == torch.float32 and p.device.type in ("cpu", "cuda") for p in model.parameters())
+    load_torch_dynamo()  # which the optimiser imports, with the environment kept
     return torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, fused=fused)
 
 

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rnbf_cli import __version__
 from rnbf_cli.config import Config
 from rnbf_cli.dataset.store import Dataset
 from rnbf_cli.errors import InputError, Interrupted, RnbfError
@@ -30,6 +29,7 @@ from rnbf_cli.output import locked
 from rnbf_cli.runfolder import SNAPSHOTS, RunLogs, RunWriter, WriteError
 from rnbf_cli.sdf.clock import EveryFrameClock, SimulatedClock, Tick, WallClock
 from rnbf_cli.sdf.online import OnlineSDF
+from rnbf_cli.version import __version__
 
 __all__ = ["Interrupted", "RunProgress", "RunState", "StopFlag", "TrainingJob", "resume_target", "train_run"]
 

@@ -14,6 +14,7 @@ import torch
 
 from rnbf_cli.config import SamplingConfig
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame
+from rnbf_cli.sdf.nearest import nearest_surface
 
 
 @dataclass
@@ -110,7 +111,6 @@ def floor_free_space(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingCon
         pts.append((f.pose[:3, 3] + z[..., None] * dirs[:, None, :]).reshape(-1, 3))
     if not pts or surface.numel() == 0:
         return None
-    from rnbf_cli.sdf.bounds import nearest_surface
     p = torch.cat(pts)
     direction = p - surface[nearest_surface(p, surface)]
     return p, direction.norm(dim=-1), direction

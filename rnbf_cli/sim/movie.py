@@ -55,15 +55,14 @@ def _plane(world, ticks, scenario, resolution: float) -> dict:
 
 
 def _draw(png: Path, field, plane: dict, ticks, ds, t: float, name: str) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import TwoSlopeNorm
+
+    from rnbf_cli.plots import save_png, subplots
 
     sdf = field.sdf(plane["points"]).reshape(plane["shape"])
     now = ticks["t"] <= t + 1e-9
     i = max(0, int(np.searchsorted(ds.timestamps, ds.timestamps[0] + t + 1e-9, side="right")) - 1)
-    fig, (cam, top) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=90, gridspec_kw={"width_ratios": [1, 1.4]})
+    fig, (cam, top) = subplots(1, 2, figsize=(10, 4.2), dpi=90, gridspec_kw={"width_ratios": [1, 1.4]})
     cam.imshow(ds[i].rgb)
     cam.set_title(f"camera, t = {t:.1f} s")
     cam.axis("off")
@@ -83,5 +82,4 @@ def _draw(png: Path, field, plane: dict, ticks, ds, t: float, name: str) -> None
     top.set_ylabel("y (m)")
     top.set_aspect("equal")
     fig.tight_layout()
-    fig.savefig(png, format="png")
-    plt.close(fig)
+    save_png(fig, png)

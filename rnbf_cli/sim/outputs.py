@@ -36,7 +36,8 @@ def write_trial(out: Path, summary: dict, ticks: dict, frames: list, learned, sc
             # a generated scene's mesh beside the dataset, named relative to it: the trial may move
             mesh = Path("..") / SCENE_PLY if scene.name in GENERATED else Path(scene.path).resolve()
             if scene.name in GENERATED:
-                import open3d as o3d
+                from rnbf_cli.thirdparty import open3d
+                o3d = open3d()
                 o3d.io.write_triangle_mesh(str(tmp / SCENE_PLY), scene.mesh)
             _write_dataset(tmp / "dataset", frames, mesh)
             _write_run(tmp / "run", Path("..") / "dataset", learned, summary)  # relative: the trial may move
@@ -57,8 +58,8 @@ def _write_dataset(path: Path, frames: list, scene_mesh: Path | None) -> None:
 def _write_run(path: Path, dataset: Path, learned, summary: dict) -> None:
     import torch
 
-    from rnbf_cli import __version__
     from rnbf_cli.runfolder import RunWriter
+    from rnbf_cli.version import __version__
     w = RunWriter.create(path, force=False)
     source = f"rnbf simulate: {summary['scenario']} {summary['method']} seed {summary['seed']}"
     if learned.method == "tsdf":  # the fused map, as `rnbf train --method tsdf` writes it

@@ -143,11 +143,9 @@ def _resample(xy: np.ndarray, n: int = 100) -> np.ndarray:
 def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     """Obstacle footprints (from the true distance over the robot's height), every trial's path,
     and for learned methods their mean path with a tube one standard deviation wide."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
-    from rnbf_cli.io import atomic_path
+    from rnbf_cli.plots import save_png, subplots
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.world import AXIS_STEP, World
     world = World(load_scene(scenario.scene, scenario.up, scenario.floor_height), scenario)
@@ -163,7 +161,7 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     d = world.axis_distances(base)  # from a robot's axis standing at each cell, as World.clearance
     step = (hi[0] - lo[0]) / n
     shade = np.where(d < max(step, AXIS_STEP / 2), 1.0, np.where(d < scenario.robot.radius, 0.45, 0.0))
-    fig, ax = plt.subplots(figsize=(8, 6))  # obstacles dark, where the robot's centre collides light
+    fig, ax = subplots(figsize=(8, 6))  # obstacles dark, where the robot's centre collides light
     ax.imshow(shade.reshape(gx.shape), origin="lower", extent=(lo[0], hi[0], gy.min(), gy.max()), cmap="Greys",
               vmin=0, vmax=1.6, interpolation="nearest")
     for m, ps in paths.items():
@@ -181,7 +179,7 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
             ax.fill(band[:, 0], band[:, 1], color=c, alpha=0.2, lw=0)
             ax.plot(mean[:, 0], mean[:, 1], "-", color=c, lw=2.2)
     ax.plot(*scenario.start[:2], "o", color="k", ms=7, label="start")
-    ax.add_patch(plt.Circle(scenario.goal, scenario.goal_tolerance, color="gold", alpha=0.6, label="goal"))
+    ax.add_patch(Circle(scenario.goal, scenario.goal_tolerance, color="gold", alpha=0.6, label="goal"))
     ax.set_aspect("equal")
     ax.set_xlim(lo[0], hi[0])
     ax.set_xlabel("x (m)")
@@ -189,6 +187,4 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     ax.legend(loc="best", fontsize=8)
     ax.set_title(f"{scenario.name}: paths (x: collision; tube: one standard deviation; light grey: where the "
                  "robot's centre would collide)", fontsize=9)
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    save_png(fig, png, dpi=110, bbox_inches="tight")

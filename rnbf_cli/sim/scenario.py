@@ -14,7 +14,7 @@
     events:                    # optional: a quasi-static change, an object appearing (or leaving)
       - {at_s: 8.0, add_box: [[2.0, -0.4, 0.0], [2.6, 0.4, 0.9]]}
 
-Plane coordinates are those of `control.cbf.PlanarFrame.from_up(up, floor point)`: for a z-up
+Plane coordinates are those of `control.plane.PlanarFrame.from_up(up, floor point)`: for a z-up
 scene, x and y are the world's. Every problem names the file and the key (exit 2).
 """
 
@@ -196,5 +196,5 @@ def _event(path, i, e) -> Event:
 
 def plane_of(scene) -> "object":
     """The robot's plane: through the floor, normal to the scene's up axis."""
-    from rnbf_cli.control.cbf import PlanarFrame
+    from rnbf_cli.control.plane import PlanarFrame
     return PlanarFrame.from_up(scene.up, scene.floor * np.asarray(scene.up, float))

@@ -40,7 +40,8 @@ class Scene:
 
 def load_scene(spec: str, up=(0.0, 0.0, 1.0), floor: float | None = None, where: str = "scene") -> Scene:
     """A generated scene by name, or a mesh file (relative paths already resolved by the caller)."""
-    import open3d as o3d
+    from rnbf_cli.thirdparty import open3d
+    o3d = open3d()
     up = np.asarray(up, float) / np.linalg.norm(up)
     if spec in GENERATED:
         mesh = _box_scene() if spec == "box" else _hospital(o3d)

@@ -67,8 +67,7 @@ def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     The learned methods start from the paper's own settings (the bare defaults, as compare-losses
     and make eval; `opts.preset` names another): the trials replicate the paper's Table I. Not
     from the paper preset: its every-frame cloud in the bound, tuned on office0's recorded pan,
-    timed out or collided in hospital-1-column's closed loop (BENCHMARKS.md, "The closed loop and
-    the paper preset")."""
+    timed out or collided in hospital-1-column's closed loop (see D2)."""
     from rnbf_cli.config import build_config
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",

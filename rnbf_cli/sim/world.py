@@ -28,7 +28,8 @@ class World:
         self._build()
 
     def _build(self) -> None:
-        import open3d as o3d
+        from rnbf_cli.thirdparty import open3d
+        o3d = open3d()
 
         from rnbf_cli.fields.mesh_field import SignedMeshField
         from rnbf_cli.render.raycast import MeshRenderer

@@ -6,7 +6,7 @@ sdf/surface_cloud.py) and times geometry.nearest.NearestPoints on one thread, me
 queries are cloud points moved by 0.3 m Gaussian noise (seeded), a stand-in for the samples
 along an update's rays.
 
-    OMP_NUM_THREADS=1 python benchmarks/cloud_index.py eval-work/accuracy/paper_r10_none ...
+    OMP_NUM_THREADS=1 python benchmarks/experiments/cloud_index.py eval-work/accuracy/paper_r10_none ...
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import statistics
 import time
 from pathlib import Path
 
-import rnbf_cli  # noqa: F401  (the OpenMP spin policy before torch loads)
+from rnbf_cli.process import configure_process
 
-# isort: split
+PROCESS = configure_process()  # the CLI's settings (the OpenMP spin above all), before torch loads
+
 import numpy as np
 import torch
 

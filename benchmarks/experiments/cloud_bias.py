@@ -10,7 +10,7 @@ sdf/surface_cloud.py) and the ground-truth mesh, and prints:
   were seen along, by the true distance, with the share over by more than 5 cm.
 The cloud margin is not added: the figures are what a margin has to make up.
 
-    python benchmarks/cloud_bias.py eval-work/accuracy/paper_r10_none eval-work/accuracy/paper_r100_none \\
+    python benchmarks/experiments/cloud_bias.py eval-work/accuracy/paper_r10_none eval-work/accuracy/paper_r100_none \\
         --gt ../shared/data/replica-office0/mesh.ply
 """
 
@@ -19,9 +19,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import rnbf_cli  # noqa: F401  (the OpenMP spin policy before torch loads)
+from rnbf_cli.process import configure_process
 
-# isort: split
+PROCESS = configure_process()  # the CLI's settings (the OpenMP spin above all), before torch loads
+
 import numpy as np
 import torch
 

@@ -1,12 +1,11 @@
-"""Floor-segmentation figures for BENCHMARKS.md: masks scored against the mesh's floor faces.
-
-  python scripts/floor_figures.py          # fixture (all 40 frames) and Replica office0
-                                           # (first 300 poses, every frame, half resolution)
-"""
+"""`make bench-floor`: the floor segmenters' masks scored against the mesh's floor faces, on the
+fixture (all 40 frames) and Replica office0 (the first 300 poses, every frame, half resolution).
+Writes docs/bench/floor.json and its section of BENCHMARKS.md."""
 
 import json
-import sys
 from pathlib import Path
+
+from results import record
 
 from rnbf_cli.config import FloorConfig
 from rnbf_cli.eval.floor_score import score_sequence
@@ -19,7 +18,7 @@ out = {}
 spec = SceneSpec()
 _, poses = trajectory(spec)
 fixture = MeshRenderer(build_scene_mesh())
-src = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "replica-office0"
+src = Path(__file__).resolve().parents[2] / "shared" / "data" / "replica-office0"
 intr, _ = load_cam_params(src / "cam_params.json")
 rep_poses = load_matrix_poses(src / "traj.txt")[:300]
 replica = MeshRenderer(src / "mesh.ply")
@@ -27,4 +26,6 @@ for method in ("geometric", "color"):
     out[f"fixture/{method}"] = score_sequence(fixture, poses, spec.intrinsics, FloorConfig(method=method))
     out[f"replica-office0/{method}"] = score_sequence(replica, rep_poses, intr.scaled(0.5), FloorConfig(method=method))
     print(method, out[f"fixture/{method}"], out[f"replica-office0/{method}"], flush=True)
-Path(sys.argv[1] if len(sys.argv) > 1 else "docs/bench/floor.json").write_text(json.dumps(out, indent=2) + "\n")
+ROOT = Path(__file__).resolve().parents[1]
+(ROOT / "docs" / "bench" / "floor.json").write_text(json.dumps(out, indent=2) + "\n")
+record("floor", "make bench-floor")

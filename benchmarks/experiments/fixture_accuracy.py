@@ -1,8 +1,8 @@
-"""Fixture accuracy figures for BENCHMARKS.md: the test config (L1) and its Huber variant (the
+"""Fixture accuracy figures: the test config (L1) and its Huber variant (the
 paper preset's delta, FIXTURE_HUBER) through the fast path, and the test config through the
 plain autograd reference.
 
-  python scripts/fixture_accuracy.py [OUT.json]
+  python benchmarks/experiments/fixture_accuracy.py [OUT.json]
 
 SDF error on points along the rays of every 5th frame (7 cm to the measured depth) against the
 whole ground-truth mesh, and mesh accuracy / completion (point-to-mesh, 100k samples each, both
@@ -21,17 +21,17 @@ import open3d as o3d
 import trimesh
 
 from rnbf_cli.config import Config
+from rnbf_cli.dataset.sources import open_source
 from rnbf_cli.dataset.store import Dataset, write_dataset
 from rnbf_cli.eval.visible import points_along_rays
 from rnbf_cli.fields.run import Run
 from rnbf_cli.fixtures.configs import FIXTURE_CONFIG, FIXTURE_HUBER  # the exact configs the tests use
 from rnbf_cli.geometry.nearest import NearestPoints
 from rnbf_cli.readers.base import ReadOptions
-from rnbf_cli.readers.registry import open_source
 from rnbf_cli.render.raycast import MeshRenderer
 from rnbf_cli.sdf.run import train_run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GT = ROOT / "fixtures" / "scene_mesh.ply"
 out = {}
 with tempfile.TemporaryDirectory() as tmp:

@@ -6,7 +6,7 @@ bound's nearest-point distance, when the run kept one: `sampling.bound_frame_poi
 A field over where its bound is not has drifted up where no later step samples; a bound over
 too says the cloud misses a surface. Repository tooling, not part of the installed package:
 
-    python benchmarks/overestimation.py RUN [RUN ...] --gt MESH [--sections 6]
+    python benchmarks/experiments/overestimation.py RUN [RUN ...] --gt MESH [--sections 6]
 """
 
 from __future__ import annotations

@@ -97,6 +97,6 @@ def describe_source(path: Path, fmt: str | None = None, opts: ReadOptions | None
     topics), or the frames and camera of a folder or dataset."""
     fmt = fmt or guess_format(path)
     if fmt in ("ros1", "ros2"):
-        from rnbf_cli.readers.bag_io import inspect_bag
+        from rnbf_cli.readers.tf_tree import inspect_bag
         return inspect_bag(bag_path(Path(path)))
     return open_source(path, fmt, opts).describe()

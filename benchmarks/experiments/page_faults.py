@@ -1,7 +1,7 @@
 """Training updates with glibc's default allocator settings against rnbf's (rnbf_cli/allocator.py):
 median update time and minor page faults per update, for each preset.
 
-Repository tooling: `python benchmarks/page_faults.py [--rounds 3] [--steps 15]`. Each round runs
+Repository tooling: `python benchmarks/experiments/page_faults.py [--rounds 3] [--steps 15]`. Each round runs
 one process per setting and preset, in turn (the setting is made at import, so it needs its own
 process), so both settings see the same drift of a shared machine. Prints a markdown table.
 """
@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 _CHILD = """
 import json, resource, statistics, sys, tempfile
@@ -24,7 +24,6 @@ from pathlib import Path
 sys.path.insert(0, {bench!r})
 import bench
 from rnbf_cli.config import build_config
-import rnbf_cli
 ds = bench._fixture_dataset(Path(tempfile.mkdtemp()))
 sdf = bench._trainer(ds, build_config(None, [], {{}}, {preset!r}).to_dict(), True, "cpu")
 for _ in range(3):
@@ -32,7 +31,7 @@ for _ in range(3):
 faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 f0 = faults()
 times = bench.timed(sdf.step, {steps}, warm=0)
-print(json.dumps({{"kept": rnbf_cli.KEEPS_FREED_MEMORY, "median_s": statistics.median(times),
+print(json.dumps({{"kept": bench.PROCESS["keeps_freed_memory"], "median_s": statistics.median(times),
                   "faults_per_update": (faults() - f0) / {steps}}}))
 """
 

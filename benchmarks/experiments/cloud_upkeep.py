@@ -10,7 +10,7 @@ add (ms a frame; the same code in both modes), the search (ms an update) and the
 whole trajectory at full resolution:
 
     rnbf render $REPLICA/mesh.ply OFFICE --poses $REPLICA/traj.txt --noise d435 --seed 0
-    python benchmarks/cloud_upkeep.py OFFICE --preset fast --set train.rate=30 --set floor.method=none
+    python benchmarks/experiments/cloud_upkeep.py OFFICE --preset fast --set train.rate=30 --set floor.method=none
 """
 
 from __future__ import annotations
