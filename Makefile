@@ -64,11 +64,12 @@ test: setup lint $(VENV)/.test-extras
 
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(PY) scripts/check_layers.py
 
-# Reformat in place with ruff's formatter (not enforced by CI: the code predates it).
+# Reformat in place with ruff's formatter (`make lint` checks that nothing is left to reformat).
 format: setup
-	$(VENV)/bin/ruff format rnbf_cli tests benchmarks scripts fixtures
+	$(VENV)/bin/ruff format .
 
 fixtures: setup
 	$(PY) fixtures/make_fixtures.py fixtures

@@ -152,22 +152,26 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) ->
         t0 = time.perf_counter()
         st = filt(state, u_nom)
         solve = time.perf_counter() - t0
-        rs = np.array([r[0], r[1], rh])
         u_rec = np.linalg.solve(input_matrix(rh, cfg.a), rv)  # the recorded motion as an input
-        rst = filt(rs, u_rec)
-        c, d = rst.constraint
-        for key, val in (("t", t), ("x", state[0]), ("y", state[1]), ("theta", state[2]), ("ref_x", r[0]),
-                         ("ref_y", r[1]), ("v_nom", u_nom[0]), ("w_nom", u_nom[1]), ("v", st.u[0]), ("w", st.u[1]),
-                         ("h", st.h), ("active", st.active), ("feasible", st.feasible), ("rec_h", rst.h),
-                         ("rec_active", rst.active), ("rec_violates", float(c @ u_rec < d - 1e-9)),
-                         ("solve_ms", solve * 1e3)):
-            rec[key][k] = val
+        rst = filt(np.array([r[0], r[1], rh]), u_rec)
+        _record_tick(rec, k, t, state, r, u_nom, st, rst, u_rec, solve)
         state = step(state, st.u, dt, cfg.a)
         if progress:
             progress()
     rec["true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["x"], rec["y"]], 1))), float)
     rec["rec_true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["ref_x"], rec["ref_y"]], 1))), float)
     return rec
+
+
+def _record_tick(rec: dict, k: int, t: float, state, r, u_nom, st, rst, u_rec, solve: float) -> None:
+    """Tick k's row: the closed loop's state, inputs and barrier, and the recorded pose's decision."""
+    c, d = rst.constraint
+    row = {"t": t, "x": state[0], "y": state[1], "theta": state[2], "ref_x": r[0], "ref_y": r[1], "v_nom": u_nom[0],
+           "w_nom": u_nom[1], "v": st.u[0], "w": st.u[1], "h": st.h, "active": st.active, "feasible": st.feasible,
+           "rec_h": rst.h, "rec_active": rst.active, "rec_violates": float(c @ u_rec < d - 1e-9),
+           "solve_ms": solve * 1e3}
+    for key, val in row.items():
+        rec[key][k] = val
 
 
 def summarise(rec: dict, cfg: CBFConfig, truth_name: str, fail_below: float) -> dict:

@@ -85,17 +85,32 @@ TOP_KEYS = {"name", "scene", "up", "floor_height", "start", "goal", "goal_tolera
             "robot", "camera", "events"}
 
 
-def load_scenario(path: Path) -> Scenario:
+def _read_yaml(path: Path):
     import yaml
-    path = Path(path)
     try:
-        d = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except OSError as err:
         raise ConfigError(f"{path}: cannot read the scenario ({err.strerror or err})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file (a scenario is YAML)") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from None
+
+
+def _check_robot_and_camera(path: Path, sc: Scenario) -> None:
+    c = sc.camera
+    if not (8 <= c.width <= 1280 and 8 <= c.height_px <= 1024 and 10 <= c.hfov_deg < 170
+            and 10 <= c.vfov_deg < 170 and c.rate > 0):
+        raise ConfigError(f"{path}: camera: sides 8-1280 px, fields of view 10-170 deg and a positive rate")
+    if not 0 < c.height < 10:
+        raise ConfigError(f"{path}: camera.height: {c.height} m; the camera must be above the floor (0-10 m)")
+    if not (sc.robot.radius > 0 and sc.robot.height > 0 and sc.robot.a > 0 and sc.robot.speed > 0):
+        raise ConfigError(f"{path}: robot: radius, height, a and speed must be positive")
+
+
+def load_scenario(path: Path) -> Scenario:
+    path = Path(path)
+    d = _read_yaml(path)
     if not isinstance(d, dict):
         raise ConfigError(f"{path}: a scenario is a mapping of keys (name, scene, start, goal, ...)")
     bad = sorted(set(d) - TOP_KEYS)
@@ -130,14 +145,7 @@ def load_scenario(path: Path) -> Scenario:
                   robot=_section(path, "robot", d.get("robot"), Robot),
                   camera=_section(path, "camera", d.get("camera"), CameraMount),
                   events=tuple(_event(path, i, e) for i, e in enumerate(events)))
-    c = sc.camera
-    if not (8 <= c.width <= 1280 and 8 <= c.height_px <= 1024 and 10 <= c.hfov_deg < 170
-            and 10 <= c.vfov_deg < 170 and c.rate > 0):
-        raise ConfigError(f"{path}: camera: sides 8-1280 px, fields of view 10-170 deg and a positive rate")
-    if not 0 < c.height < 10:
-        raise ConfigError(f"{path}: camera.height: {c.height} m; the camera must be above the floor (0-10 m)")
-    if not (sc.robot.radius > 0 and sc.robot.height > 0 and sc.robot.a > 0 and sc.robot.speed > 0):
-        raise ConfigError(f"{path}: robot: radius, height, a and speed must be positive")
+    _check_robot_and_camera(path, sc)
     return sc
 
 
