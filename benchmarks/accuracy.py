@@ -47,12 +47,24 @@ PRESETS = ("paper", "fast")
 RATES = (10, 30, 100)
 RECIPE = "recipe.json"  # beside each run folder: what it was trained from
 # iSDF's own schedule and loss without this project's additions (no warm-up, clamp, cloud, band or average), as config keys.
-PREVIOUS_DEFAULT = [f"--set={kv}" for kv in (
-    "sampling.clamp_surface=false", "train.warmup_iters=0", "optim.lr=0.0004", "train.matmul_precision=highest",
-    "keyframes.test_model=current", "sampling.window_latest=2", "sampling.window_recent_keyframe=false",
-    "sampling.bound_keyframe_points=0", "loss.huber_delta=0.05", "loss.huber_per_delta=false",
-    "sampling.bound_frame_points=0",
-    "loss.trunc_distance=0.28327", "train.served_average=0")]
+PREVIOUS_DEFAULT = [
+    f"--set={kv}"
+    for kv in (
+        "sampling.clamp_surface=false",
+        "train.warmup_iters=0",
+        "optim.lr=0.0004",
+        "train.matmul_precision=highest",
+        "keyframes.test_model=current",
+        "sampling.window_latest=2",
+        "sampling.window_recent_keyframe=false",
+        "sampling.bound_keyframe_points=0",
+        "loss.huber_delta=0.05",
+        "loss.huber_per_delta=false",
+        "sampling.bound_frame_points=0",
+        "loss.trunc_distance=0.28327",
+        "train.served_average=0",
+    )
+]
 
 
 def rnbf(*args: str, capture: bool = False, threads: int | None = None, log: Path | None = None) -> str:
@@ -125,8 +137,17 @@ def train(dataset: Path, run: Path, *args: str, threads: int | None = None) -> P
 
 # The order the pool takes the runs in: the longest first, so that two workers finish together
 # (the paper preset's 1000-update run alone is a third of the work).
-COST = {"paper_r100_none": 0, "paper_r30_none": 1, "paper_r30_default": 2, "kitchen_paper": 3, "paper_r10_none": 4,
-        "kitchen_previous_default": 5, "fast_r100_none": 6, "fast_r30_default": 7, "fast_r30_none": 8}
+COST = {
+    "paper_r100_none": 0,
+    "paper_r30_none": 1,
+    "paper_r30_default": 2,
+    "kitchen_paper": 3,
+    "paper_r10_none": 4,
+    "kitchen_previous_default": 5,
+    "fast_r100_none": 6,
+    "fast_r30_default": 7,
+    "fast_r30_none": 8,
+}
 
 
 def train_all(jobs: list[tuple], workers: int) -> None:
@@ -149,16 +170,35 @@ def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[s
     """What to train on office0, by table row: (dataset, run folder, *train args)."""
     data = work / "office0_d435"
     if not (data / "manifest.json").exists():
-        rnbf("render", REPLICA / "mesh.ply", data, "--poses", REPLICA / "traj.txt", "--first", "300",
-             "--noise", "d435", "--seed", "0", "--force")
+        rnbf(
+            "render",
+            REPLICA / "mesh.ply",
+            data,
+            "--poses",
+            REPLICA / "traj.txt",
+            "--first",
+            "300",
+            "--noise",
+            "d435",
+            "--seed",
+            "0",
+            "--force",
+        )
     runs = {}
     for preset in presets:
         for rate in rates.get(preset, RATES):
-            runs[f"{preset} r{rate} floor-none"] = (data, work / f"{preset}_r{rate}_none", "--preset", preset,
-                                                    "--rate", str(rate), "--floor", "none")
+            runs[f"{preset} r{rate} floor-none"] = (
+                data,
+                work / f"{preset}_r{rate}_none",
+                "--preset",
+                preset,
+                "--rate",
+                str(rate),
+                "--floor",
+                "none",
+            )
         if preset in floors:
-            runs[f"{preset} r30 floor-default"] = (data, work / f"{preset}_r30_default", "--preset", preset,
-                                                   "--rate", "30")
+            runs[f"{preset} r30 floor-default"] = (data, work / f"{preset}_r30_default", "--preset", preset, "--rate", "30")
     runs["tsdf floor-none"] = (data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
     return runs
 
@@ -166,18 +206,28 @@ def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[s
 def score_office(work: Path, jobs: dict[str, tuple]) -> list[dict]:
     out = work / "office_eval"
     runs = {name: job[1] for name, job in jobs.items()}
-    report = json.loads(rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force",
-                             "--json", capture=True))
+    report = json.loads(
+        rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force", "--json", capture=True)
+    )
     rows = []
     for (name, run), r in zip(runs.items(), report["runs"]):
         obs = r["visible"]["observed"]
         meta = json.loads((run / "run.json").read_text())
-        rows.append({"name": name, "updates": r["updates"], "l1": obs["l1"], "signed": obs["signed"],
-                     "overestimated_5cm": obs["overestimated_5cm"], "grad_cosine_distance": r["visible"][
-                         "grad_cosine_distance"], "f_score": r.get("mesh", {}).get("f_score"),
-                     "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
-                     "wall_s": meta["wall_s"], "memory_mb": (r["memory_bytes"] or 0) / 2**20,
-                     "cloud_mb": meta.get("bound_cloud_mb")})
+        rows.append(
+            {
+                "name": name,
+                "updates": r["updates"],
+                "l1": obs["l1"],
+                "signed": obs["signed"],
+                "overestimated_5cm": obs["overestimated_5cm"],
+                "grad_cosine_distance": r["visible"]["grad_cosine_distance"],
+                "f_score": r.get("mesh", {}).get("f_score"),
+                "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
+                "wall_s": meta["wall_s"],
+                "memory_mb": (r["memory_bytes"] or 0) / 2**20,
+                "cloud_mb": meta.get("bound_cloud_mb"),
+            }
+        )
     return rows
 
 
@@ -195,8 +245,19 @@ def kitchen_jobs(work: Path) -> list[tuple]:
 
 
 def score_kitchen(work: Path, jobs: list[tuple]) -> list[dict]:
-    report = json.loads(rnbf("eval", *(j[1] for j in jobs), "--holdout", work / "kitchen_all", "--out",
-                             work / "kitchen_eval", "--force", "--json", capture=True))
+    report = json.loads(
+        rnbf(
+            "eval",
+            *(j[1] for j in jobs),
+            "--holdout",
+            work / "kitchen_all",
+            "--out",
+            work / "kitchen_eval",
+            "--force",
+            "--json",
+            capture=True,
+        )
+    )
     return report["runs"]
 
 
@@ -215,8 +276,9 @@ def main(argv=None) -> None:
     train_all(list(office.values()) + kitchen, args.jobs)
     office, kitchen = score_office(args.work, office), score_kitchen(args.work, kitchen)
     wall = time.perf_counter() - t0
-    write_result(ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office,
-                                                                 "kitchen": kitchen})
+    write_result(
+        ROOT / "docs" / "accuracy" / "accuracy.json", {"when": when(), "wall_s": wall, "office0": office, "kitchen": kitchen}
+    )
     record("accuracy", "python benchmarks/accuracy.py " + " ".join(argv) if argv else "make accuracy")
 
 

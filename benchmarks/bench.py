@@ -48,6 +48,7 @@ def _fixture_dataset(tmp: Path) -> Path:
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
+
     reader = open_source(ROOT / "fixtures" / "tum", None, ReadOptions())
     write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
     return tmp / "ds"
@@ -57,6 +58,7 @@ def _trainer(ds, cfg_over: dict, fast: bool, device: str):
     from rnbf_cli.config import Config
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     d = Dataset(ds)
     cfg = Config.from_dict(cfg_over)
     cfg.train.fast = fast
@@ -88,8 +90,10 @@ def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dic
         t_fast += timed(fast.step, 1, warm=0, sync=sync)
         t_ref += timed(ref.step, 1, warm=0, sync=sync)
     label = "reference_flushed" if device == "cpu" else "reference_default"
-    rows = {"fast": {"median_s": statistics.median(t_fast), "max_s": max(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
-            label: {"median_s": statistics.median(t_ref), "runs_s": [round(t, 4) for t in t_ref]}}
+    rows = {
+        "fast": {"median_s": statistics.median(t_fast), "max_s": max(t_fast), "runs_s": [round(t, 4) for t in t_fast]},
+        label: {"median_s": statistics.median(t_ref), "runs_s": [round(t, 4) for t in t_ref]},
+    }
     if device == "cpu":
         slow = _trainer(ds, cfg_over, False, device)
         torch.set_flush_denormal(False)  # the trainer flushes on creation; the default setting is off
@@ -98,9 +102,14 @@ def bench_training(ds, name: str, cfg_over: dict, device: str, reps: int) -> dic
         torch.set_flush_denormal(True)
     pts = fast.cfg.sampling.rays_per_frame * 5 * (fast.cfg.sampling.n_strat + fast.cfg.sampling.n_surf)
     f = rows["fast"]["median_s"]
-    out = {"name": name, "points_per_update": pts, **rows,
-           "fast_updates_per_s": 1 / f, "fast_points_per_s": pts / f,
-           "ratio_vs_reference_default": rows["reference_default"]["median_s"] / f}
+    out = {
+        "name": name,
+        "points_per_update": pts,
+        **rows,
+        "fast_updates_per_s": 1 / f,
+        "fast_points_per_s": pts / f,
+        "ratio_vs_reference_default": rows["reference_default"]["median_s"] / f,
+    }
     if "reference_flushed" in rows:
         out["ratio_vs_reference_flushed"] = rows["reference_flushed"]["median_s"] / f
     return out
@@ -135,11 +144,15 @@ def bench_busy_neighbour(ds, cfg_over: dict, reps: int) -> dict:
     finally:
         hog.kill()
         hog.wait()
-    return {"name": "training update beside one busy process (paper size, 2 cores)",
-            "idle_mean_s": statistics.mean(idle), "busy_mean_s": statistics.mean(busy),
-            "idle_median_s": statistics.median(idle), "busy_median_s": statistics.median(busy),
-            "ratio_mean": statistics.mean(busy) / statistics.mean(idle),
-            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT")}
+    return {
+        "name": "training update beside one busy process (paper size, 2 cores)",
+        "idle_mean_s": statistics.mean(idle),
+        "busy_mean_s": statistics.mean(busy),
+        "idle_median_s": statistics.median(idle),
+        "busy_median_s": statistics.median(busy),
+        "ratio_mean": statistics.mean(busy) / statistics.mean(idle),
+        "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"),
+    }
 
 
 def bench_query(cfg_over: dict, name: str) -> list[dict]:
@@ -147,6 +160,7 @@ def bench_query(cfg_over: dict, name: str) -> list[dict]:
     from rnbf_cli.sdf.model import SDFModel
     from rnbf_cli.sdf.online import query_model
     from rnbf_cli.sdf.query import SmallBatchQuery
+
     torch.manual_seed(0)
     model = SDFModel(Config.from_dict(cfg_over).model)
     q = SmallBatchQuery(model)
@@ -158,10 +172,16 @@ def bench_query(cfg_over: dict, name: str) -> list[dict]:
         small = timed(lambda p=p: q(p), 300, warm=10)
         fused = timed(lambda p=p: query_model(model, p), 60, warm=5)
         best = min(statistics.median(small), statistics.median(fused))
-        out.append({"name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
-                    "reference_ms": statistics.median(ref) * 1e3, "numpy_small_batch_ms": statistics.median(small) * 1e3,
-                    "torch_fused_ms": statistics.median(fused) * 1e3, "fast_ms": best * 1e3,
-                    "ratio": statistics.median(ref) / best})
+        out.append(
+            {
+                "name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
+                "reference_ms": statistics.median(ref) * 1e3,
+                "numpy_small_batch_ms": statistics.median(small) * 1e3,
+                "torch_fused_ms": statistics.median(fused) * 1e3,
+                "fast_ms": best * 1e3,
+                "ratio": statistics.median(ref) / best,
+            }
+        )
     return out
 
 
@@ -174,6 +194,7 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
     from rnbf_cli.control.plane import PlanarFrame
     from rnbf_cli.fields.neural import NeuralField
     from rnbf_cli.sdf.model import SDFModel
+
     cfg = CBFConfig()
     rng = np.random.default_rng(0)
     probs = [(rng.normal(size=2), rng.normal(size=2), float(rng.normal())) for _ in range(200)]
@@ -186,31 +207,43 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
     filt = SafetyFilter(field, PlanarFrame.from_up([0, 0, 1], [0, 0, 0]), cfg)
     state, u_nom = np.array([0.2, -0.1, 0.3]), np.array([0.5, 0.2])
     whole = timed(lambda: filt(state, u_nom), 300, warm=10)
-    return [{"name": "CBF-QP solve (2 inputs, barrier + box constraints)", "reference": "Clarabel (interior point)",
-             "reference_ms": statistics.median(ref) * 1e3, "fast_ms": statistics.median(fast) * 1e3,
-             "ratio": statistics.median(ref) / statistics.median(fast)},
-            {"name": "safety filter step: SDF + gradient at the robot (paper size) + closed-form QP",
-             "fast_ms": statistics.median(whole) * 1e3, "rate_hz": 1 / statistics.median(whole)}]
+    return [
+        {
+            "name": "CBF-QP solve (2 inputs, barrier + box constraints)",
+            "reference": "Clarabel (interior point)",
+            "reference_ms": statistics.median(ref) * 1e3,
+            "fast_ms": statistics.median(fast) * 1e3,
+            "ratio": statistics.median(ref) / statistics.median(fast),
+        },
+        {
+            "name": "safety filter step: SDF + gradient at the robot (paper size) + closed-form QP",
+            "fast_ms": statistics.median(whole) * 1e3,
+            "rate_hz": 1 / statistics.median(whole),
+        },
+    ]
 
 
 def bench_ingest(tmp: Path) -> list[dict]:
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
+
     out = []
-    for label, src in (("ROS2 mcap bag (fixture, 160x120)", ROOT / "fixtures" / "scene_mcap"),
-                       ("7-Scenes folder (640x480, 200 frames)", ROOT.parent / "shared" / "data" / "7scenes-redkitchen")):
+    for label, src in (
+        ("ROS2 mcap bag (fixture, 160x120)", ROOT / "fixtures" / "scene_mcap"),
+        ("7-Scenes folder (640x480, 200 frames)", ROOT.parent / "shared" / "data" / "7scenes-redkitchen"),
+    ):
         if not src.exists():
             continue
         ts = []
         for k in range(3):
             reader = open_source(src, None, ReadOptions())
             t = time.perf_counter()
-            m = write_dataset(iter(reader), tmp / f"ing{len(out)}_{k}", source=str(src), source_format="x",
-                              drops=reader.drops)
+            m = write_dataset(iter(reader), tmp / f"ing{len(out)}_{k}", source=str(src), source_format="x", drops=reader.drops)
             ts.append(time.perf_counter() - t)
-        out.append({"name": f"ingest {label}", "frames": m["frame_count"],
-                    "frames_per_s": m["frame_count"] / statistics.median(ts)})
+        out.append(
+            {"name": f"ingest {label}", "frames": m["frame_count"], "frames_per_s": m["frame_count"] / statistics.median(ts)}
+        )
     return out
 
 
@@ -221,18 +254,23 @@ def bench_end_to_end(tmp: Path) -> dict | None:
     exe = [sys.executable, "-m", "rnbf_cli.cli.main"]
     subprocess.run(exe + ["ingest", str(src), str(tmp / "k7")], check=True, capture_output=True)
     t = time.perf_counter()
-    r = subprocess.run(exe + ["train", str(tmp / "k7"), "--out", str(tmp / "k7run"), "--json"], check=True,
-                       capture_output=True)
+    r = subprocess.run(exe + ["train", str(tmp / "k7"), "--out", str(tmp / "k7run"), "--json"], check=True, capture_output=True)
     wall = time.perf_counter() - t
     s = json.loads(r.stdout)
-    return {"name": "rnbf train 7scenes-redkitchen (default config, simulated 10 Hz)", "wall_s": wall,
-            "sequence_s": s["sequence_s"], "real_time_factor": wall / s["sequence_s"], "updates": s["updates"],
-            "train_updates_per_s": s["updates_per_s"]}
+    return {
+        "name": "rnbf train 7scenes-redkitchen (default config, simulated 10 Hz)",
+        "wall_s": wall,
+        "sequence_s": s["sequence_s"],
+        "real_time_factor": wall / s["sequence_s"],
+        "updates": s["updates"],
+        "train_updates_per_s": s["updates_per_s"],
+    }
 
 
 def preset(name: str) -> dict:
     """A preset (rnbf_cli/presets.py) as the nested dict Config.from_dict takes."""
     from rnbf_cli.presets import preset_values
+
     out: dict = {}
     for dotted, value in preset_values(name).items():
         sec, key = dotted.split(".")
@@ -254,25 +292,32 @@ def main(argv=None) -> None:
     ap.add_argument("--no-markdown", action="store_true", help="leave BENCHMARKS.md as it is")
     args = ap.parse_args(argv)
     cmd = "make bench" if not argv else "python benchmarks/bench.py " + " ".join(argv)
-    res = {"machine": machine(), "command": cmd, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "device": args.device}
+    res = {
+        "machine": machine(),
+        "command": cmd,
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "device": args.device,
+    }
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         ds = _fixture_dataset(tmp)
         print("training update, paper size ...", flush=True)
-        res["train_paper"] = bench_training(ds, "training update, paper preset (4x256, 297-d PE, bf16 products), 1000 rays x 27",
-                                            PAPER, args.device, args.reps)
+        res["train_paper"] = bench_training(
+            ds, "training update, paper preset (4x256, 297-d PE, bf16 products), 1000 rays x 27", PAPER, args.device, args.reps
+        )
         res["train_paper_shares"] = bench_step_shares(ds, PAPER, args.device)
         if args.device == "cpu":
             print("training update beside a busy process ...", flush=True)
             res["busy_neighbour"] = bench_busy_neighbour(ds, PAPER, args.reps)
         print("training update, fast preset ...", flush=True)
-        res["train_fast_preset"] = bench_training(ds, "training update, fast preset (8-level hashed grid, 2x64), "
-                                                  "1000 rays x 27", FAST, args.device, args.reps)
+        res["train_fast_preset"] = bench_training(
+            ds, "training update, fast preset (8-level hashed grid, 2x64), 1000 rays x 27", FAST, args.device, args.reps
+        )
         res["train_fast_shares"] = bench_step_shares(ds, FAST, args.device)
         print("training update, CPU preset ...", flush=True)
-        res["train_cpu_preset"] = bench_training(ds, "training update, CPU preset (3x64), 500 rays x 27",
-                                                 CPU_PRESET, args.device, args.reps)
+        res["train_cpu_preset"] = bench_training(
+            ds, "training update, CPU preset (3x64), 500 rays x 27", CPU_PRESET, args.device, args.reps
+        )
         if args.device == "cpu":
             print("queries ...", flush=True)
             res["query"] = bench_query(PAPER, "paper size") + bench_query(CPU_PRESET, "CPU preset")

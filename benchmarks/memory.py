@@ -28,14 +28,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SEVEN = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
-PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100},
-          "train": {"clock": "simulated", "rate": 10.0, "checkpoint_every": 1000}}
+PRESET = {
+    "model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1},
+    "sampling": {"rays_per_frame": 100},
+    "train": {"clock": "simulated", "rate": 10.0, "checkpoint_every": 1000},
+}
 
 
 def looped_dataset(out: Path, loops: int) -> Path:
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import DropLog, Frame, ReadOptions
+
     src = open_source(SEVEN, None, ReadOptions())
     span = src.entries[-1].stamp - src.entries[0].stamp + 1 / 30
 
@@ -43,6 +47,7 @@ def looped_dataset(out: Path, loops: int) -> Path:
         for k in range(loops):
             for f in src:
                 yield Frame(f.index, f.timestamp + k * span, f.depth, f.pose, f.intrinsics, f.rgb, f.name)
+
     write_dataset(frames(), out, source=f"{SEVEN} x{loops}", source_format="7scenes", drops=DropLog())
     return out
 
@@ -51,13 +56,20 @@ def one_run(ds: Path, out: Path, updates: int, budget_mb: float) -> dict:
     """In this process: train, then report the peak resident memory."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
+
     cfg = Config.from_dict(PRESET | {"keyframes": {"max_memory_mb": budget_mb}})
     cfg.train.max_updates = updates
     t = time.perf_counter()
     s = train_run(ds, out, cfg)
-    return {"budget_mb": budget_mb, "updates": s["updates"], "keyframes": s["keyframes"],
-            "keyframes_evicted": s["keyframes_evicted"], "keyframe_mb": s["keyframe_mb"],
-            "peak_rss_mb": peak_resident_mb(), "wall_s": time.perf_counter() - t}
+    return {
+        "budget_mb": budget_mb,
+        "updates": s["updates"],
+        "keyframes": s["keyframes"],
+        "keyframes_evicted": s["keyframes_evicted"],
+        "keyframe_mb": s["keyframe_mb"],
+        "peak_rss_mb": peak_resident_mb(),
+        "wall_s": time.perf_counter() - t,
+    }
 
 
 def peak_resident_mb() -> float:
@@ -82,13 +94,27 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         ds = looped_dataset(Path(tmp) / "looped", args.loops)
         for b in args.budget_mb:
-            r = subprocess.run([sys.executable, __file__, "--updates", str(args.updates), "--child", str(ds),
-                                str(Path(tmp) / f"run{b:g}"), str(b)], capture_output=True, text=True, check=True)
+            r = subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--updates",
+                    str(args.updates),
+                    "--child",
+                    str(ds),
+                    str(Path(tmp) / f"run{b:g}"),
+                    str(b),
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             res["runs"].append(json.loads(r.stdout.strip().splitlines()[-1]))
             print(res["runs"][-1], flush=True)
     Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
     if Path(args.out).resolve() == (ROOT / "docs" / "bench" / "memory.json").resolve():
         from results import record
+
         record("memory", command)
 
 

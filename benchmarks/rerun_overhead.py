@@ -23,15 +23,33 @@ from pathlib import Path
 from results import record, when, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
-DEMO = ["--clock", "every-frame", "--snapshot-every", "1", "--set", "model.hidden_layers=3",
-        "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1", "--set", "sampling.rays_per_frame=100",
-        "--set", "optim.lr=0.0013"]
+DEMO = [
+    "--clock",
+    "every-frame",
+    "--snapshot-every",
+    "1",
+    "--set",
+    "model.hidden_layers=3",
+    "--set",
+    "model.hidden_dim=64",
+    "--set",
+    "model.concat_layer=1",
+    "--set",
+    "sampling.rays_per_frame=100",
+    "--set",
+    "optim.lr=0.0013",
+]
 
 
 def rnbf(*args) -> tuple[float, str]:
     start = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)],
+        check=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    ).stdout
     return time.perf_counter() - start, out
 
 
@@ -53,18 +71,25 @@ def main() -> None:
                 runs[mode]["command_s"].append(wall)
                 runs[mode]["train_s"].append(json.loads((run / "run.json").read_text())["wall_s"])
                 if mode == "rerun":
-                    in_recorder.append(json.loads(out[out.index("{"):])["rerun"]["seconds_in_recorder"])
+                    in_recorder.append(json.loads(out[out.index("{") :])["rerun"]["seconds_in_recorder"])
         size = (tmp / "rerun0.rrd").stat().st_size
     med = {m: {k: statistics.median(v) for k, v in d.items()} for m, d in runs.items()}
     best = {m: {k: min(v) for k, v in d.items()} for m, d in runs.items()}
     share = [r / t for r, t in zip(in_recorder, runs["rerun"]["train_s"])]
-    out = {"repeats": a.repeat, "runs": runs, "median": med, "min": best, "recording_mb": round(size / 1e6, 2),
-           "overhead_command": round(med["rerun"]["command_s"] / med["plain"]["command_s"] - 1, 4),
-           "overhead_train": round(med["rerun"]["train_s"] / med["plain"]["train_s"] - 1, 4),
-           "overhead_train_min": round(best["rerun"]["train_s"] / best["plain"]["train_s"] - 1, 4),
-           "seconds_in_recorder": in_recorder, "in_recorder_share_median": round(statistics.median(share), 4),
-           "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
-           "when": when()}
+    out = {
+        "repeats": a.repeat,
+        "runs": runs,
+        "median": med,
+        "min": best,
+        "recording_mb": round(size / 1e6, 2),
+        "overhead_command": round(med["rerun"]["command_s"] / med["plain"]["command_s"] - 1, 4),
+        "overhead_train": round(med["rerun"]["train_s"] / med["plain"]["train_s"] - 1, 4),
+        "overhead_train_min": round(best["rerun"]["train_s"] / best["plain"]["train_s"] - 1, 4),
+        "seconds_in_recorder": in_recorder,
+        "in_recorder_share_median": round(statistics.median(share), 4),
+        "command": f"python benchmarks/rerun_overhead.py --repeat {a.repeat}",
+        "when": when(),
+    }
     write_result(a.out, out)
     record("rerun", "make bench-rerun")
 

@@ -39,8 +39,17 @@ def _cpu_name() -> str:
                 flags = set(value.split())
     except OSError:
         pass
-    isa = "AMX" if "amx_tile" in flags else "AVX512-BF16" if "avx512_bf16" in flags else \
-        "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
+    isa = (
+        "AMX"
+        if "amx_tile" in flags
+        else "AVX512-BF16"
+        if "avx512_bf16" in flags
+        else "AVX-512"
+        if "avx512f" in flags
+        else "AVX2"
+        if "avx2" in flags
+        else ""
+    )
     return ", ".join(x for x in (name, f"family {family}" if family else "", isa) if x)
 
 
@@ -48,15 +57,23 @@ def machine() -> dict:
     """The CPU (model, family and the widest matrix instructions: AMX, AVX512-BF16 or AVX2, which
     set a training update's speed up to 3x), cores and torch's version and threads."""
     import torch
-    return {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "torch": torch.__version__, "python": platform.python_version(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+    return {
+        "cpu": _cpu_name(),
+        "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
 
 
 def commit() -> str:
     """The checked-out commit, with "+changes" when rnbf_cli or benchmarks differ from it."""
+
     def git(*args):
         return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
     head = git("rev-parse", "--short", "HEAD") or "unknown"
     return head + ("+changes" if git("status", "--porcelain", "--", "rnbf_cli", "benchmarks") else "")
 
@@ -64,6 +81,7 @@ def commit() -> str:
 def record(section: str, command: str) -> dict:
     """Note that `command` has just made `section`'s result, here and now, and rewrite BENCHMARKS.md."""
     from results_page import write_page
+
     known = json.loads(PROVENANCE.read_text()) if PROVENANCE.exists() else {}
     known[section] = {"command": command, "commit": commit(), "date": when(), "machine": machine()}
     PROVENANCE.write_text(json.dumps(known, indent=2, sort_keys=True) + "\n")

@@ -30,20 +30,38 @@ from results import record, when, write_result
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"seeds": [0, 1], "grid": {"loss.near_surface": ["l1", "huber"]}}
 SWEEPS = {
-    "tiny": {**GRID, "eval": ["--no-mesh", "--every", "10"],
-             "set": {"model.hidden_layers": 2, "model.hidden_dim": 32, "model.concat_layer": 1,
-                     "sampling.rays_per_frame": 40, "keyframes.test_rays": 40, "train.rate": 5,
-                     "floor.method": "none"}},
-    "fixture": {**GRID, "eval": ["--no-mesh"],
-                "set": {"model.hidden_layers": 3, "model.hidden_dim": 64, "model.concat_layer": 1,
-                        "sampling.rays_per_frame": 150, "optim.lr": 0.0013, "floor.method": "none",
-                        "train.clock": "every-frame", "train.checkpoint_every": 1000}},
+    "tiny": {
+        **GRID,
+        "eval": ["--no-mesh", "--every", "10"],
+        "set": {
+            "model.hidden_layers": 2,
+            "model.hidden_dim": 32,
+            "model.concat_layer": 1,
+            "sampling.rays_per_frame": 40,
+            "keyframes.test_rays": 40,
+            "train.rate": 5,
+            "floor.method": "none",
+        },
+    },
+    "fixture": {
+        **GRID,
+        "eval": ["--no-mesh"],
+        "set": {
+            "model.hidden_layers": 3,
+            "model.hidden_dim": 64,
+            "model.concat_layer": 1,
+            "sampling.rays_per_frame": 150,
+            "optim.lr": 0.0013,
+            "floor.method": "none",
+            "train.clock": "every-frame",
+            "train.checkpoint_every": 1000,
+        },
+    },
 }
 
 
 def rnbf(*args) -> None:
-    subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", *map(str, args)], check=True, stdout=subprocess.DEVNULL)
 
 
 def timed_sweep(spec: Path, work: Path, jobs: int) -> float:
@@ -54,8 +72,9 @@ def timed_sweep(spec: Path, work: Path, jobs: int) -> float:
 
 def one_sweep(tmp: Path, name: str, repeat: int) -> dict:
     spec = tmp / f"{name}.yaml"
-    spec.write_text(yaml.safe_dump({"datasets": [str(tmp / "ds")], "gt": str(ROOT / "fixtures" / "scene_mesh.ply"),
-                                    **SWEEPS[name]}))
+    spec.write_text(
+        yaml.safe_dump({"datasets": [str(tmp / "ds")], "gt": str(ROOT / "fixtures" / "scene_mesh.ply"), **SWEEPS[name]})
+    )
     times: dict[int, list[float]] = {1: [], 2: []}
     for k in range(repeat):
         for jobs in (1, 2):
@@ -63,10 +82,17 @@ def one_sweep(tmp: Path, name: str, repeat: int) -> dict:
     cells = [json.loads((tmp / f"{name}_jobs{j}_0" / "results.json").read_text())["cells"] for j in (1, 2)]
     l1 = [[round(100 * c["result"]["runs"][0]["visible"]["observed"]["l1"], 3) for c in cs] for cs in cells]
     t1, t2 = statistics.median(times[1]), statistics.median(times[2])
-    return {"cells": 4, "repeats": repeat, "jobs1_s": round(t1, 1), "jobs2_s": round(t2, 1),
-            "ratio": round(t2 / t1, 3), "jobs1_all_s": [round(t, 1) for t in times[1]],
-            "jobs2_all_s": [round(t, 1) for t in times[2]],
-            "visible_l1_cm": {"jobs1": l1[0], "jobs2": l1[1]}, "same_results": l1[0] == l1[1]}
+    return {
+        "cells": 4,
+        "repeats": repeat,
+        "jobs1_s": round(t1, 1),
+        "jobs2_s": round(t2, 1),
+        "ratio": round(t2 / t1, 3),
+        "jobs1_all_s": [round(t, 1) for t in times[1]],
+        "jobs2_all_s": [round(t, 1) for t in times[2]],
+        "visible_l1_cm": {"jobs1": l1[0], "jobs2": l1[1]},
+        "same_results": l1[0] == l1[1],
+    }
 
 
 def main() -> None:
@@ -80,9 +106,11 @@ def main() -> None:
         tmp = Path(tmp)
         rnbf("ingest", ROOT / "fixtures" / "tum", tmp / "ds")
         for name in a.sweeps:
-            out[name] = {**one_sweep(tmp, name, a.repeat),
-                         "command": f"python benchmarks/sweep.py --sweeps {name} --repeat {a.repeat}",
-                         "when": when()}
+            out[name] = {
+                **one_sweep(tmp, name, a.repeat),
+                "command": f"python benchmarks/sweep.py --sweeps {name} --repeat {a.repeat}",
+                "when": when(),
+            }
     write_result(a.out, out)
     record("sweep", "make bench-sweep")
 

@@ -226,8 +226,11 @@ def _scalar(value, tp, meta: dict):
 
 
 def _in_range(v, meta: dict) -> bool:
-    return not ((meta.get("ge") is not None and v < meta["ge"]) or (meta.get("gt") is not None and v <= meta["gt"])
-                or (meta.get("le") is not None and v > meta["le"]))
+    return not (
+        (meta.get("ge") is not None and v < meta["ge"])
+        or (meta.get("gt") is not None and v <= meta["gt"])
+        or (meta.get("le") is not None and v > meta["le"])
+    )
 
 
 def check_value(key: str, value, tp, meta: dict):
@@ -265,12 +268,14 @@ class Config:
 
     def dump(self, path: Path) -> None:
         from rnbf_cli.io import atomic_write_text
+
         atomic_write_text(path, self.to_yaml())
 
     def write_file(self, path: Path, force: bool = False) -> None:
         """The config as a user's file (`rnbf dump-config OUT`): an existing file is replaced only
         with --force, and only when it is an rnbf config already (output.output_file)."""
         from rnbf_cli.output import output_file
+
         with output_file(path, force, kind="config file", accept=is_config_file) as tmp:
             tmp.write_text(self.to_yaml(), errors="surrogateescape")
 
@@ -342,19 +347,24 @@ class Config:
 
     def _check_combinations(self) -> None:
         from rnbf_cli.geometry.up import parse_up
+
         m, s, t = self.model, self.sampling, self.train
         if not m.concat_layer < m.hidden_layers:
-            raise ConfigError(f"model.concat_layer {m.concat_layer}: expected an integer that indexes a hidden "
-                              f"layer, 0 to {m.hidden_layers - 1} (model.hidden_layers - 1)")
+            raise ConfigError(
+                f"model.concat_layer {m.concat_layer}: expected an integer that indexes a hidden "
+                f"layer, 0 to {m.hidden_layers - 1} (model.hidden_layers - 1)"
+            )
         if not m.grid_fine_cell <= m.grid_coarse_cell:
-            raise ConfigError(f"model.grid_fine_cell {m.grid_fine_cell}: expected a number at most "
-                              f"model.grid_coarse_cell ({m.grid_coarse_cell})")
+            raise ConfigError(
+                f"model.grid_fine_cell {m.grid_fine_cell}: expected a number at most "
+                f"model.grid_coarse_cell ({m.grid_coarse_cell})"
+            )
         if s.cloud_rays > 0 and s.bound_frame_points == 0:
-            raise ConfigError(f"sampling.cloud_rays {s.cloud_rays}: replays the frame cloud, which needs "
-                              f"sampling.bound_frame_points > 0")
+            raise ConfigError(
+                f"sampling.cloud_rays {s.cloud_rays}: replays the frame cloud, which needs sampling.bound_frame_points > 0"
+            )
         if not s.min_depth < s.max_depth:
-            raise ConfigError(f"sampling.min_depth {s.min_depth}: expected a number below sampling.max_depth "
-                              f"({s.max_depth})")
+            raise ConfigError(f"sampling.min_depth {s.min_depth}: expected a number below sampling.max_depth ({s.max_depth})")
         if not (t.device in ("auto", "cpu", "cuda") or (t.device.startswith("cuda:") and t.device[5:].isdigit())):
             raise ConfigError(f"train.device '{t.device}': expected auto, cpu, cuda or cuda:N")
         parse_up(self.floor.up)
@@ -391,12 +401,12 @@ def is_config_file(path: Path) -> bool:
     return isinstance(data, dict) and bool(data) and set(data) <= set(Config.sections())
 
 
-def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any],
-                 preset: str | None = None) -> Config:
+def build_config(config_file: Path | None, sets: list[str] | None, flags: dict[str, Any], preset: str | None = None) -> Config:
     """Defaults, then the preset (rnbf_cli/presets.py; None: the default one; "bare" lays
     nothing over the defaults, the paper's exact settings), then a --config YAML, then --set
     key=value, then the explicit flags (None: unset)."""
     from rnbf_cli.presets import preset_values
+
     cfg = Config()
     for dotted, value in preset_values(preset).items():
         cfg.set(dotted, value)

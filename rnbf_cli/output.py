@@ -40,8 +40,14 @@ def check_not_an_input(out: Path, inputs: Iterable) -> None:
             raise ConfigError(f"{out}: the output would replace this command's input {src}; choose another output")
 
 
-def check_replaceable(out: Path, force: bool, marker: str | None, kind: str,
-                      hint: str = "pass --force to overwrite it", own: tuple[str, ...] | None = None) -> None:
+def check_replaceable(
+    out: Path,
+    force: bool,
+    marker: str | None,
+    kind: str,
+    hint: str = "pass --force to overwrite it",
+    own: tuple[str, ...] | None = None,
+) -> None:
     """Refuse an existing non-empty `out` unless --force, and even then unless rnbf wrote it
     (its `marker` file says which kind of folder it is; with `own`, the name patterns of every
     entry such a folder holds, so a file the user added is never deleted with it)."""
@@ -53,14 +59,19 @@ def check_replaceable(out: Path, force: bool, marker: str | None, kind: str,
     if not force:
         raise OutputExistsError(f"{out}: already exists; {hint}")
     if out.is_symlink() or not out.is_dir() or (marker is not None and not (out / marker).is_file()):
-        raise OutputExistsError(f"{out}: exists and is not an rnbf {kind}" + (f" (no {marker})" if marker else "")
-                                + "; refusing to replace it, even with --force")
+        raise OutputExistsError(
+            f"{out}: exists and is not an rnbf {kind}"
+            + (f" (no {marker})" if marker else "")
+            + "; refusing to replace it, even with --force"
+        )
     if own is not None:
         import fnmatch
+
         foreign = sorted(p.name for p in out.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in own))
         if foreign:
-            raise OutputExistsError(f"{out / foreign[0]}: not written by rnbf; move it out of the {kind} "
-                                    f"before replacing it with --force")
+            raise OutputExistsError(
+                f"{out / foreign[0]}: not written by rnbf; move it out of the {kind} before replacing it with --force"
+            )
 
 
 def check_file_replaceable(path: Path, force: bool, kind: str, accept: Callable[[Path], bool] | None) -> None:
@@ -95,8 +106,9 @@ def locked(out: Path) -> Iterator[None]:
         except OSError as err:
             os.close(fd)
             if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise OutputExistsError(f"{out}: another rnbf command is writing it now (lock {path}); "
-                                        f"wait for it, or choose another output") from None
+                raise OutputExistsError(
+                    f"{out}: another rnbf command is writing it now (lock {path}); wait for it, or choose another output"
+                ) from None
             raise
         try:
             same = os.fstat(fd).st_ino == os.stat(path).st_ino
@@ -144,8 +156,16 @@ def swap_in(tmp: Path, out: Path) -> None:
 
 
 @contextmanager
-def output_dir(out: Path, force: bool = False, *, marker: str | None, kind: str, inputs: Iterable = (),
-               hint: str = "pass --force to overwrite it", own: tuple[str, ...] | None = None) -> Iterator[Path]:
+def output_dir(
+    out: Path,
+    force: bool = False,
+    *,
+    marker: str | None,
+    kind: str,
+    inputs: Iterable = (),
+    hint: str = "pass --force to overwrite it",
+    own: tuple[str, ...] | None = None,
+) -> Iterator[Path]:
     """Build a folder output aside and swap it in when the block succeeds.
 
     An exception (or Ctrl-C) removes the folder aside, so `out` is either the old content or the
@@ -166,8 +186,9 @@ def output_dir(out: Path, force: bool = False, *, marker: str | None, kind: str,
 
 
 @contextmanager
-def output_file(path: Path, force: bool = False, *, kind: str, inputs: Iterable = (),
-                accept: Callable[[Path], bool] | None = None) -> Iterator[Path]:
+def output_file(
+    path: Path, force: bool = False, *, kind: str, inputs: Iterable = (), accept: Callable[[Path], bool] | None = None
+) -> Iterator[Path]:
     """Yield a temp path beside a single-file output (for writers that open the file themselves:
     numpy, trimesh, cv2, torch, rerun) and rename it onto `path` when the block succeeds."""
     path = Path(path)
@@ -184,16 +205,18 @@ def output_file(path: Path, force: bool = False, *, kind: str, inputs: Iterable 
             raise
 
 
-def check_file_output(path: Path, force: bool, *, kind: str, inputs: Iterable = (),
-                      accept: Callable[[Path], bool] | None = None) -> None:
+def check_file_output(
+    path: Path, force: bool, *, kind: str, inputs: Iterable = (), accept: Callable[[Path], bool] | None = None
+) -> None:
     """The checks of `output_file` alone, before a long computation, so it fails fast."""
     check_not_an_input(path, inputs)
     check_file_replaceable(path, force, kind, accept)
 
 
 @contextmanager
-def work_dir(out: Path, force: bool, *, marker: str, kind: str, inputs: Iterable = (),
-             adopt: Callable[[Path], bool] | None = None) -> Iterator[Path]:
+def work_dir(
+    out: Path, force: bool, *, marker: str, kind: str, inputs: Iterable = (), adopt: Callable[[Path], bool] | None = None
+) -> Iterator[Path]:
     """A folder that a command fills over time and resumes (a sweep's or a simulation's): taken
     only when it is empty or rnbf's own (its marker; or `adopt` recognises one an earlier rnbf
     wrote before it had a marker), cleared with --force, locked while in use. No input may lie
@@ -205,8 +228,7 @@ def work_dir(out: Path, force: bool, *, marker: str, kind: str, inputs: Iterable
             raise OutputExistsError(f"{out}: exists and is not a folder; choose another output")
         if out.exists() and any(out.iterdir()):
             if not (out / marker).is_file() and not (adopt is not None and adopt(out)):
-                raise OutputExistsError(f"{out}: exists and is not an rnbf {kind} (no {marker}); "
-                                        f"choose another output")
+                raise OutputExistsError(f"{out}: exists and is not an rnbf {kind} (no {marker}); choose another output")
             if force:
                 shutil.rmtree(out)
         out.mkdir(parents=True, exist_ok=True)
@@ -231,7 +253,9 @@ def safe_name(name, what: str, where: str) -> str:
     """A name read from a file that becomes a path component (a scenario's, a sweep cell's):
     letters, digits and . _ - only, not starting with a dot, so it can never leave its folder."""
     import re
+
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,127}", name):
-        raise ConfigError(f"{where}: {what} {name!r} is not a safe folder name "
-                          "(letters, digits, '.', '_', '-'; not starting with '.')")
+        raise ConfigError(
+            f"{where}: {what} {name!r} is not a safe folder name (letters, digits, '.', '_', '-'; not starting with '.')"
+        )
     return name

@@ -14,6 +14,7 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, dpi=None, **kw):
     """As `pyplot.subplots`: a figure and its axes, on an Agg canvas of its own."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
     fig = Figure(figsize=figsize, dpi=dpi)
     FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **kw)
@@ -22,6 +23,7 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, dpi=None, **kw):
 def save_png(fig, path: Path, **kw) -> Path:
     """Write a figure as PNG atomically (a reader never sees half a file)."""
     from rnbf_cli.io import atomic_path
+
     with atomic_path(Path(path)) as tmp:
         fig.savefig(tmp, format="png", **kw)
     return Path(path)

@@ -54,6 +54,7 @@ def _read_json(path: Path, what: str):
 def load_torch_file(path: Path, what: str = "model file") -> dict:
     """A model, snapshot or checkpoint file, or an InputError naming it when missing or corrupt."""
     import torch
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: {what} missing (is the run complete? try --resume)")
@@ -72,6 +73,7 @@ class WriteError(InputError):
 
 def save_torch_file(path: Path, state: dict) -> None:
     import torch
+
     try:
         with atomic_path(Path(path)) as tmp:
             torch.save(state, tmp)
@@ -87,8 +89,7 @@ class RunFolder:
         if not (self.path / RUN_JSON).is_file():
             raise InputError(f"{self.path}: not a run folder (no {RUN_JSON}); train one with 'rnbf train'")
         self.meta = _read_json(self.path / RUN_JSON, "run metadata")
-        if not isinstance(self.meta, dict) or not isinstance(self.meta.get("dataset"), str) \
-                or not self.meta["dataset"]:
+        if not isinstance(self.meta, dict) or not isinstance(self.meta.get("dataset"), str) or not self.meta["dataset"]:
             raise InputError(f"{self.path / RUN_JSON}: not rnbf run metadata (no dataset path)")
         idx = self.path / SNAPSHOT_INDEX
         self.snapshots: list[dict] = _read_json(idx, "snapshot index") if idx.exists() else []
@@ -111,11 +112,13 @@ class RunFolder:
         import numpy as np
 
         from rnbf_cli.geometry.up import resolve_up
+
         up = self.meta.get("up")
         return np.asarray(up, float) if up is not None else resolve_up(self.config().floor.up, poses)
 
     def config(self):
         from rnbf_cli.config import Config
+
         return Config.load(self.path / CONFIG)
 
     def floor_plane(self):
@@ -123,6 +126,7 @@ class RunFolder:
         if self.floor is None:
             return None
         from rnbf_cli.perception.floor import FloorPlane
+
         try:
             return FloorPlane.from_dict(self.floor)
         except (KeyError, TypeError, ValueError):
@@ -191,6 +195,7 @@ class RunWriter:
         """A new, empty run folder; an existing one is replaced only with `force`, and only once
         the new one is complete (`commit`). Call it with the target's lock held (output.locked)."""
         import shutil
+
         path = Path(path)
         check_not_an_input(path, inputs)
         check_replaceable(path, force, RUN_JSON, "run folder", "pass --force to overwrite it or --resume to continue")

@@ -11,11 +11,20 @@ from rnbf_cli.errors import ConfigError
 from rnbf_cli.sdf.run import RunProgress, StopFlag, resume_target, train_run
 
 
-def train(dataset: Path | None, out: Path | None, cfg: Config | None, *, resume: Path | None = None,
-          device: str | None = None, force: bool = False, stop: StopFlag | None = None,
-          on_update: Callable[[RunProgress], None] | None = None,
-          on_frame: Callable[[int], None] | None = None, rerun: Path | None = None,
-          preset: str | None = None) -> dict:
+def train(
+    dataset: Path | None,
+    out: Path | None,
+    cfg: Config | None,
+    *,
+    resume: Path | None = None,
+    device: str | None = None,
+    force: bool = False,
+    stop: StopFlag | None = None,
+    on_update: Callable[[RunProgress], None] | None = None,
+    on_frame: Callable[[int], None] | None = None,
+    rerun: Path | None = None,
+    preset: str | None = None,
+) -> dict:
     """Train (or fuse) and return the summary, with "method" saying which; `resume` continues the
     interrupted run folder it names, whose dataset and config it reads (`device` may override).
     `rerun` logs the training live to that Rerun recording (written even when interrupted).
@@ -31,11 +40,21 @@ def train(dataset: Path | None, out: Path | None, cfg: Config | None, *, resume:
         if rerun is not None:
             raise ConfigError("--rerun logs neural training; the TSDF baseline (--method tsdf) has none to log")
         from rnbf_cli.baselines.tsdf import fuse_run
+
         return fuse_run(dataset, out, cfg, force=force, on_frame=on_frame, stop=stop)
     observer = _live_recorder(rerun, dataset, cfg, force) if rerun is not None else None
     try:
-        summary = train_run(dataset, out, cfg, resume=resume is not None, force=force, stop=stop,
-                            on_update=on_update, observer=observer, preset=preset)
+        summary = train_run(
+            dataset,
+            out,
+            cfg,
+            resume=resume is not None,
+            force=force,
+            stop=stop,
+            on_update=on_update,
+            observer=observer,
+            preset=preset,
+        )
     finally:
         if observer is not None:
             live = observer.close()
@@ -48,6 +67,7 @@ def _live_recorder(path: Path, dataset: Path, cfg: Config, force: bool):
     from rnbf_cli.output import check_file_output
     from rnbf_cli.viz.live import LiveRecorder
     from rnbf_cli.viz.recording import is_recording
+
     check_file_output(path, force, kind="Rerun recording", inputs=(dataset,), accept=is_recording)
     ds = Dataset(dataset)
     return LiveRecorder(path, ds, resolve_up(cfg.floor.up, ds.poses))

@@ -19,6 +19,7 @@ def read(rrd: Path) -> dict:
     import pyarrow as pa
     import pyarrow.compute as pc
     from rerun.chunk import RrdReader
+
     rows = defaultdict(list)
     for chunk in RrdReader(rrd).stream():
         batch = chunk.to_record_batch()
@@ -55,8 +56,10 @@ def main() -> None:
     ap.add_argument("--at", type=float, default=None, help="replay time of the image panels (default: the middle)")
     a = ap.parse_args()
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     rows = read(a.rrd)
     cams = [r for r in rows["/world/camera"] if r.get("Transform3D:translation")]
     t_end = max(r["t"] for r in rows["/world/camera"] if r["t"] is not None)
@@ -70,6 +73,7 @@ def main() -> None:
     if floor_rows:
         mask = image(nearest(floor_rows, rgb_row["t"]), "SegmentationImage")
         from matplotlib.colors import ListedColormap
+
         ax[0, 0].imshow(np.ma.masked_where(mask == 0, mask), cmap=ListedColormap(["magenta"]), alpha=0.45)
     ax[0, 0].set_title(f"world/camera/image/rgb + floor mask (magenta), t = {rgb_row['t']:.1f} s", fontsize=9)
     if slice_rows:

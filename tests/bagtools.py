@@ -10,15 +10,31 @@ from rnbf_cli.fixtures.scene import SceneSpec
 from rnbf_cli.fixtures.writers import CAMERA_FRAME, BagOut, Msgs
 
 
-def write_bag(path: Path, frames, *, depth=True, color=True, info=True, pose="pose", tf=False,
-              color_encoding="rgb8", depth_encoding="32FC1", stamps=None, depth_override=None,
-              storage="sqlite3", depth_shape_of=None, tf_skip=None, tf_quaternion=None,
-              depth_topic="/cam/depth") -> Path:
+def write_bag(
+    path: Path,
+    frames,
+    *,
+    depth=True,
+    color=True,
+    info=True,
+    pose="pose",
+    tf=False,
+    color_encoding="rgb8",
+    depth_encoding="32FC1",
+    stamps=None,
+    depth_override=None,
+    storage="sqlite3",
+    depth_shape_of=None,
+    tf_skip=None,
+    tf_quaternion=None,
+    depth_topic="/cam/depth",
+) -> Path:
     """A ROS2 bag of `frames` (RecordedFrame) with each piece switchable. `tf_skip=(a, b)` leaves
     /tf out for stamps in (a, b); `tf_quaternion(k)` may return an (x, y, z, w) to write instead."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from rnbf_cli.readers.bag_io import ros2_typestore
+
     intr = SceneSpec().intrinsics
     m = Msgs(ros2_typestore(), ros1=False)
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]

@@ -52,12 +52,14 @@ def rendered_frames():
     """The fixture's frames as rendered (the source truth the formats were written from)."""
     from rnbf_cli.fixtures.generate import render_frames
     from rnbf_cli.fixtures.scene import SceneSpec
+
     return render_frames(SceneSpec())
 
 
 class Cli:
     def __init__(self):
         from rnbf_cli.cli.main import app
+
         self.app = app
         self.runner = CliRunner()
 
@@ -65,8 +67,8 @@ class Cli:
         result = self.runner.invoke(self.app, [str(a) for a in args])
         if expect is not None:
             assert result.exit_code == expect, (
-                f"exit {result.exit_code} != {expect}\nstdout+stderr:\n{result.output}\n"
-                f"exception: {result.exception!r}")
+                f"exit {result.exit_code} != {expect}\nstdout+stderr:\n{result.output}\nexception: {result.exception!r}"
+            )
         return result
 
 
@@ -85,14 +87,28 @@ def error_line(result) -> str:
 
 
 # The smallest network and sampling, for tests that only need a run to exist (CLI flags).
-TINY = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1",
-        "--set", "sampling.rays_per_frame=20", "--set", "keyframes.test_rays=20", "--set", "keyframes.render_samples=8",
-        "--set", "model.embed_freqs=2"]
+TINY = [
+    "--set",
+    "model.hidden_layers=2",
+    "--set",
+    "model.hidden_dim=16",
+    "--set",
+    "model.concat_layer=1",
+    "--set",
+    "sampling.rays_per_frame=20",
+    "--set",
+    "keyframes.test_rays=20",
+    "--set",
+    "keyframes.render_samples=8",
+    "--set",
+    "model.embed_freqs=2",
+]
 
 
 def digest(folder: Path) -> str:
     """A hash of every file under `folder` (names and bytes): equal before and after means intact."""
     import hashlib
+
     h = hashlib.sha256()
     for p in sorted(Path(folder).rglob("*")):
         if p.is_file():
@@ -105,6 +121,7 @@ def built_once(tmp_path_factory, name: str, build) -> Path:
     """`build(path)` run once per test session, also across xdist workers: the first worker to ask
     builds under a lock in the session's shared temp folder; the others wait and reuse it."""
     from filelock import FileLock
+
     base = tmp_path_factory.getbasetemp()
     root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # popen-gwN's parent: the test run's
     path, done = root / name, root / f"{name}.done"
@@ -131,8 +148,8 @@ def trained_fixture_run(fixture_dataset, tmp_path_factory):
     a 2-core AMD EPYC), across xdist workers too."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
-    return built_once(tmp_path_factory, "fixture_run",
-                      lambda out: train_run(fixture_dataset, out, Config.from_dict(TEST_CONFIG)))
+
+    return built_once(tmp_path_factory, "fixture_run", lambda out: train_run(fixture_dataset, out, Config.from_dict(TEST_CONFIG)))
 
 
 def pytest_collection_modifyitems(items):
@@ -141,19 +158,22 @@ def pytest_collection_modifyitems(items):
     them (a long test collected last would run alone at the end).
     Before them, one test that needs the trained fixture run: its worker trains it while the others
     run slow tests, instead of a worker waiting on the lock later."""
-    first = next((i for i in items if "trained_fixture_run" in i.fixturenames
-                  and i.get_closest_marker("xdist_group") is None), None)
+    first = next(
+        (i for i in items if "trained_fixture_run" in i.fixturenames and i.get_closest_marker("xdist_group") is None), None
+    )
     groups: dict[str, list] = {}
     for item in items:
         if (g := item.get_closest_marker("xdist_group")) is not None:
             groups.setdefault(g.args[0], []).append(item)
     for name, members in groups.items():  # a group is sent whole, at the place of its first test
-        if any(i.get_closest_marker("slow") for i in members) and any(
-                "trained_fixture_run" in i.fixturenames for i in members):
-            raise pytest.UsageError(f"xdist group {name}: a slow test sends it early, and its tests of the "
-                                    "trained fixture run would wait for another worker to train it")
+        if any(i.get_closest_marker("slow") for i in members) and any("trained_fixture_run" in i.fixturenames for i in members):
+            raise pytest.UsageError(
+                f"xdist group {name}: a slow test sends it early, and its tests of the "
+                "trained fixture run would wait for another worker to train it"
+            )
 
     def order(item):
         slow = item.get_closest_marker("slow")
         return (0, 0) if item is first else (1, -slow.kwargs.get("minutes", 1)) if slow else (2, 0)
+
     items.sort(key=order)

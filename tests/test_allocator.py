@@ -33,8 +33,7 @@ _FRESH = 30 * (40 << 20) // 4096  # faults if every allocation were new 4 KB pag
 
 def _probe(**env) -> dict:
     full = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")} | env
-    out = subprocess.run([sys.executable, "-c", _PROBE], cwd=ROOT, env=full, capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run([sys.executable, "-c", _PROBE], cwd=ROOT, env=full, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -66,9 +66,15 @@ def test_the_k_d_tree_finds_the_points_the_brute_force_finds():
 def test_wall_clock_trains_and_ends(fixture_dataset, tmp_path):
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.run import train_run
-    cfg = Config.from_dict({"model": {"hidden_layers": 2, "hidden_dim": 32, "concat_layer": 1},
-                            "sampling": {"rays_per_frame": 30}, "keyframes": {"test_rays": 30},
-                            "train": {"clock": "wall", "device": "cpu"}})
+
+    cfg = Config.from_dict(
+        {
+            "model": {"hidden_layers": 2, "hidden_dim": 32, "concat_layer": 1},
+            "sampling": {"rays_per_frame": 30},
+            "keyframes": {"test_rays": 30},
+            "train": {"clock": "wall", "device": "cpu"},
+        }
+    )
     s = train_run(fixture_dataset, tmp_path / "w", cfg)
     # the 3.9 s recording replayed in real time: it ends once its last frame has arrived
     assert s["wall_s"] >= 3.9 and s["updates"] > 0 and 0 < s["frames_used"] <= 40

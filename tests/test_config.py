@@ -17,6 +17,7 @@ def test_defaults_follow_the_paper_and_isdf():
     assert c.sampling.bounds == "pc" and c.sampling.n_strat + c.sampling.n_surf == 27
     assert c.train.clock == "simulated" and c.train.rate == 10.0
     from rnbf_cli.sdf.model import SDFModel
+
     assert SDFModel(c.model).embed.out_dim == 297
 
 
@@ -28,13 +29,16 @@ def test_yaml_round_trip(tmp_path):
     assert Config.load(tmp_path / "c.yaml").to_dict() == c.to_dict()
 
 
-@pytest.mark.parametrize("key,value,needle", [
-    ("loss.huber_delta", -0.1, "huber_delta"),
-    ("sampling.rays_per_frame", 0, "rays_per_frame"),
-    ("loss.near_surface", "l3", "near_surface 'l3'"),
-    ("train.clock", "sundial", "sundial"),
-    ("floor.method", "magic", "magic"),
-])
+@pytest.mark.parametrize(
+    "key,value,needle",
+    [
+        ("loss.huber_delta", -0.1, "huber_delta"),
+        ("sampling.rays_per_frame", 0, "rays_per_frame"),
+        ("loss.near_surface", "l3", "near_surface 'l3'"),
+        ("train.clock", "sundial", "sundial"),
+        ("floor.method", "magic", "magic"),
+    ],
+)
 def test_bad_values_are_refused(key, value, needle):
     c = Config()
     c.set(key, value)
@@ -59,16 +63,30 @@ def test_unknown_keys_are_refused():
 
 
 def test_cli_refuses_bad_configs(cli, fixture_dataset, tmp_path):
-    for args, needle in ((("--huber-delta", -1), "huber_delta"), (("--set", "sampling.rays_per_frame=0"), "rays_per_frame"),
-                         (("--loss", "l3"), "l3")):
+    for args, needle in (
+        (("--huber-delta", -1), "huber_delta"),
+        (("--set", "sampling.rays_per_frame=0"), "rays_per_frame"),
+        (("--loss", "l3"), "l3"),
+    ):
         line = error_line(cli("train", fixture_dataset, "--out", tmp_path / "r", *args, expect=EXIT_USAGE))
         assert needle in line
         assert not (tmp_path / "r").exists()
 
 
 def test_dataset_without_usable_depth(cli, fixture_dataset, tmp_path):
-    line = error_line(cli("train", fixture_dataset, "--out", tmp_path / "r", "--set", "sampling.max_depth=0.08",
-                          "--max-updates", 3, expect=EXIT_INPUT))
+    line = error_line(
+        cli(
+            "train",
+            fixture_dataset,
+            "--out",
+            tmp_path / "r",
+            "--set",
+            "sampling.max_depth=0.08",
+            "--max-updates",
+            3,
+            expect=EXIT_INPUT,
+        )
+    )
     assert "no frame has valid depth" in line
 
 

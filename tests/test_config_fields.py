@@ -59,16 +59,23 @@ def test_set_refuses_wrong_types_and_ranges(cli, fixture_dataset, tmp_path, key,
 
 
 def test_values_the_issue_named(cli, fixture_dataset, tmp_path):
-    for item, needle in (("train.rate=abc", "a number > 0"), ("model.hidden_dim=12.5", "an integer >= 1"),
-                         ("model.hidden_dim=1e12", "an integer"), ("train.rate=.nan", "a number"),
-                         ("train.probe_offset=1", "a list of 3 items"), ("train.fast=maybe", "true or false"),
-                         ("train.seed=1.5", "an integer"), ("model.hidden_layers=[1, 2]", "an integer")):
+    for item, needle in (
+        ("train.rate=abc", "a number > 0"),
+        ("model.hidden_dim=12.5", "an integer >= 1"),
+        ("model.hidden_dim=1e12", "an integer"),
+        ("train.rate=.nan", "a number"),
+        ("train.probe_offset=1", "a list of 3 items"),
+        ("train.fast=maybe", "true or false"),
+        ("train.seed=1.5", "an integer"),
+        ("model.hidden_layers=[1, 2]", "an integer"),
+    ):
         line = error_line(cli("train", fixture_dataset, "--out", tmp_path / "r", "--set", item, expect=EXIT_USAGE))
         assert item.split("=")[0] in line and needle in line, line
 
 
 def test_config_file_values_are_checked_the_same_way(tmp_path):
     from rnbf_cli.errors import ConfigError
+
     (tmp_path / "c.yaml").write_text("train:\n  rate: fast\n")
     with pytest.raises(ConfigError, match=r"c.yaml: train.rate 'fast': expected a number > 0"):
         Config.load(tmp_path / "c.yaml")

@@ -65,8 +65,9 @@ def test_exact_step_follows_the_shifted_unicycle_equations():
     fine = x.copy()
     for _ in range(20000):  # Euler on x' = cos v - a sin w, y' = sin v + a cos w, theta' = w
         th = fine[2]
-        fine = fine + (dt / 20000) * np.array([math.cos(th) * u[0] - a * math.sin(th) * u[1],
-                                               math.sin(th) * u[0] + a * math.cos(th) * u[1], u[1]])
+        fine = fine + (dt / 20000) * np.array(
+            [math.cos(th) * u[0] - a * math.sin(th) * u[1], math.sin(th) * u[0] + a * math.cos(th) * u[1], u[1]]
+        )
     np.testing.assert_allclose(step(x, u, dt, a), fine, atol=1e-4)
     np.testing.assert_allclose(step(x, np.array([0.5, 0.0]), 2.0, a), [1 + math.cos(0.3), -2 + math.sin(0.3), 0.3])
 
@@ -108,8 +109,7 @@ def test_filter_stops_the_robot_before_a_wall():
     assert active > 0
     assert hs.min() > -1e-3  # h = distance - margin never went negative
     assert 2.0 - end[0] == pytest.approx(cfg.margin, abs=0.02)
-    unfiltered, _, _ = _drive(wall, cfg, np.array([0.0, 0.0, 0.0]), lambda s: np.array([1.0, 0.0]), 8.0,
-                              filtered=False)
+    unfiltered, _, _ = _drive(wall, cfg, np.array([0.0, 0.0, 0.0]), lambda s: np.array([1.0, 0.0]), 8.0, filtered=False)
     assert unfiltered[0] > 2.0  # without the filter it drives through
 
 
@@ -120,8 +120,9 @@ def test_filter_steers_around_a_pillar_to_the_goal():
     cfg = CBFConfig()
     pillar = SphereField(center=(2.0, 0.6, 0.0), radius=0.5)
     goal = np.array([4.0, 0.0])
-    end, hs, active = _drive(pillar, cfg, np.array([0.0, 0.0, 0.0]),
-                             lambda s: tracking_input(s, goal, np.zeros(2), cfg.a, cfg.gain), 30.0)
+    end, hs, active = _drive(
+        pillar, cfg, np.array([0.0, 0.0, 0.0]), lambda s: tracking_input(s, goal, np.zeros(2), cfg.a, cfg.gain), 30.0
+    )
     assert active > 0 and hs.min() > -1e-3
     assert np.linalg.norm(end[:2] - goal) < 0.05
 
@@ -131,10 +132,10 @@ def test_offline_check_stops_a_recorded_path_that_runs_through_a_wall():
     closed-loop robot stops at the margin, and the recorded motion is flagged as outside the
     CBF condition before the wall."""
     from rnbf_cli.control.check import Reference, run_check, summarise
+
     wall = PlaneField(normal=(-1.0, 0.0, 0.0), offset=2.0)
     t = np.linspace(0.0, 6.0, 61)
-    ref = Reference(t, np.stack([0.5 * t, np.zeros_like(t)], 1), np.zeros_like(t),
-                    PlanarFrame.from_up([0, 0, 1], [0, 0, 0]))
+    ref = Reference(t, np.stack([0.5 * t, np.zeros_like(t)], 1), np.zeros_like(t), PlanarFrame.from_up([0, 0, 1], [0, 0, 0]))
     cfg = CBFConfig()
     truth = lambda p: 2.0 - p[:, 0]  # noqa: E731  signed distance to the wall
     rec = run_check(lambda _t: wall, ref, cfg, truth)
@@ -155,8 +156,18 @@ def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_pa
     from rnbf_cli.render.raycast import MeshRenderer
 
     from conftest import FIXTURES
-    args = ("cbf-check", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--v-range", "-0.5 4",
-            "--w-range", "-10 10", "--json")
+
+    args = (
+        "cbf-check",
+        trained_fixture_run,
+        "--gt",
+        FIXTURES / "scene_mesh.ply",
+        "--v-range",
+        "-0.5 4",
+        "--w-range",
+        "-10 10",
+        "--json",
+    )
     r = cli(*args, "--out", tmp_path / "a")
     s = json.loads(r.stdout)
     assert s["ticks"] == int(np.floor(s["duration_s"] * 20)) + 1 and s["field"] == "snapshots"
@@ -175,6 +186,7 @@ def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_pa
     assert s2["closed_loop"] == s["closed_loop"] and s2["recorded"] == s["recorded"]
     # never overwrites without --force; a failed check exits 5 and still writes its report
     from conftest import error_line
+
     assert "already exists" in error_line(cli(*args, "--out", tmp_path / "a", expect=4))
     bad = cli(*args, "--out", tmp_path / "a", "--force", "--fail-below", "5", expect=5)
     assert json.loads(bad.stdout)["passed"] is False and (tmp_path / "a" / "cbf_check.json").exists()
@@ -184,6 +196,7 @@ def test_cbf_check_cli_on_a_trained_fixture_run(cli, trained_fixture_run, tmp_pa
 def test_goal_input_drives_the_point_to_the_goal():
     """The paper's nominal controller: full speed toward the goal, omega = psi / dt (saturated)."""
     from rnbf_cli.control.unicycle import goal_input
+
     a, dt, goal = 0.3, 0.05, np.array([3.0, 2.0])
     state = np.array([0.0, 0.0, math.pi / 2 + 1.0])  # facing away from the goal
     u = goal_input(state, goal, 0.5, dt)

@@ -11,18 +11,29 @@ from conftest import ROOT
 
 DECISIONS = ROOT / "docs" / "decisions.md"
 CITED = re.compile(r"\bD([1-9][0-9]?)\b")  # D7, D13; not D435, not 3D
-TEXT = [ROOT / "README.md", ROOT / "BENCHMARKS.md", ROOT / "Makefile", ROOT / "pyproject.toml",
-        *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "benchmarks").rglob("*.md")),
-        *sorted(p for d in ("rnbf_cli", "benchmarks", "scripts", "tests", "fixtures", ".ci")
-                for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".sh", ".md", ".yaml", "") and p.is_file()
-                and "__pycache__" not in p.parts)]
+TEXT = [
+    ROOT / "README.md",
+    ROOT / "BENCHMARKS.md",
+    ROOT / "Makefile",
+    ROOT / "pyproject.toml",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *sorted((ROOT / "benchmarks").rglob("*.md")),
+    *sorted(
+        p
+        for d in ("rnbf_cli", "benchmarks", "scripts", "tests", "fixtures", ".ci")
+        for p in (ROOT / d).rglob("*")
+        if p.suffix in (".py", ".sh", ".md", ".yaml", "") and p.is_file() and "__pycache__" not in p.parts
+    ),
+]
 
 # Words of a lab notebook: which session or issue did what, rounds of work, what it was before.
 HISTORY = re.compile(
     r"\b(?:first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|eleventh|twelfth|\w+teenth|"
     r"\w+tieth|twenty-\w+|thirty-\w+) session\b|\b(?:this|that|a later|an earlier|the last|the next|previous) "
     r"(?:work )?session\b|\bissue \d+\b|\bround \d+\b|\bbefore (?:the|this) fix\b|\buntil this (?:run|change)\b|"
-    r"\bwe tried\b|\bhistory of (?:attempts|experiments)\b|\bthe (?:old|earlier) default\b", re.IGNORECASE)
+    r"\bwe tried\b|\bhistory of (?:attempts|experiments)\b|\bthe (?:old|earlier) default\b",
+    re.IGNORECASE,
+)
 
 
 def test_the_readme_is_a_manual_of_bounded_size():
@@ -30,11 +41,29 @@ def test_the_readme_is_a_manual_of_bounded_size():
     lines = text.splitlines()
     assert len(lines) <= 350, len(lines)
     assert lines.index("## Set-up: two commands") < lines.index("## Contents") + 20  # the set-up first
-    for heading in ("## Contents", "## Your own recording: from a bag to a checked barrier", "## Presets",
-                    "## Use from Python", "## Dataset formats"):
+    for heading in (
+        "## Contents",
+        "## Your own recording: from a bag to a checked barrier",
+        "## Presets",
+        "## Use from Python",
+        "## Dataset formats",
+    ):
         assert heading in lines, heading
-    commands = {"ingest", "info", "train", "dump-config", "export-mesh", "export-slice", "render", "eval", "sweep",
-                "compare-losses", "cbf-check", "simulate", "view"}
+    commands = {
+        "ingest",
+        "info",
+        "train",
+        "dump-config",
+        "export-mesh",
+        "export-slice",
+        "render",
+        "eval",
+        "sweep",
+        "compare-losses",
+        "cbf-check",
+        "simulate",
+        "view",
+    }
     for name in commands:  # every command with an example
         assert re.search(rf"^rnbf {name}\b", text, re.M) or f"rnbf {name} " in text, name
 
@@ -65,13 +94,22 @@ def test_every_decision_the_project_cites_exists():
 
 
 def test_no_project_file_tells_the_story_of_its_making():
-    found = [f"{p.relative_to(ROOT)}:{i}: {line.strip()[:100]}" for p in TEXT if p.name != "test_docs.py"
-             for i, line in enumerate(p.read_text(errors="ignore").splitlines(), 1) if HISTORY.search(line)]
+    found = [
+        f"{p.relative_to(ROOT)}:{i}: {line.strip()[:100]}"
+        for p in TEXT
+        if p.name != "test_docs.py"
+        for i, line in enumerate(p.read_text(errors="ignore").splitlines(), 1)
+        if HISTORY.search(line)
+    ]
     assert found == []
 
 
 def test_the_history_check_catches_a_notebook_line(tmp_path):
-    for line in ("Until the thirty-first session the snapshot was early.", "Fixed in issue 14.",
-                 "The earlier default was 0.2.", "Rerun in the twenty-third session"):
+    for line in (
+        "Until the thirty-first session the snapshot was early.",
+        "Fixed in issue 14.",
+        "The earlier default was 0.2.",
+        "Rerun in the twenty-third session",
+    ):
         assert HISTORY.search(line), line
     assert not HISTORY.search("the trials replicate the paper's Table I; D435 noise; a pytest session fixture")

@@ -18,6 +18,7 @@ def _mesh_distance(mesh, pts):
     import open3d as o3d
 
     from rnbf_cli.render.raycast import MeshRenderer
+
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
     return MeshRenderer(m).unsigned_distance(pts)
 
@@ -73,13 +74,13 @@ def test_identical_meshes_give_f_score_1():
 # - kinect (Nguyen et al. 2012): sigma = 1.2 mm + 1.9 mm (z - 0.4)^2, and a 1/8 px disparity step at
 #   f b = 580 px x 75 mm, a depth step of z^2 / 348 m: 1.88 and 2.87 mm at 1 m; 14.04 and 25.86 mm at 3 m.
 # - d435 (Intel's D400 RMS formula): z^2 x 0.08 / (430 px x 50 mm): 3.72 mm at 1 m, 33.49 mm at 3 m; a 1 mm step.
-PUBLISHED_STD_M = {("kinect", 1.0): 2.059e-3, ("kinect", 3.0): 15.90e-3,
-                   ("d435", 1.0): 3.732e-3, ("d435", 3.0): 33.49e-3}
+PUBLISHED_STD_M = {("kinect", 1.0): 2.059e-3, ("kinect", 3.0): 15.90e-3, ("d435", 1.0): 3.732e-3, ("d435", 3.0): 33.49e-3}
 
 
 @pytest.mark.parametrize("preset", ["kinect", "d435"])
 def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
     from rnbf_cli.render.noise import load_noise
+
     model = load_noise(preset)
     model.lateral_px = model.flying_prob = model.holes_per_mpx = 0.0  # a flat wall: axial noise + quantisation
     rng = np.random.default_rng(0)
@@ -95,6 +96,7 @@ def test_noise_std_at_1m_and_3m_and_dropout_rate(preset):
 
 def test_holes_are_clustered_discs():
     from rnbf_cli.render.noise import NoiseModel
+
     m = NoiseModel(holes_per_mpx=50, hole_radius_px=6)
     holes = m.apply(np.full((500, 500), 2.0, np.float32), np.random.default_rng(1)) == 0
     assert 0.005 < holes.mean() < 0.1
@@ -105,6 +107,7 @@ def test_holes_are_clustered_discs():
 
 def test_noise_is_seeded_and_models_differ():
     from rnbf_cli.render.noise import load_noise
+
     clean = np.full((64, 64), 2.0, np.float32)
     clean[:, 32:] = 3.0  # an edge for lateral noise and flying pixels
     a = load_noise("d435").apply(clean, np.random.default_rng(5))
@@ -118,6 +121,7 @@ def test_noise_is_seeded_and_models_differ():
 def test_noise_from_a_yaml_file(tmp_path):
     from rnbf_cli.errors import ConfigError
     from rnbf_cli.render.noise import load_noise
+
     (tmp_path / "mine.yaml").write_text("axial: quadratic\nc: 0.01\ndropout: 0.1\n")
     m = load_noise(str(tmp_path / "mine.yaml"))
     assert m.name == "mine" and m.sigma(2.0) == pytest.approx(0.04)
@@ -134,6 +138,7 @@ def test_barrier_at_the_robot_against_the_observed_surfaces_and_the_whole_mesh(t
     from rnbf_cli.eval.evaluate import barrier_at_robot
     from rnbf_cli.eval.gt import MeshGT
     from rnbf_cli.geometry.camera import Intrinsics
+
     front = trimesh.creation.box((20.0, 20.0, 0.01), trimesh.transformations.translation_matrix((0, 0, 2.005)))
     back = trimesh.creation.box((20.0, 20.0, 0.01), trimesh.transformations.translation_matrix((0, 0, -0.505)))
     path = tmp_path / "walls.ply"

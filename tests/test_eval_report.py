@@ -14,8 +14,9 @@ from conftest import FIXTURES, error_line
 
 def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     out = tmp_path / "report"
-    r = json.loads(cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
-                       "--over-time", "--json").stdout)
+    r = json.loads(
+        cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out, "--over-time", "--json").stdout
+    )
     run = r["runs"][0]
     assert run["visible"]["observed"]["l1"] < 0.05 and run["visible"]["whole_mesh"]["l1"] < 0.06
     assert 0 <= run["visible"]["grad_cosine_distance"] < 0.3
@@ -35,23 +36,46 @@ def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     # and a file the user put in it is never deleted with it
     assert (out / f"error_map_0_{trained_fixture_run.name}.png").exists()
     (out / "notes.txt").write_text("mine")
-    line = error_line(cli("eval", trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
-                          "--no-mesh", "--force", expect=EXIT_EXISTS))
+    line = error_line(
+        cli(
+            "eval",
+            trained_fixture_run,
+            "--gt",
+            FIXTURES / "scene_mesh.ply",
+            "--out",
+            out,
+            "--no-mesh",
+            "--force",
+            expect=EXIT_EXISTS,
+        )
+    )
     assert "notes.txt: not written by rnbf" in line and (out / "notes.txt").read_text() == "mine"
     (out / "notes.txt").unlink()
-    cli("eval", trained_fixture_run, trained_fixture_run, "--gt", FIXTURES / "scene_mesh.ply", "--out", out,
-        "--no-mesh", "--force")
+    cli(
+        "eval",
+        trained_fixture_run,
+        trained_fixture_run,
+        "--gt",
+        FIXTURES / "scene_mesh.ply",
+        "--out",
+        out,
+        "--no-mesh",
+        "--force",
+    )
     assert not (out / "error_over_time.png").exists()  # this one was not asked --over-time
     assert sorted(p.name for p in out.glob("error_map_*.png")) == [
-        f"error_map_{k}_{trained_fixture_run.name}.png" for k in (0, 1)]
+        f"error_map_{k}_{trained_fixture_run.name}.png" for k in (0, 1)
+    ]
     assert len(json.loads((out / "metrics.json").read_text())["runs"]) == 2
 
 
 def test_eval_refuses_a_mesh_in_another_frame(cli, trained_fixture_run, tmp_path):
     import open3d as o3d
+
     m = o3d.io.read_triangle_mesh(str(FIXTURES / "scene_mesh.ply"))
     m.translate((1.5, 0.0, 0.7))
     o3d.io.write_triangle_mesh(str(tmp_path / "moved.ply"), m)
-    line = error_line(cli("eval", trained_fixture_run, "--gt", tmp_path / "moved.ply", "--out", tmp_path / "r",
-                          expect=EXIT_INPUT))
+    line = error_line(
+        cli("eval", trained_fixture_run, "--gt", tmp_path / "moved.ply", "--out", tmp_path / "r", expect=EXIT_INPUT)
+    )
     assert "another frame" in line

@@ -56,6 +56,7 @@ def test_slice_zero_contour_radius_and_sidecar_geometry(tmp_path):
     assert np.allclose(np.abs(crossings - C[0]), R, atol=side["voxel"])
     plot_slice(sdf, grad, spec, tmp_path / "s.png", quiver=True, trajectory=np.array([[0, 0, 0], [1, 1, 0.5]]))
     import cv2
+
     img = cv2.imread(str(tmp_path / "s.png"))
     assert img is not None and img.shape[0] > 300
 
@@ -63,6 +64,7 @@ def test_slice_zero_contour_radius_and_sidecar_geometry(tmp_path):
 def test_exported_ply_and_obj_load_in_trimesh_and_open3d(tmp_path):
     import open3d as o3d
     import trimesh
+
     field = SphereField(C, R)
     g = Grid.from_bounds(np.array(C) - 1, np.array(C) + 1, voxel=0.08)
     mesh = extract_mesh(sample_field(field, g), g)
@@ -89,6 +91,7 @@ def test_series_assembles_into_gif_and_mp4(tmp_path):
     from PIL import Image
 
     from rnbf_cli.export.slice import assemble_animation
+
     pngs = []
     for k, r in enumerate((0.4, 0.6, 0.8)):
         spec = SliceSpec.make("z", 0.0, [-1, -1, -1], [1, 1, 1], 0.05)

@@ -44,6 +44,7 @@ def test_empty_bag(cli, tmp_path, rendered_frames):
     from rosbags.rosbag2 import Writer
 
     from rnbf_cli.readers.bag_io import ros2_typestore
+
     with Writer(tmp_path / "empty", version=9) as w:
         w.add_connection("/cam/depth", "sensor_msgs/msg/Image", typestore=ros2_typestore())
     r = cli("ingest", tmp_path / "empty", tmp_path / "out", expect=EXIT_INPUT)
@@ -61,6 +62,7 @@ def test_several_depth_topics_list_ready_to_paste_options(cli, tmp_path, rendere
 
     from rnbf_cli.fixtures.writers import BagOut, Msgs
     from rnbf_cli.readers.bag_io import ros2_typestore
+
     m = Msgs(ros2_typestore(), ros1=False)
     with Writer(tmp_path / "b", version=9) as w:
         out = BagOut(w, m)
@@ -94,6 +96,7 @@ def test_no_camera_info_and_no_intrinsics(cli, tmp_path, rendered_frames):
     line = error_line(cli("ingest", bag, tmp_path / "out", expect=EXIT_INPUT))
     assert "no CameraInfo" in line and "--intrinsics" in line
     from rnbf_cli.fixtures.scene import SceneSpec
+
     i = SceneSpec().intrinsics
     cli("ingest", bag, tmp_path / "out", "--intrinsics", f"{i.fx} {i.fy} {i.cx} {i.cy} {i.width} {i.height}")
 
@@ -111,17 +114,18 @@ def test_nan_and_negative_depth_are_zeroed_and_counted(cli, tmp_path, rendered_f
         d[:10, :10] = np.nan
         d[-5:, -5:] = -1.0
         return d
+
     bag = write_bag(tmp_path / "b", rendered_frames[:4], depth_override=spoil)
     m = json.loads(cli("ingest", bag, tmp_path / "out", "--json").stdout)
     assert m["invalid_depth_pixels"] == 4 * (100 + 25)
     from rnbf_cli.dataset.store import Dataset
+
     d = Dataset(tmp_path / "out")[0].depth
     assert (d[:10, :10] == 0).all() and (d[-5:, -5:] == 0).all() and (d[20:, 20:-20] > 0).all()
 
 
 def test_frames_with_no_valid_depth(cli, tmp_path, rendered_frames):
-    bag = write_bag(tmp_path / "b", rendered_frames[:4],
-                    depth_override=lambda k, d: np.zeros_like(d) if k == 1 else d)
+    bag = write_bag(tmp_path / "b", rendered_frames[:4], depth_override=lambda k, d: np.zeros_like(d) if k == 1 else d)
     m = json.loads(cli("ingest", bag, tmp_path / "out", "--json").stdout)
     assert m["frame_count"] == 3 and m["dropped"] == {"no valid depth": 1}
     bag = write_bag(tmp_path / "z", rendered_frames[:2], depth_override=lambda k, d: np.full_like(d, np.nan))
@@ -137,6 +141,7 @@ def test_mixed_image_sizes(cli, tmp_path, rendered_frames):
     tum = tmp_path / "tum"
     shutil.copytree(FIXTURES / "tum", tum)
     import cv2
+
     p = sorted((tum / "depth").glob("*.png"))[5]
     cv2.imwrite(str(p), cv2.imread(str(p), cv2.IMREAD_UNCHANGED)[::2, ::2])
     line = error_line(cli("ingest", tum, tmp_path / "out", expect=EXIT_INPUT))
@@ -192,12 +197,13 @@ def test_interrupted_ingest_leaves_nothing(tmp_path, monkeypatch):
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
     from rnbf_cli.readers.base import ReadOptions
+
     reader = open_source(FIXTURES / "tum", None, ReadOptions())
 
     def boom(k):
         if k == 3:
             raise KeyboardInterrupt
+
     with pytest.raises(KeyboardInterrupt):
-        write_dataset(iter(reader), tmp_path / "out", source="x", source_format="tum", drops=reader.drops,
-                      on_frame=boom)
+        write_dataset(iter(reader), tmp_path / "out", source="x", source_format="tum", drops=reader.drops, on_frame=boom)
     assert list(tmp_path.iterdir()) == []

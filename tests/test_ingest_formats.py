@@ -12,8 +12,12 @@ from rnbf_cli.dataset.store import Dataset
 
 from conftest import FIXTURES, shared_data
 
-SOURCES = {"tum": (FIXTURES / "tum", 1 / 5000), "ros1": (FIXTURES / "scene.bag", 1 / 1000),
-           "mcap": (FIXTURES / "scene_mcap", 1 / 1000), "sqlite3": (FIXTURES / "scene_sqlite3", 1 / 5000)}
+SOURCES = {
+    "tum": (FIXTURES / "tum", 1 / 5000),
+    "ros1": (FIXTURES / "scene.bag", 1 / 1000),
+    "mcap": (FIXTURES / "scene_mcap", 1 / 1000),
+    "sqlite3": (FIXTURES / "scene_sqlite3", 1 / 5000),
+}
 
 
 def recorded_rgb(i: int) -> np.ndarray:
@@ -57,10 +61,12 @@ def test_all_four_formats_agree_with_each_other(tmp_path, cli):
 
 
 def test_pose_source_recorded_per_bag(tmp_path, cli):
-    expected = {"ros1": "tf:world->camera_color_optical_frame", "mcap": "topic:/odom",
-                "sqlite3": "topic:/camera/pose"}
-    for name, src in (("ros1", FIXTURES / "scene.bag"), ("mcap", FIXTURES / "scene_mcap"),
-                      ("sqlite3", FIXTURES / "scene_sqlite3")):
+    expected = {"ros1": "tf:world->camera_color_optical_frame", "mcap": "topic:/odom", "sqlite3": "topic:/camera/pose"}
+    for name, src in (
+        ("ros1", FIXTURES / "scene.bag"),
+        ("mcap", FIXTURES / "scene_mcap"),
+        ("sqlite3", FIXTURES / "scene_sqlite3"),
+    ):
         m = json.loads(cli("ingest", src, tmp_path / name, "--json").stdout)
         assert m["pose_source"] == expected[name]
 
@@ -68,8 +74,7 @@ def test_pose_source_recorded_per_bag(tmp_path, cli):
 def test_every_start_end_max_frames(tmp_path, cli):
     m = json.loads(cli("ingest", FIXTURES / "scene.bag", tmp_path / "a", "--every", 3, "--json").stdout)
     assert m["frame_count"] == 14  # ceil(40 / 3)
-    m = json.loads(cli("ingest", FIXTURES / "tum", tmp_path / "b", "--start", 1.0, "--end", 2.0,
-                       "--json").stdout)
+    m = json.loads(cli("ingest", FIXTURES / "tum", tmp_path / "b", "--start", 1.0, "--end", 2.0, "--json").stdout)
     assert m["frame_count"] == 11  # t = 1.0 .. 2.0 s after the first frame at 10 Hz
     ds = Dataset(tmp_path / "b")
     assert ds.timestamps[0] == pytest.approx(2.0)
@@ -80,6 +85,7 @@ def test_every_start_end_max_frames(tmp_path, cli):
 def test_random_access_honours_the_index():
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.readers.base import ReadOptions
+
     reader = open_source(FIXTURES / "scene_mcap", None, ReadOptions())
     streamed = list(reader)
     for i in (17, 3, 39):
@@ -121,6 +127,7 @@ def test_renderer_pins_the_pose_convention_on_replica():
     from rnbf_cli.readers.folders import load_matrix_poses
     from rnbf_cli.readers.replica import load_cam_params
     from rnbf_cli.render.raycast import MeshRenderer
+
     src = shared_data("replica-office0")
     intr, scale = load_cam_params(src / "cam_params.json")
     pose = load_matrix_poses(src / "traj.txt")[0]
@@ -140,9 +147,13 @@ def test_generic_folder(tmp_path, cli, rendered_frames):
         cv2.imwrite(str(root / "rgb" / f"{k:04d}.jpg"), f.rgb[..., ::-1])
     np.savetxt(root / "poses.txt", np.array([f.pose.reshape(-1) for f in rendered_frames[:6]]))
     from rnbf_cli.fixtures.scene import SceneSpec
+
     intr = SceneSpec().intrinsics
-    m = json.loads(cli("ingest", root, tmp_path / "out", "--intrinsics",
-                       f"{intr.fx} {intr.fy} {intr.cx} {intr.cy}", "--fps", 10, "--json").stdout)
+    m = json.loads(
+        cli(
+            "ingest", root, tmp_path / "out", "--intrinsics", f"{intr.fx} {intr.fy} {intr.cx} {intr.cy}", "--fps", 10, "--json"
+        ).stdout
+    )
     assert m["source_format"] == "folder" and m["frame_count"] == 6
     ds = Dataset(tmp_path / "out")
     assert ds.timestamps[1] == pytest.approx(0.1)
@@ -165,6 +176,7 @@ def test_help_is_fast():
     import subprocess
     import sys
     import time
+
     exe = [sys.executable, "-m", "rnbf_cli.cli.main", "--help"]
     subprocess.run(exe, capture_output=True, check=True)  # warm the file cache
     times = []
@@ -173,7 +185,8 @@ def test_help_is_fast():
         subprocess.run(exe, capture_output=True, check=True)
         times.append(time.perf_counter() - t0)
     assert min(times) < 1.0, times
-    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "rnbf_cli.cli.main", "--help"],
-                         capture_output=True, text=True).stderr
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "rnbf_cli.cli.main", "--help"], capture_output=True, text=True
+    ).stderr
     for heavy in ("torch", "open3d", "cv2", "rosbags", "numpy"):
         assert f" {heavy}\n" not in out and f"| {heavy}\n" not in out, f"{heavy} imported by --help"

@@ -33,6 +33,7 @@ def kitchen_subset(tmp_path: Path, frames: int = 6) -> Path:
 
 # -- datasets: what a frame file holds is checked against the manifest ------------------------------
 
+
 @pytest.mark.parametrize("tamper", ["8bit", "rgb_depth", "size"])
 def test_a_dataset_depth_frame_of_another_kind_is_one_line(cli, tmp_path, fixture_dataset, tamper):
     ds = tmp_path / "ds"
@@ -42,9 +43,28 @@ def test_a_dataset_depth_frame_of_another_kind_is_one_line(cli, tmp_path, fixtur
     bad = {"8bit": (d // 256).astype(np.uint8), "rgb_depth": np.dstack([d, d, d]), "size": d[::2, ::2]}[tamper]
     cv2.imwrite(str(p), bad)
     run = tmp_path / "run"
-    line = error_line(cli("train", ds, "--out", run, "--clock", "every-frame", *TINY, "--max-updates", 40,
-                          "--set", "keyframes.iters_first=1", "--set", "keyframes.iters_other=1",
-                          "--set", "keyframes.iters_keyframe=1", "--preset", "bare", expect=EXIT_INPUT))
+    line = error_line(
+        cli(
+            "train",
+            ds,
+            "--out",
+            run,
+            "--clock",
+            "every-frame",
+            *TINY,
+            "--max-updates",
+            40,
+            "--set",
+            "keyframes.iters_first=1",
+            "--set",
+            "keyframes.iters_other=1",
+            "--set",
+            "keyframes.iters_keyframe=1",
+            "--preset",
+            "bare",
+            expect=EXIT_INPUT,
+        )
+    )
     assert "000003.png" in line
     assert json.loads((run / "run.json").read_text())["status"] == "failed"  # not left "running"
 
@@ -75,6 +95,7 @@ def test_a_formats_invalid_depth_value_is_counted(cli, tmp_path):
 
 # -- timestamps: strictly increasing, or one line --------------------------------------------------
 
+
 def test_a_repeated_timestamp_is_refused_wherever_it_is(cli, tmp_path, rendered_frames):
     tum = tmp_path / "tum"
     shutil.copytree(FIXTURES / "tum", tum)
@@ -94,6 +115,7 @@ def test_a_repeated_timestamp_is_refused_wherever_it_is(cli, tmp_path, rendered_
 def test_two_different_poses_at_one_stamp_are_refused(tmp_path):
     from rnbf_cli.errors import InputError
     from rnbf_cli.geometry.poses import PoseTrack
+
     a, b = np.eye(4), np.eye(4)
     b[0, 3] = 0.006  # 6 mm apart at the same time
     with pytest.raises(InputError, match="two different poses at stamp 1.000000"):
@@ -111,30 +133,47 @@ def test_an_empty_time_window_says_so(cli, tmp_path):
 
 # -- cameras, noise models and scenario files ------------------------------------------------------
 
-@pytest.mark.parametrize("intr, words", [("1e12 1e12 40 30 80 60", "implausible camera along x"),
-                                         ("60 60 5000 30 80 60", "cx 5000")])
+
+@pytest.mark.parametrize(
+    "intr, words", [("1e12 1e12 40 30 80 60", "implausible camera along x"), ("60 60 5000 30 80 60", "cx 5000")]
+)
 def test_an_implausible_camera_is_refused(cli, tmp_path, intr, words):
     line = error_line(cli("ingest", FIXTURES / "tum", tmp_path / "a", "--intrinsics", intr, expect=EXIT_USAGE))
     assert words in line
 
 
-@pytest.mark.parametrize("text, words", [("axial: cubic\n", "axial 'cubic'"), ("axial: quadratic\nc: -1\n", "c -1"),
-                                         ("dropout: 2\n", "dropout 2")])
+@pytest.mark.parametrize(
+    "text, words", [("axial: cubic\n", "axial 'cubic'"), ("axial: quadratic\nc: -1\n", "c -1"), ("dropout: 2\n", "dropout 2")]
+)
 def test_a_noise_model_with_an_unknown_or_bad_value_is_refused(cli, tmp_path, text, words):
     noise = tmp_path / "noise.yaml"
     noise.write_text(text)
-    line = error_line(cli("render", FIXTURES / "scene_mesh.ply", tmp_path / "out", "--poses",
-                          FIXTURES / "tum" / "groundtruth.txt", "--intrinsics", "60 60 39.5 29.5 80 60",
-                          "--noise", noise, expect=EXIT_USAGE))
+    line = error_line(
+        cli(
+            "render",
+            FIXTURES / "scene_mesh.ply",
+            tmp_path / "out",
+            "--poses",
+            FIXTURES / "tum" / "groundtruth.txt",
+            "--intrinsics",
+            "60 60 39.5 29.5 80 60",
+            "--noise",
+            noise,
+            expect=EXIT_USAGE,
+        )
+    )
     assert str(noise) in line and words in line
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("change, words", [
-    ({"camera": {"height": -0.5}}, "camera.height"),
-    ({"camera": {"width": 96.5}}, "camera.width: expected a whole number"),
-    ({"events": True}, "events: expected a list"),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        ({"camera": {"height": -0.5}}, "camera.height"),
+        ({"camera": {"width": 96.5}}, "camera.width: expected a whole number"),
+        ({"events": True}, "events: expected a list"),
+    ],
+)
 def test_a_scenario_with_an_impossible_value_is_one_line(cli, tmp_path, change, words):
     sc = yaml.safe_load((ROOT / "scenarios" / "box.yaml").read_text())
     for k, v in change.items():
@@ -156,15 +195,19 @@ def test_a_binary_scenario_or_spec_is_one_line(cli, tmp_path, command):
 
 # -- flags: finite numbers, seeds >= 0, YAML's 1e-3 is a number -------------------------------------
 
-@pytest.mark.parametrize("args, flag", [
-    (("export-mesh", "RUN", "--resolution", "nan"), "--resolution"),
-    (("export-mesh", "RUN", "--bounds", "0 0 0 nan 1 1"), "--bounds"),
-    (("export-slice", "RUN", "--at", "nan"), "--at"),
-    (("export-slice", "RUN", "--above-floor", "inf"), "--above-floor"),
-    (("cbf-check", "RUN", "--fail-below", "nan"), "--fail-below"),
-    (("cbf-check", "RUN", "--seed", "-1"), "--seed"),
-    (("cbf-check", "RUN", "--rate", "1e7"), "--rate"),
-])
+
+@pytest.mark.parametrize(
+    "args, flag",
+    [
+        (("export-mesh", "RUN", "--resolution", "nan"), "--resolution"),
+        (("export-mesh", "RUN", "--bounds", "0 0 0 nan 1 1"), "--bounds"),
+        (("export-slice", "RUN", "--at", "nan"), "--at"),
+        (("export-slice", "RUN", "--above-floor", "inf"), "--above-floor"),
+        (("cbf-check", "RUN", "--fail-below", "nan"), "--fail-below"),
+        (("cbf-check", "RUN", "--seed", "-1"), "--seed"),
+        (("cbf-check", "RUN", "--rate", "1e7"), "--rate"),
+    ],
+)
 def test_a_number_no_command_can_use_is_one_line(cli, trained_fixture_run, args, flag):
     args = [trained_fixture_run if a == "RUN" else a for a in args]
     line = error_line(cli(*args, expect=EXIT_USAGE))
@@ -172,8 +215,18 @@ def test_a_number_no_command_can_use_is_one_line(cli, trained_fixture_run, args,
 
 
 def test_negative_seeds_and_zero_cpus_are_refused_before_any_work(cli, tmp_path):
-    line = error_line(cli("render", FIXTURES / "scene_mesh.ply", tmp_path / "o", "--poses",
-                          FIXTURES / "tum" / "groundtruth.txt", "--seed", "-3", expect=EXIT_USAGE))
+    line = error_line(
+        cli(
+            "render",
+            FIXTURES / "scene_mesh.ply",
+            tmp_path / "o",
+            "--poses",
+            FIXTURES / "tum" / "groundtruth.txt",
+            "--seed",
+            "-3",
+            expect=EXIT_USAGE,
+        )
+    )
     assert "--seed" in line
     sc = ROOT / "scenarios" / "box.yaml"
     assert "--seed" in error_line(cli("simulate", sc, "--out", tmp_path / "s", "--seed", "-1", expect=EXIT_USAGE))
@@ -183,12 +236,14 @@ def test_negative_seeds_and_zero_cpus_are_refused_before_any_work(cli, tmp_path)
 
 def test_a_number_in_e_notation_is_a_number_everywhere():
     from rnbf_cli.config import build_config
+
     cfg = build_config(None, ["optim.lr=1e-3", "loss.huber_delta=5E-2"], {}, "bare")
     assert cfg.optim.lr == 0.001 and cfg.loss.huber_delta == 0.05
 
 
 def test_train_help_names_every_default(cli):
     from rnbf_cli.presets import DEFAULT_PRESET, preset_values
+
     text = " ".join(cli("train", "--help").output.split())
     for flag, value in (("--huber-delta", preset_values(None)["loss.huber_delta"]), ("--rate", 10.0)):
         assert f"default {value}" in text, flag
@@ -211,12 +266,31 @@ def test_a_full_disk_during_training_is_one_line_and_marks_the_run(tmp_path, fix
     and run.json says failed, not running."""
     import subprocess
     import sys
-    script = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000)); "
-              "from rnbf_cli.cli.main import main; sys.argv = ['rnbf'] + sys.argv[1:]; main()")
+
+    script = (
+        "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000)); "
+        "from rnbf_cli.cli.main import main; sys.argv = ['rnbf'] + sys.argv[1:]; main()"
+    )
     run = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-c", script, "train", str(fixture_dataset), "--out", str(run),
-                        "--preset", "bare", "--max-updates", "3"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            script,
+            "train",
+            str(fixture_dataset),
+            "--out",
+            str(run),
+            "--preset",
+            "bare",
+            "--max-updates",
+            "3",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == EXIT_INPUT, r.stderr[-2000:]
     lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
     assert len(lines) == 1 and "could not be written" in lines[0] and "Traceback" not in r.stderr
@@ -230,6 +304,7 @@ def test_a_path_that_is_not_utf8_works(tmp_path, fixture_dataset, command):
     import os
     import subprocess
     import sys
+
     base = os.fsencode(str(tmp_path))
     name = base + b"/sc\xff"
     os.mkdir(name)
@@ -243,8 +318,9 @@ def test_a_path_that_is_not_utf8_works(tmp_path, fixture_dataset, command):
         args = [b"sweep", spec, b"--work", name + b"/w", b"--script-only"]
     with open(spec, "w") as fh:
         fh.write(yaml.safe_dump(sc))
-    r = subprocess.run([os.fsencode(sys.executable), b"-m", b"rnbf_cli.cli.main", *args], cwd=ROOT,
-                       capture_output=True, timeout=600)
+    r = subprocess.run(
+        [os.fsencode(sys.executable), b"-m", b"rnbf_cli.cli.main", *args], cwd=ROOT, capture_output=True, timeout=600
+    )
     assert r.returncode == 0, r.stderr.decode(errors="replace")[-2000:]
     out = name + (b"/sim/sim.json" if command == "simulate" else b"/w/sweep.sh")
     assert os.path.exists(out)
@@ -264,18 +340,37 @@ def test_training_stays_within_its_keyframe_budget_plus_the_stated_overhead(tmp_
     (VmHWM): ru_maxrss would carry over the pytest worker's peak through fork and exec."""
     import subprocess
     import sys
-    script = ("import atexit, sys\n"
-              "def peak():\n"
-              "    with open('/proc/self/status') as f:\n"
-              "        kb = next(int(l.split()[1]) for l in f if l.startswith('VmHWM:'))\n"
-              "    print('peak_kb', kb, file=sys.stderr)\n"
-              "atexit.register(peak)\n"
-              "from rnbf_cli.cli.main import main\n"
-              "sys.argv = ['rnbf'] + sys.argv[1:]\n"
-              "main()\n")
-    r = subprocess.run([sys.executable, "-c", script, "train", str(fixture_dataset), "--out", str(tmp_path / "run"),
-                        "--set", "keyframes.max_memory_mb=20", "--max-updates", "30"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+    script = (
+        "import atexit, sys\n"
+        "def peak():\n"
+        "    with open('/proc/self/status') as f:\n"
+        "        kb = next(int(l.split()[1]) for l in f if l.startswith('VmHWM:'))\n"
+        "    print('peak_kb', kb, file=sys.stderr)\n"
+        "atexit.register(peak)\n"
+        "from rnbf_cli.cli.main import main\n"
+        "sys.argv = ['rnbf'] + sys.argv[1:]\n"
+        "main()\n"
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            script,
+            "train",
+            str(fixture_dataset),
+            "--out",
+            str(tmp_path / "run"),
+            "--set",
+            "keyframes.max_memory_mb=20",
+            "--max-updates",
+            "30",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     peak_kb = int(next(line for line in r.stderr.splitlines() if line.startswith("peak_kb")).split()[1])
     assert peak_kb * 1024 < (20 + 1.2 * 1024) * 2**20, f"peak {peak_kb / 2**20:.2f} GB"

@@ -57,8 +57,16 @@ def test_eikonal_threshold_on_the_bound():
 
 
 def test_total_loss_weights_and_split():
-    cfg = LossConfig(near_surface="huber", huber_delta=0.05, trunc_distance=0.3, trunc_weight=5.0,
-                     free_space_factor=5.0, grad_weight=0.1, eik_weight=0.2, eik_apply_dist=0.1)
+    cfg = LossConfig(
+        near_surface="huber",
+        huber_delta=0.05,
+        trunc_distance=0.3,
+        trunc_weight=5.0,
+        free_space_factor=5.0,
+        grad_weight=0.1,
+        eik_weight=0.2,
+        eik_apply_dist=0.1,
+    )
     s = T(0.0, 0.7)  # a surface sample (b = 0) off by 0, a free-space sample above its bound
     b = T(0.0, 0.5)
     g = T(0, 0, 2, 1, 0, 0).reshape(2, 3)
@@ -82,8 +90,9 @@ def test_the_huber_per_delta_pulls_with_l1s_slope_past_delta():
     g, valid = torch.zeros(5, 3), torch.zeros(5, dtype=torch.bool)
     slopes = {}
     for per_delta in (False, True):
-        cfg = LossConfig(near_surface="huber", huber_delta=0.05, trunc_weight=5.0, eik_weight=0.0,
-                         grad_weight=0.0, huber_per_delta=per_delta)
+        cfg = LossConfig(
+            near_surface="huber", huber_delta=0.05, trunc_weight=5.0, eik_weight=0.0, grad_weight=0.0, huber_per_delta=per_delta
+        )
         _, per, _ = total_loss(e, g, b, g, valid, cfg)
         if per_delta:
             ref = torch.nn.functional.smooth_l1_loss(e, b, beta=0.05, reduction="none") * 5.0
@@ -107,22 +116,32 @@ def test_closed_form_loss_derivatives_equal_autograds(fixture_dataset, kind, per
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     cfg = Config()
     cfg.train.device = "cpu"
     cfg.loss.near_surface, cfg.loss.huber_per_delta = kind, per_delta
     online = OnlineSDF(cfg, Dataset(fixture_dataset).intrinsics)
     online.add_frame(Dataset(fixture_dataset)[0])
     batch = sample_rays(online.latest, online.rays, cfg.sampling, online.gen)
-    b, gt, gv = (t.reshape(-1, *t.shape[2:]).double() if t.dtype != torch.bool else t.reshape(-1)
-                 for t in compute_bounds(batch, "pc"))
+    b, gt, gv = (
+        t.reshape(-1, *t.shape[2:]).double() if t.dtype != torch.bool else t.reshape(-1) for t in compute_bounds(batch, "pc")
+    )
     gen = torch.Generator().manual_seed(0)
     gv = gv & (torch.rand(gv.shape, generator=gen) < 0.7)  # targets missing, as where no normal is known
     s = (b + 0.3 * torch.randn(b.shape, generator=gen, dtype=torch.float64)).requires_grad_(True)
     g = (gt + 0.5 * torch.randn(gt.shape, generator=gen, dtype=torch.float64)).requires_grad_(True)
     e = (s - b).abs()
     free = b > cfg.loss.trunc_distance
-    for mask in (free & (s > b), free & (s < b), ~free & (e < cfg.loss.huber_delta), ~free & (e > cfg.loss.huber_delta),
-                 gv, ~gv, b >= cfg.loss.eik_apply_dist, b < cfg.loss.eik_apply_dist):
+    for mask in (
+        free & (s > b),
+        free & (s < b),
+        ~free & (e < cfg.loss.huber_delta),
+        ~free & (e > cfg.loss.huber_delta),
+        gv,
+        ~gv,
+        b >= cfg.loss.eik_apply_dist,
+        b < cfg.loss.eik_apply_dist,
+    ):
         assert int(mask.sum()) > 20  # each branch is exercised
     _, per_ref, terms_ref = total_loss(s, g, b, gt, gv, cfg.loss)
     ds_ref, dg_ref = torch.autograd.grad(per_ref.sum(), (s, g))

@@ -23,8 +23,11 @@ def test_icosahedron_has_21_unit_directions_without_antipodes():
 def _param_grads(model, x, fast, target):
     model.zero_grad()
     s, g = model.sdf_and_grad(x, fast=fast)
-    loss = ((s - target) ** 2).mean() + ((g.norm(dim=1) - 1).abs()).mean() + (1 - torch.nn.functional.cosine_similarity(
-        g, torch.ones_like(g))).mean()
+    loss = (
+        ((s - target) ** 2).mean()
+        + ((g.norm(dim=1) - 1).abs()).mean()
+        + (1 - torch.nn.functional.cosine_similarity(g, torch.ones_like(g))).mean()
+    )
     loss.backward()
     return loss.detach(), [p.grad.clone() for p in model.parameters()]
 
@@ -57,6 +60,7 @@ def _fixture_batch(fixture_dataset):
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
     cfg = Config()
     cfg.train.device = "cpu"
@@ -77,6 +81,7 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypa
     machine's thread count)."""
     from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.online import batch_loss
+
     monkeypatch.setattr(fused, "_chunk_workers", lambda net, x: workers)
     if chunk:
         monkeypatch.setattr(fused, "CPU_CHUNK" if workers == 1 else "WORKER_CHUNK", chunk)
@@ -85,8 +90,9 @@ def test_fast_equals_reference_on_a_real_fixture_batch(fixture_dataset, monkeypa
     for fast in (False, True):
         cfg.train.fast = fast
         online.model.zero_grad()
-        loss, per, terms = batch_loss(online.model, batch.points.reshape(-1, 3), b.reshape(-1), gt.reshape(-1, 3),
-                                      gv.reshape(-1), cfg)
+        loss, per, terms = batch_loss(
+            online.model, batch.points.reshape(-1, 3), b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg
+        )
         loss.backward()
         out[fast] = (loss.item(), per.detach(), terms, [p.grad.clone() for p in online.model.parameters()])
     assert out[True][0] == pytest.approx(out[False][0], rel=1e-4)
@@ -103,6 +109,7 @@ def test_worker_threads_give_the_same_update_every_time(fixture_dataset, monkeyp
     torch's thread count as it was. With one torch thread, the chunks stay on the caller's."""
     from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.online import batch_loss
+
     online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
     threads = torch.get_num_threads()
     net = fused.FusedNet(online.model)
@@ -114,8 +121,14 @@ def test_worker_threads_give_the_same_update_every_time(fixture_dataset, monkeyp
         online.model.zero_grad()
         loss, per, terms = batch_loss(online.model, x, b.reshape(-1), gt.reshape(-1, 3), gv.reshape(-1), cfg)
         loss.backward()
-        runs.append((loss.item(), per.clone(), {k: float(v) for k, v in terms.items()},
-                     [p.grad.clone() for p in online.model.parameters()]))
+        runs.append(
+            (
+                loss.item(),
+                per.clone(),
+                {k: float(v) for k, v in terms.items()},
+                [p.grad.clone() for p in online.model.parameters()],
+            )
+        )
         assert torch.get_num_threads() == threads
     assert runs[0][0] == runs[1][0] and torch.equal(runs[0][1], runs[1][1]) and runs[0][2] == runs[1][2]
     assert all(torch.equal(a, c) for a, c in zip(runs[0][3], runs[1][3]))
@@ -127,6 +140,7 @@ def test_bfloat16_operands_stay_near_float32_on_a_real_fixture_batch(fixture_dat
     parameter gradients as float32 to bfloat16's precision, and visibly not float32's own."""
     from rnbf_cli.sdf import fused
     from rnbf_cli.sdf.online import batch_loss
+
     online, cfg, batch, (b, gt, gv) = _fixture_batch(fixture_dataset)
     x = batch.points.reshape(-1, 3)
     out = {}
@@ -148,6 +162,7 @@ def test_bfloat16_operands_stay_near_float32_on_a_real_fixture_batch(fixture_dat
 
 def test_bfloat16_operands_only_where_medium_asks_and_onednn_would_not(monkeypatch):
     from rnbf_cli.sdf import fused
+
     cpu = torch.device("cpu")
     flags = {"_is_avx512_bf16_supported": True, "_is_amx_tile_supported": False}
     monkeypatch.setattr(fused, "_cpu_has", lambda check: flags[check])
@@ -170,6 +185,7 @@ def test_bfloat16_operands_only_where_medium_asks_and_onednn_would_not(monkeypat
 
 def test_query_matches_autograd_and_keeps_no_graph():
     from rnbf_cli.sdf.online import query_model
+
     torch.manual_seed(1)
     model = SDFModel(ModelConfig(hidden_dim=64))
     pts = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
@@ -183,6 +199,7 @@ def test_a_loaded_field_answers_small_batches_like_large_ones():
     """NeuralField sends a controller's few points through the numpy path: same answers."""
     from rnbf_cli.fields.neural import NeuralField
     from rnbf_cli.sdf.online import query_model
+
     torch.manual_seed(2)
     model = SDFModel(ModelConfig())
     field = NeuralField(model)
@@ -196,6 +213,7 @@ def test_a_loaded_field_answers_small_batches_like_large_ones():
 
 def _fast_preset_config():
     from rnbf_cli.config import build_config
+
     cfg = build_config(None, ["model.grid_log2_table=14", "train.matmul_precision=highest"], {}, "fast")
     cfg.train.device = "cpu"
     return cfg
@@ -209,12 +227,14 @@ def test_grid_encoding_fast_equals_autograd_on_a_real_fixture_batch(fixture_data
     included), to 1e-4. In the grid's CPU chunks, in 1000-row chunks (several, the last one
     short) and as one chunk (what a GPU runs)."""
     from rnbf_cli.sdf import grid
+
     if chunk:
         monkeypatch.setattr(grid, "CPU_CHUNK", chunk)
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF, batch_loss
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
     cfg = _fast_preset_config()
     online = OnlineSDF(cfg, ds.intrinsics)
@@ -247,9 +267,20 @@ def test_grid_gradient_is_continuous_across_cell_faces():
     """Smoothstep weights: the SDF gradient does not jump where a point crosses a cell face
     (the CBF reads it); trilinear weights would make it jump there."""
     from rnbf_cli.config import ModelConfig
+
     torch.manual_seed(3)
-    model = SDFModel(ModelConfig(encoding="grid", hidden_layers=2, hidden_dim=32, concat_layer=0, grid_levels=1,
-                                 grid_coarse_cell=0.1, grid_fine_cell=0.1, grid_log2_table=10))
+    model = SDFModel(
+        ModelConfig(
+            encoding="grid",
+            hidden_layers=2,
+            hidden_dim=32,
+            concat_layer=0,
+            grid_levels=1,
+            grid_coarse_cell=0.1,
+            grid_fine_cell=0.1,
+            grid_log2_table=10,
+        )
+    )
     with torch.no_grad():
         model.embed.table.normal_(0, 1.0)
     face = 0.3  # a cell face of the 0.1 m grid along x
@@ -267,6 +298,7 @@ def test_grid_fused_corners_are_the_references_bit_for_bit(wide):
     int64 hash and per-corner products, here on points up to 3 km out on every side, where the
     products wrap many times. A table past int32's range (`wide`, forced here) indexes in int64."""
     from rnbf_cli.sdf.grid import _CORNERS, GridEncoding, GridFused
+
     enc = GridEncoding(levels=6, features=2, log2_table=14, coarse=0.5, fine=0.01, scale_input=1.0)
     gen = torch.Generator().manual_seed(5)
     x = torch.cat([torch.rand(3000, 3, generator=gen) * 20 - 10, torch.rand(1000, 3, generator=gen) * 6000 - 3000])
@@ -289,6 +321,7 @@ def test_grid_memory_is_the_configured_bound():
     preset's 8 levels x 4 features x 2^16 rows."""
     from rnbf_cli.config import ModelConfig
     from rnbf_cli.sdf.grid import grid_memory_mb
+
     for levels, features, log2 in ((4, 2, 12), (8, 4, 16)):
         model = SDFModel(ModelConfig(encoding="grid", grid_levels=levels, grid_features=features, grid_log2_table=log2))
         allocated = sum(p.untyped_storage().nbytes() for p in model.embed.parameters())
@@ -302,6 +335,7 @@ def test_value_pass_equals_the_plain_forward_across_chunks(preset):
     forward's function, also over a batch that spans several CPU chunks without dividing them."""
     from rnbf_cli.config import build_config
     from rnbf_cli.sdf.fused import CPU_CHUNK
+
     torch.manual_seed(0)
     cfg = build_config(None, ["model.grid_log2_table=14"], {}, preset)
     model = SDFModel(cfg.model)

@@ -10,8 +10,7 @@ import torch
 from rnbf_cli.config import build_config
 from rnbf_cli.geometry.nearest import ChangingPoints, NearestPoints
 
-SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1",
-         "sampling.bound_margin=0"]
+SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "sampling.bound_margin=0"]
 
 
 @pytest.fixture
@@ -150,6 +149,7 @@ def test_the_frame_cloud_sums_every_reading_and_resumes_its_search(fixture_datas
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.surface_cloud import FrameCloud
+
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05"]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)

@@ -49,7 +49,9 @@ def state():
             "freed_memory_returned": freed_memory_returned()}
 '''
 
-_IMPORT_ALL = _STATE + r'''
+_IMPORT_ALL = (
+    _STATE
+    + r"""
 import importlib, pkgutil
 import rnbf_cli
 before = state()
@@ -57,7 +59,9 @@ names = sorted(m.name for m in pkgutil.walk_packages(rnbf_cli.__path__, "rnbf_cl
 for name in names:
     importlib.import_module(name)
 print(json.dumps({"modules": names, "before": before, "after": state()}))
-'''
+"""
+)
+
 
 def _probe(code: str, *args: str) -> dict:
     r = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -81,8 +85,10 @@ def test_importing_every_module_changes_nothing_process_wide():
 
 def test_importing_the_errors_module_leaves_the_environment_seeds_and_denormals():
     """The issue's own probe: `python -c "import rnbf_cli.errors"`, with nothing imported before it."""
-    code = ("import os; env = dict(os.environ); import rnbf_cli.errors, numpy as np, torch; "
-            "print(env == dict(os.environ), torch.initial_seed() != 0, (torch.tensor([1e-39]) * 1.0).item() != 0.0)")
+    code = (
+        "import os; env = dict(os.environ); import rnbf_cli.errors, numpy as np, torch; "
+        "print(env == dict(os.environ), torch.initial_seed() != 0, (torch.tensor([1e-39]) * 1.0).item() != 0.0)"
+    )
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.stdout.split() == ["True", "True", "True"], r.stderr[-2000:]
 
@@ -91,8 +97,11 @@ def test_the_api_s_calls_leave_the_process_as_they_found_it(tmp_path):
     """The library's calls, in one process: ingest, train (the fixture, a tiny network), a query,
     a slice with its PNG, and cbf-check with its plots."""
     from conftest import TINY
+
     sets = [TINY[i + 1] for i in range(0, len(TINY), 2)]
-    code = _STATE + r'''
+    code = (
+        _STATE
+        + r"""
 before = state()
 import rnbf_cli as rnbf
 from pathlib import Path
@@ -106,7 +115,8 @@ s, g = field.query(spec.points())
 plot_slice(s.reshape(spec.shape), g.reshape(*spec.shape, 3), spec, work / "slice.png")
 rnbf.cbf_check(work / "run")
 print(json.dumps({"before": before, "after": state()}))
-'''
+"""
+    )
     out = _probe(code, str(tmp_path), str(FIXTURES / "tum"), json.dumps(sets))
     assert (tmp_path / "slice.png").stat().st_size > 1000 and (tmp_path / "run" / "cbf-check").is_dir()
     assert _changes(out["before"], out["after"]) == {}

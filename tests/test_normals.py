@@ -24,8 +24,9 @@ def _rot_y(deg: float) -> np.ndarray:
 @pytest.fixture(scope="module")
 def scene():
     cube = o3d.geometry.TriangleMesh.create_box(0.6, 0.6, 0.6).translate((-0.3, -0.3, -0.3))
-    cube.rotate(_rot_y(35.0) @ np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]]),
-                center=(0, 0, 0))
+    cube.rotate(
+        _rot_y(35.0) @ np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]]), center=(0, 0, 0)
+    )
     cube.translate((0.0, 0.0, 2.0))
     wall = o3d.geometry.TriangleMesh.create_box(4.0, 4.0, 0.01).translate((-2.0, -2.0, 3.0))
     pose = np.eye(4)
@@ -90,8 +91,7 @@ def test_normals_at_some_pixels_are_the_normal_maps_at_those_pixels(scene):
     full = depth_normals(depth, INTR, pose).reshape(-1, 3)
     H, W = depth.shape
     border = [0, 1, W - 1, W - 2, W, (H - 1) * W, H * W - 1, (H - 2) * W + 5, 40 * W + 29, 39 * W + 30, 46 * W + 44]
-    flat = torch.cat([torch.randint(0, H * W, (3000,), generator=torch.Generator().manual_seed(0)),
-                      torch.tensor(border)])
+    flat = torch.cat([torch.randint(0, H * W, (3000,), generator=torch.Generator().manual_seed(0)), torch.tensor(border)])
     got = normals_at(depth, INTR, pose, flat).numpy()
     want = full[flat.numpy()]
     unknown = ~want.any(axis=1)

@@ -32,6 +32,7 @@ def spec_file(path: Path, datasets, train=CELL_TRAIN) -> Path:
 
 # -- nothing runs that nobody typed ------------------------------------------------------------------
 
+
 def test_no_shell_ever_sees_a_string(tmp_path):
     """No `sh -c`, `shell=True` or `os.system` anywhere in the package: every command is an
     argument list or a script file."""
@@ -54,8 +55,9 @@ def test_sweep_script_keeps_a_dataset_path_with_a_semicolon_or_a_space_one_argum
     cli("sweep", spec, "--work", work, "--script-only")
     text = (work / "sweep.sh").read_text()
     assert "sh -c" not in text
-    r = subprocess.run(["bash", str(work / "sweep.sh")], cwd=work, env=dict(os.environ, JOBS="1"),
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        ["bash", str(work / "sweep.sh")], cwd=work, env=dict(os.environ, JOBS="1"), capture_output=True, text=True, timeout=600
+    )
     assert r.returncode == 0, r.stderr
     assert not list(tmp_path.rglob("INJECTED")) and not (work / "INJECTED").exists()
     runs = sorted(p.parent for p in (work / "cells").glob("*/*/run.json"))
@@ -71,9 +73,23 @@ def test_compare_losses_script_reports_from_absolute_paths(cli, tmp_path, fixtur
     shutil.copytree(fixture_dataset, tmp_path / "ds")
     shutil.copy(FIXTURES / "scene_mesh.ply", tmp_path / "mesh.ply")
     monkeypatch.chdir(tmp_path)
-    cli("compare-losses", "ds", "--gt", "mesh.ply", "--work", "w", "--seeds", "0", "--deltas", "0.05",
-        "--floor", "off", "--script-only")
+    cli(
+        "compare-losses",
+        "ds",
+        "--gt",
+        "mesh.ply",
+        "--work",
+        "w",
+        "--seeds",
+        "0",
+        "--deltas",
+        "0.05",
+        "--floor",
+        "off",
+        "--script-only",
+    )
     import shlex
+
     argv = shlex.split((tmp_path / "w" / "sweep.sh").read_text().splitlines()[-1])
     assert argv[:3] == RNBF and argv[3] == "compare-losses" and "--report-only" in argv
     for flag, name in (("--gt", "mesh.ply"), ("--work", "w"), ("--report", "w/report")):
@@ -91,8 +107,7 @@ def test_a_scenario_name_is_a_safe_folder_name(cli, tmp_path):
     (tmp_path / "a" / "b").mkdir(parents=True)
     path = tmp_path / "a" / "b" / "sc.yaml"
     path.write_text(yaml.safe_dump(sc))
-    line = error_line(cli("simulate", path, "--out", tmp_path / "a" / "b" / "sim", "--method", "nominal",
-                          expect=EXIT_USAGE))
+    line = error_line(cli("simulate", path, "--out", tmp_path / "a" / "b" / "sim", "--method", "nominal", expect=EXIT_USAGE))
     assert "'../../victim' is not a safe folder name" in line and str(path) in line
     assert (victim / "keep.txt").read_text() == "mine"
 
@@ -105,18 +120,17 @@ def test_simulate_force_never_deletes_a_scenario_or_a_mesh_kept_in_the_folder(cl
     sc = yaml.safe_load((ROOT / "scenarios" / "box.yaml").read_text())
     (sim / "box.yaml").write_text(yaml.safe_dump(sc))
     before = digest(sim)
-    line = error_line(cli("simulate", sim / "box.yaml", "--out", sim, "--force", "--method", "nominal",
-                          expect=EXIT_USAGE))
+    line = error_line(cli("simulate", sim / "box.yaml", "--out", sim, "--force", "--method", "nominal", expect=EXIT_USAGE))
     assert "input" in line and "box.yaml" in line
     meshed = sc | {"scene": str(sim / "room.ply"), "name": "room"}
     (tmp_path / "room.yaml").write_text(yaml.safe_dump(meshed))
-    line = error_line(cli("simulate", tmp_path / "room.yaml", "--out", sim, "--force", "--method", "nominal",
-                          expect=EXIT_USAGE))
+    line = error_line(cli("simulate", tmp_path / "room.yaml", "--out", sim, "--force", "--method", "nominal", expect=EXIT_USAGE))
     assert "input" in line and "room.ply" in line
     assert digest(sim) == before
 
 
 # -- nothing is replaced that rnbf did not write ------------------------------------------------------
+
 
 def test_sweep_takes_only_an_empty_folder_or_its_own(cli, tmp_path, fixture_dataset):
     """A --work folder of the user's (its report.md, results.json, sweep.sh) is refused; a
@@ -149,6 +163,7 @@ def test_sweep_takes_only_an_empty_folder_or_its_own(cli, tmp_path, fixture_data
 def test_a_cell_never_clears_a_folder_it_did_not_write(tmp_path):
     from rnbf_cli.errors import OutputExistsError
     from rnbf_cli.sweep.cell import Cell, run_cell
+
     folder = tmp_path / "cells" / "c"
     folder.mkdir(parents=True)
     (folder / "thesis.tex").write_text("mine")
@@ -176,6 +191,7 @@ def test_dump_config_writes_what_train_trains_and_replaces_only_a_config(cli, tm
     cli("train", fixture_dataset, "--out", tmp_path / "b", "--max-updates", 1, "--config", mine)
     assert (tmp_path / "a" / "config.yaml").read_text() == (tmp_path / "b" / "config.yaml").read_text()
     from rnbf_cli.presets import DEFAULT_PRESET
+
     assert json.loads((tmp_path / "a" / "run.json").read_text())["preset"] == DEFAULT_PRESET
 
 
@@ -203,33 +219,50 @@ def test_force_never_deletes_an_input_kept_inside_the_output(cli, tmp_path, fixt
     assert "ext.txt" in line and digest(ds) == before
     (ds / "noise.yaml").write_text("axial: quadratic\nc: 0.003\n")
     before = digest(ds)
-    line = error_line(cli("render", FIXTURES / "scene_mesh.ply", ds, "--poses", FIXTURES / "tum" / "groundtruth.txt",
-                          "--intrinsics", "60 60 39.5 29.5 80 60", "--first", 2, "--noise", ds / "noise.yaml",
-                          "--force", expect=EXIT_USAGE))
+    line = error_line(
+        cli(
+            "render",
+            FIXTURES / "scene_mesh.ply",
+            ds,
+            "--poses",
+            FIXTURES / "tum" / "groundtruth.txt",
+            "--intrinsics",
+            "60 60 39.5 29.5 80 60",
+            "--first",
+            2,
+            "--noise",
+            ds / "noise.yaml",
+            "--force",
+            expect=EXIT_USAGE,
+        )
+    )
     assert "noise.yaml" in line and digest(ds) == before
     check = tmp_path / "check"
     check.mkdir()
     (check / "cbf_check.json").write_text("{}")  # an earlier cbf-check report
     shutil.copy(FIXTURES / "scene_mesh.ply", check / "mesh.ply")
     before = digest(check)
-    line = error_line(cli("cbf-check", trained_fixture_run, "--out", check, "--gt", check / "mesh.ply", "--force",
-                          expect=EXIT_USAGE))
+    line = error_line(
+        cli("cbf-check", trained_fixture_run, "--out", check, "--gt", check / "mesh.ply", "--force", expect=EXIT_USAGE)
+    )
     assert "mesh.ply" in line and digest(check) == before
     run = tmp_path / "run"
     shutil.copytree(trained_fixture_run, run)
     before = digest(run)
-    line = error_line(cli("train", fixture_dataset, "--config", run / "config.yaml", "--out", run, "--force",
-                          expect=EXIT_USAGE))
+    line = error_line(cli("train", fixture_dataset, "--config", run / "config.yaml", "--out", run, "--force", expect=EXIT_USAGE))
     assert "config.yaml" in line and digest(run) == before
 
 
 # -- one writer at a time; nothing left aside ---------------------------------------------------------
 
+
 def test_a_path_being_written_is_refused_to_a_second_command(cli, tmp_path, fixture_dataset, trained_fixture_run):
-    for args, out in ((("ingest", FIXTURES / "tum"), tmp_path / "ds"),
-                      (("cbf-check", trained_fixture_run, "--field", "final", "--out"), tmp_path / "check"),
-                      (("export-mesh", trained_fixture_run, "--resolution", "0.1", "--out"), tmp_path / "mesh.ply"),
-                      (("train", fixture_dataset, *TINY, "--max-updates", "1", "--out"), tmp_path / "run")):
+    for args, out in (
+        (("ingest", FIXTURES / "tum"), tmp_path / "ds"),
+        (("cbf-check", trained_fixture_run, "--field", "final", "--out"), tmp_path / "check"),
+        (("export-mesh", trained_fixture_run, "--resolution", "0.1", "--out"), tmp_path / "mesh.ply"),
+        (("train", fixture_dataset, *TINY, "--max-updates", "1", "--out"), tmp_path / "run"),
+    ):
         with locked(out):
             line = error_line(cli(*args, out, expect=EXIT_EXISTS))
         assert "another rnbf command is writing it" in line and str(out) in line
@@ -238,8 +271,16 @@ def test_a_path_being_written_is_refused_to_a_second_command(cli, tmp_path, fixt
 
 def test_two_ingests_into_one_path_at_once_one_wins_the_other_says_so(tmp_path):
     out = tmp_path / "ds"
-    procs = [subprocess.Popen([*RNBF, "ingest", str(FIXTURES / "tum"), str(out)], cwd=ROOT,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [*RNBF, "ingest", str(FIXTURES / "tum"), str(out)],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     codes = sorted(p.wait(timeout=300) for p in procs)
     errs = [p.stderr.read() for p in procs]
     assert codes == [0, EXIT_EXISTS], errs

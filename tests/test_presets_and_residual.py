@@ -17,8 +17,7 @@ from conftest import error_line, shared_data
 
 # a small network on the paper's positional embedding: the mechanism tests below build it on the
 # paper preset, with no margin on the cloud's distances (their exact-distance checks)
-SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1",
-         "sampling.bound_margin=0"]
+SMALL = ["train.device=cpu", "model.hidden_layers=2", "model.hidden_dim=32", "model.concat_layer=1", "sampling.bound_margin=0"]
 
 
 def test_presets_lay_under_config_files_and_sets(tmp_path):
@@ -57,6 +56,7 @@ def test_bound_points_only_tighten_the_pc_bound(fixture_dataset):
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
     cfg = build_config(None, ["train.device=cpu", "sampling.bound_points=300"], {}, "paper")
     online = OnlineSDF(cfg, ds.intrinsics)
@@ -79,9 +79,9 @@ def test_keyframe_surface_points_tighten_the_pc_bound_by_their_margin_and_come_b
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
-    sets = [*SMALL, "sampling.bound_keyframe_points=200",
-            "keyframes.force_every_s=0.01"]  # every frame a keyframe
+    sets = [*SMALL, "sampling.bound_keyframe_points=200", "keyframes.force_every_s=0.01"]  # every frame a keyframe
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in (0, 8, 16, 24, 32):
         online.add_frame(ds[i])
@@ -115,9 +115,15 @@ def test_the_isdf_window_always_holds_the_newest_keyframe(fixture_dataset):
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.keyframes import window
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
-    sets = [*SMALL, "keyframes.force_every_s=0.01",
-            "sampling.window_latest=1", "sampling.window_recent_keyframe=true", "sampling.window_keyframes=1"]
+    sets = [
+        *SMALL,
+        "keyframes.force_every_s=0.01",
+        "sampling.window_latest=1",
+        "sampling.window_recent_keyframe=true",
+        "sampling.window_keyframes=1",
+    ]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in range(0, 40, 4):
         online.add_frame(ds[i])  # every one a keyframe: the newest keyframe besides the latest is frame 32
@@ -132,10 +138,15 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
     next keyframe; a resumed trainer gets the same copy back."""
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
-    sets = [*SMALL, "keyframes.test_rays=50",
-            "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",  # keyframe 0 only
-            "keyframes.test_model=frozen"]
+    sets = [
+        *SMALL,
+        "keyframes.test_rays=50",
+        "keyframes.min_good_fraction=0",
+        "keyframes.force_every_s=1000",  # keyframe 0 only
+        "keyframes.test_model=frozen",
+    ]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     assert online.add_frame(ds[0])["keyframe"]
     for _ in range(3):
@@ -159,9 +170,16 @@ def test_the_keyframe_test_renders_with_the_model_frozen_after_the_last_keyframe
 def test_with_freeze_after_the_training_model_tests_until_the_keyframe_has_its_updates(fixture_dataset):
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
-    sets = [*SMALL, "keyframes.test_rays=50", "keyframes.min_good_fraction=0", "keyframes.force_every_s=1000",
-            "keyframes.test_model=frozen", "keyframes.freeze_after=5"]
+    sets = [
+        *SMALL,
+        "keyframes.test_rays=50",
+        "keyframes.min_good_fraction=0",
+        "keyframes.force_every_s=1000",
+        "keyframes.test_model=frozen",
+        "keyframes.freeze_after=5",
+    ]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     online.add_frame(ds[0])
     for _ in range(3):
@@ -188,10 +206,27 @@ def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
     cli("ingest", src, full, "--max-frames", "20")
     cli("ingest", src, even, "--max-frames", "20", "--every", "2")
     cli("train", even, "--out", tmp_path / "tsdf", "--method", "tsdf", "--floor", "none")
-    cli("train", even, "--out", tmp_path / "nn", "--floor", "none", "--max-updates", "3", "--preset", "paper", "--set",
-        "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1")
-    rep = json.loads(cli("eval", tmp_path / "tsdf", tmp_path / "nn", "--holdout", full, "--out", tmp_path / "rep",
-                         "--json").stdout)
+    cli(
+        "train",
+        even,
+        "--out",
+        tmp_path / "nn",
+        "--floor",
+        "none",
+        "--max-updates",
+        "3",
+        "--preset",
+        "paper",
+        "--set",
+        "model.hidden_layers=2",
+        "--set",
+        "model.hidden_dim=16",
+        "--set",
+        "model.concat_layer=1",
+    )
+    rep = json.loads(
+        cli("eval", tmp_path / "tsdf", tmp_path / "nn", "--holdout", full, "--out", tmp_path / "rep", "--json").stdout
+    )
     tsdf, nn = rep["runs"]
     assert tsdf["frames"] == nn["frames"] == 10  # the odd ones
     assert tsdf["mean_abs"] < 0.03 and nn["mean_abs"] > tsdf["mean_abs"]
@@ -207,8 +242,10 @@ def test_the_fast_preset_trains_and_answers_small_batches(fixture_dataset, tmp_p
 
     from rnbf_cli.fields.run import Run
     from rnbf_cli.sdf.run import train_run
-    cfg = build_config(None, ["model.grid_log2_table=12", "floor.method=none", "train.max_updates=20",
-                             "sampling.bound_points=50"], {}, "fast")
+
+    cfg = build_config(
+        None, ["model.grid_log2_table=12", "floor.method=none", "train.max_updates=20", "sampling.bound_points=50"], {}, "fast"
+    )
     train_run(fixture_dataset, tmp_path / "g", cfg)
     field = Run(tmp_path / "g").field()
     pts = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
@@ -228,6 +265,7 @@ def test_every_frames_points_bound_the_field_one_averaged_point_per_voxel(fixtur
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05"]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
@@ -263,10 +301,16 @@ def test_a_voxels_own_margin_grows_with_its_range_squared_and_shrinks_with_its_r
     margin; a voxel read again gets less, a restored trainer has the same."""
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
     c, flat = 0.004, 0.01
-    sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05",
-            f"sampling.bound_range_margin={c}", f"sampling.bound_margin={flat}"]
+    sets = [
+        *SMALL,
+        "sampling.bound_frame_points=300",
+        "sampling.bound_frame_voxel=0.05",
+        f"sampling.bound_range_margin={c}",
+        f"sampling.bound_margin={flat}",
+    ]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     for i in range(0, 32, 4):
         online.add_frame(ds[i])
@@ -294,7 +338,7 @@ def test_a_voxels_own_margin_grows_with_its_range_squared_and_shrinks_with_its_r
     doubled = (cloud.counts[rows] == 2 * before) & (rows2 == rows)  # and still the nearest voxel
     assert int(doubled.sum()) > 5
     after = cloud.bound(pts)[0] - dist2 - flat
-    assert torch.allclose(after[doubled], (own[doubled] / 2 ** 0.5).float(), atol=1e-6)
+    assert torch.allclose(after[doubled], (own[doubled] / 2**0.5).float(), atol=1e-6)
     state = copy.deepcopy(online.state())
     again = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
     again.restore(state, lambda i: ds[i])
@@ -309,6 +353,7 @@ def test_the_frame_cloud_replays_its_voxels_as_rays_from_where_they_were_seen(fi
     from rnbf_cli.sdf.bounds import compute_bounds
     from rnbf_cli.sdf.online import OnlineSDF
     from rnbf_cli.sdf.sampling import sample_rays
+
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05", "sampling.cloud_rays=64"]
     online = OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics)
@@ -348,8 +393,7 @@ def test_skipped_frames_join_the_frame_cloud_at_a_low_update_rate(cli, fixture_d
     at any rate; the training schedule (frames used, updates) is the same as without."""
     sets = [*SMALL, "sampling.bound_frame_points=100", "sampling.bound_frame_voxel=0.05", "train.warmup_iters=0"]
     runs = {}
-    for name, extra in (("without", ["sampling.bound_skipped_frames=false"]),
-                        ("with", ["sampling.bound_skipped_frames=true"])):
+    for name, extra in (("without", ["sampling.bound_skipped_frames=false"]), ("with", ["sampling.bound_skipped_frames=true"])):
         args = [a for kv in sets + extra for a in ("--set", kv)]
         cli("train", fixture_dataset, "--out", tmp_path / name, "--floor", "none", "--rate", "2", "--seed", "0", *args)
         meta = json.loads((tmp_path / name / "run.json").read_text())
@@ -369,6 +413,7 @@ def test_an_observed_frame_adds_to_the_cloud_what_a_used_frame_adds(fixture_data
     full normal map. Before the first frame (no origin yet) nothing is observed."""
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
     sets = [*SMALL, "sampling.bound_frame_points=300", "sampling.bound_frame_voxel=0.05", "floor.method=none"]
     a, b = (OnlineSDF(build_config(None, sets, {}, "paper"), ds.intrinsics) for _ in range(2))

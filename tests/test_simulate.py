@@ -20,16 +20,27 @@ pytestmark = pytest.mark.xdist_group("test_simulate")
 
 BOX = ROOT / "scenarios" / "box.yaml"
 # a small network and camera: the loop, not the accuracy, is under test
-SMALL = ["--set", "model.hidden_layers=3", "--set", "model.hidden_dim=64", "--set", "model.concat_layer=1",
-         "--set", "sampling.rays_per_frame=100", "--set", "optim.lr=0.0013"]
+SMALL = [
+    "--set",
+    "model.hidden_layers=3",
+    "--set",
+    "model.hidden_dim=64",
+    "--set",
+    "model.concat_layer=1",
+    "--set",
+    "sampling.rays_per_frame=100",
+    "--set",
+    "optim.lr=0.0013",
+]
 
 
 @pytest.fixture(scope="module")
 def box_sim(tmp_path_factory, cli):
     out = tmp_path_factory.mktemp("sim") / "box"
-    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL,
-              "--json", expect=0)
-    return out, json.loads(res.stdout[res.stdout.index("{"):])
+    res = cli(
+        "simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL, "--json", expect=0
+    )
+    return out, json.loads(res.stdout[res.stdout.index("{") :])
 
 
 @pytest.mark.slow(minutes=5)
@@ -53,8 +64,10 @@ def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     assert "| box | rnbf | 1 | 100 | 100 |" in report and "| box | tsdf | 1 | 100 | 100 |" in report
     # the animation of the rnbf trial: one frame per simulated second it kept a snapshot of
     from PIL import Image
+
     gif = Image.open(out / "movie_box.gif")
     from rnbf_cli.fields.run import Run
+
     assert gif.n_frames == len(Run(Path(by["rnbf"]["files"]["run"])).snapshots)
     assert gif.n_frames >= by["rnbf"]["duration_s"] + 2.0 - 1 and "movie_box.gif" in report
 
@@ -68,14 +81,15 @@ def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim
     res = cli("export-slice", run, "--out", out / "slice", "--axis", "z", "--at", "0.5", "--json", expect=0)
     assert "slice" in res.stdout
     res = cli("eval", run, "--out", out / "eval", "--no-mesh", "--json", expect=0)
-    assert json.loads(res.stdout[res.stdout.index("{"):])
+    assert json.loads(res.stdout[res.stdout.index("{") :])
     res = cli("cbf-check", run, "--out", out / "cbf", "--json", expect=0)  # along the path the robot drove
-    assert (out / "cbf" / "cbf_check.json").exists() and json.loads(res.stdout[res.stdout.index("{"):])["field"] == "snapshots"
+    assert (out / "cbf" / "cbf_check.json").exists() and json.loads(res.stdout[res.stdout.index("{") :])["field"] == "snapshots"
     # the tsdf trial's run folder is a TSDF baseline run: eval scores it against the scene
     tsdf = next(t for t in sim["trials"] if t["method"] == "tsdf")
     res = cli("eval", tsdf["files"]["run"], "--out", out / "eval_tsdf", "--no-mesh", "--json", expect=0)
-    got = json.loads(res.stdout[res.stdout.index("{"):])
+    got = json.loads(res.stdout[res.stdout.index("{") :])
     from rnbf_cli.fields.run import Run
+
     assert Run(Path(tsdf["files"]["run"])).is_tsdf and got
 
 
@@ -93,8 +107,9 @@ def test_a_trial_records_where_it_came_nearest_and_where_a_collision_touched(box
     z = np.load(by["rnbf"]["files"]["ticks"])  # every tick's profile by height; its minimum is the clearance's
     assert z["axis_true"].shape == (len(z["t"]), len(z["axis_heights"]))
     np.testing.assert_allclose(z["axis_true"].min(1), z["true"])
-    assert "- box, nominal (1 collided): the obstacle entered the robot between 0.05 and 1.20 m" in \
-        (out / "report.md").read_text()
+    assert (
+        "- box, nominal (1 collided): the obstacle entered the robot between 0.05 and 1.20 m" in (out / "report.md").read_text()
+    )
 
 
 def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height():
@@ -105,6 +120,7 @@ def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.trial import closest_approach
     from rnbf_cli.sim.world import World
+
     sc = load_scenario(ROOT / "scenarios" / "hospital-2-cart.yaml")
     world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
     state = (3.2, 2.2, np.pi / 2)  # the bed at x 2.75..3.65 spans y 2.4..3.4
@@ -113,8 +129,13 @@ def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height
     np.testing.assert_allclose(prof, expect, atol=1e-4)
     assert at_camera == pytest.approx(np.hypot(0.2, 0.5), abs=1e-4)
     assert prof.min() == pytest.approx(world.axis_distance(state))
-    ticks = {"t": np.array([0.0]), "clearance": np.array([prof.min() - 0.3]), "axis_true": prof[None],
-             "axis_heights": world.axis, "true_camera": np.array([at_camera])}
+    ticks = {
+        "t": np.array([0.0]),
+        "clearance": np.array([prof.min() - 0.3]),
+        "axis_true": prof[None],
+        "axis_heights": world.axis,
+        "true_camera": np.array([at_camera]),
+    }
     c = closest_approach(ticks, sc)
     assert c["contact_heights_m"] == pytest.approx([0.05, 0.8]) and c["nearest_height_m"] == pytest.approx(0.05)
     assert c["true_at_camera_m"] > sc.robot.radius
@@ -122,9 +143,10 @@ def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height
 
 def test_rerun_skips_complete_trials(box_sim, cli):
     out, sim = box_sim
-    res = cli("simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL,
-              "--json", expect=0)
-    again = json.loads(res.stdout[res.stdout.index("{"):])
+    res = cli(
+        "simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL, "--json", expect=0
+    )
+    again = json.loads(res.stdout[res.stdout.index("{") :])
     assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 4
     assert [t["outcome"] for t in again["trials"]] == [t["outcome"] for t in sim["trials"]]
 
@@ -136,17 +158,28 @@ def test_a_moved_simulation_folder_resumes_and_its_trials_still_read(box_sim, cl
     moved = tmp_path / "moved"
     out.rename(moved)
     try:
-        res = cli("simulate", BOX, "--out", moved, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1",
-                  *SMALL, "--json", expect=0)
-        again = json.loads(res.stdout[res.stdout.index("{"):])
+        res = cli(
+            "simulate",
+            BOX,
+            "--out",
+            moved,
+            "--method",
+            "parametric,rnbf,tsdf,nominal",
+            "--trials",
+            "1",
+            *SMALL,
+            "--json",
+            expect=0,
+        )
+        again = json.loads(res.stdout[res.stdout.index("{") :])
         assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 4
         assert all(Path(f).is_relative_to(moved) for t in again["trials"] for f in t["files"].values())
         rnbf = next(t for t in again["trials"] if t["method"] == "rnbf")
         from rnbf_cli.fields.run import Run
+
         assert len(Run(Path(rnbf["files"]["run"])).dataset()) == (rnbf["ticks"] + 1) // 2
-        res = cli("eval", rnbf["files"]["run"], "--out", tmp_path / "eval", "--no-mesh", "--every", "10", "--json",
-                  expect=0)
-        scored = json.loads(res.stdout[res.stdout.index("{"):])["runs"][0]
+        res = cli("eval", rnbf["files"]["run"], "--out", tmp_path / "eval", "--no-mesh", "--every", "10", "--json", expect=0)
+        scored = json.loads(res.stdout[res.stdout.index("{") :])["runs"][0]
         assert Path(scored["gt"]) == (moved / "trials" / rnbf["cell"] / "trial" / "scene.ply").resolve()
         assert np.isfinite(scored["visible"]["observed"]["l1"])
     finally:
@@ -157,13 +190,27 @@ def test_wall_clock_charges_each_update_its_compute_time(tmp_path, cli):
     """Updates asked for at every controller tick (20 Hz): the simulated clock does all of them;
     the wall clock fits only as many as their measured compute times allow in the 3 s."""
     import yaml
+
     f = tmp_path / "short.yaml"
     f.write_text(yaml.safe_dump(yaml.safe_load(BOX.read_text()) | {"timeout_s": 3.0, "wait_s": 1.0}))
     got = {}
     for clock in ("sim", "wall"):
-        res = cli("simulate-trial", f, "--method", "rnbf", "--sdf-rate", "20", "--clock", clock, "--out",
-                  tmp_path / clock, *SMALL, "--json", expect=0)
-        got[clock] = json.loads(res.stdout[res.stdout.index("{"):])
+        res = cli(
+            "simulate-trial",
+            f,
+            "--method",
+            "rnbf",
+            "--sdf-rate",
+            "20",
+            "--clock",
+            clock,
+            "--out",
+            tmp_path / clock,
+            *SMALL,
+            "--json",
+            expect=0,
+        )
+        got[clock] = json.loads(res.stdout[res.stdout.index("{") :])
     sim, wall = got["sim"], got["wall"]
     assert sim["clock"] == "sim" and wall["clock"] == "wall" and sim["outcome"] == wall["outcome"] == "timeout"
     assert sim["sdf_updates"] == sim["ticks"] == 61  # one per tick, t = 0 .. 3 s
@@ -178,9 +225,13 @@ def test_interrupted_trial_leaves_nothing_that_looks_complete(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     long = ROOT / "scenarios" / "hospital-1-column.yaml"  # a trial of a minute or more: still running at 8 s
     # a background job of a non-interactive shell (a CI runner) inherits SIGINT ignored; Ctrl-C is the default
-    p = subprocess.Popen([sys.executable, "-m", "rnbf_cli.cli.main", "simulate-trial", str(long), "--method", "rnbf",
-                          "--out", str(out), *SMALL], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    p = subprocess.Popen(
+        [sys.executable, "-m", "rnbf_cli.cli.main", "simulate-trial", str(long), "--method", "rnbf", "--out", str(out), *SMALL],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     time.sleep(8)
     assert p.poll() is None, p.communicate()[0].decode()
     p.send_signal(signal.SIGINT)
@@ -202,6 +253,7 @@ BAD = {
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_bad_scenarios_give_one_line_and_exit_2(case, tmp_path, cli):
     import yaml
+
     d = yaml.safe_load(BOX.read_text()) | BAD[case][0]
     f = tmp_path / "s.yaml"
     f.write_text(yaml.safe_dump(d))
@@ -234,6 +286,7 @@ def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.world import World
+
     sc = load_scenario(BOX)
     world = World(load_scene(sc.scene), sc)
     pose = world.camera_pose(np.array([0.0, 0.0, 0.0]))
@@ -244,8 +297,7 @@ def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():
     assert tf.floor_idx.numel() == int((floor & (r.depth > 0.07)).sum()) > 100
     cfg = SamplingConfig(floor_free_rays=64, n_strat=8)
     surface = torch.tensor([[1.7, 0.5, 0.7], [2.3, 0.1, 1.0]], dtype=torch.float32)
-    pts, bounds, direction = floor_free_space([tf], PixelRays(intr, "cpu"), cfg, torch.Generator().manual_seed(0),
-                                              surface)
+    pts, bounds, direction = floor_free_space([tf], PixelRays(intr, "cpu"), cfg, torch.Generator().manual_seed(0), surface)
     assert pts.shape == (64 * 8, 3)
     assert float(pts[:, 2].min()) > 0.0  # above the floor: at least FLOOR_GUARD short of its reading
     near = torch.cdist(pts, surface).min(dim=1).values
@@ -256,8 +308,19 @@ def test_floor_free_space_samples_lie_above_the_floor_with_obstacle_bounds():
     from rnbf_cli.config import build_config
     from rnbf_cli.readers.base import Frame
     from rnbf_cli.sdf.online import OnlineSDF
-    cfg = build_config(None, ["sampling.floor_free_rays=32", "model.hidden_layers=2", "model.hidden_dim=32",
-                              "model.concat_layer=1", "sampling.rays_per_frame=32", "floor.up=z"], {})
+
+    cfg = build_config(
+        None,
+        [
+            "sampling.floor_free_rays=32",
+            "model.hidden_layers=2",
+            "model.hidden_dim=32",
+            "model.concat_layer=1",
+            "sampling.rays_per_frame=32",
+            "floor.up=z",
+        ],
+        {},
+    )
     sdf = OnlineSDF(cfg, intr, up=np.array([0.0, 0.0, 1.0]))
     added = sdf.add_frame(Frame(0, 0.0, r.depth, pose, intr, r.rgb))
     assert added["used"] and sdf.latest[0].floor_idx.numel() > 100
@@ -269,6 +332,7 @@ def test_range_tolerance_widens_the_floor_band_with_depth():
     from rnbf_cli.config import FloorConfig
     from rnbf_cli.geometry.camera import Intrinsics
     from rnbf_cli.perception.floor import FloorPlane, GeometricFloor
+
     intr = Intrinsics(3, 1, 10.0, 10.0, 1.0, 0.0)
     pose = np.eye(4)
     pose[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]  # looking along +y, optical y down = world -z
@@ -289,6 +353,7 @@ def test_the_trials_learn_with_the_papers_settings_and_the_users_overrides():
     from rnbf_cli.config import Config
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.trial import TrialOptions, learned_config
+
     sc = load_scenario(BOX)
     bare = Config()
     rnbf = learned_config("rnbf", sc, TrialOptions(seed=3, sets=["optim.lr=0.0013"]))
@@ -302,6 +367,7 @@ def test_the_trials_learn_with_the_papers_settings_and_the_users_overrides():
     assert (fast.model.encoding, fast.sampling.bound_frame_points, fast.loss.near_surface) == ("grid", 400, "huber")
     assert fast.optim.lr == 0.003 and learned_config("isdf", sc, TrialOptions(preset="fast")).loss.near_surface == "l1"
     from rnbf_cli.sim.campaign import trial_args
+
     assert "--preset" not in trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions())  # earlier folders stay complete
     assert trial_args(BOX, "rnbf", 0, Path("t"), TrialOptions(preset="fast"))[-2:] == ("--preset", "fast")
 
@@ -314,6 +380,7 @@ def test_a_learned_trial_takes_the_configs_warm_up_on_its_first_update(fixture_d
     from rnbf_cli.sim.maps import LearnedField
 
     from conftest import TEST_CONFIG
+
     ds = Dataset(fixture_dataset)
     for warmup in (0, 3):
         cfg = Config.from_dict(TEST_CONFIG)

@@ -24,14 +24,25 @@ from conftest import FIXTURES, error_line, need
 # sweeps' cells do not compete for ports and cores
 pytestmark = pytest.mark.xdist_group("test_sweep")
 
-TINY = {"model.hidden_layers": 2, "model.hidden_dim": 32, "model.concat_layer": 1, "sampling.rays_per_frame": 40,
-        "keyframes.test_rays": 40, "train.rate": 5, "floor.method": "none"}
+TINY = {
+    "model.hidden_layers": 2,
+    "model.hidden_dim": 32,
+    "model.concat_layer": 1,
+    "sampling.rays_per_frame": 40,
+    "keyframes.test_rays": 40,
+    "train.rate": 5,
+    "floor.method": "none",
+}
 RNBF = [sys.executable, "-m", "rnbf_cli.cli.main"]
 
 
 def write_spec(path: Path, datasets, *, gt: bool = True, seeds=(0, 1)) -> Path:
-    spec = {"datasets": [str(d) for d in datasets], "seeds": list(seeds), "set": TINY,
-            "grid": {"loss.near_surface": ["l1", "huber"]}}
+    spec = {
+        "datasets": [str(d) for d in datasets],
+        "seeds": list(seeds),
+        "set": TINY,
+        "grid": {"loss.near_surface": ["l1", "huber"]},
+    }
     if gt:
         spec |= {"gt": str(FIXTURES / "scene_mesh.ply"), "eval": ["--no-mesh", "--every", "10"]}
     path.write_text(yaml.safe_dump(spec))
@@ -44,8 +55,13 @@ def table(work: Path) -> dict:
     for c in json.loads((work / "results.json").read_text())["cells"]:
         assert c["status"] == "done", c
         r = c["result"]["runs"][0]
-        out[c["name"]] = (r["updates"], r["visible"]["observed"]["l1"], r["visible"]["observed"]["signed"],
-                          r["visible"]["grad_cosine_distance"], r["barrier"]["value_l1"])
+        out[c["name"]] = (
+            r["updates"],
+            r["visible"]["observed"]["l1"],
+            r["visible"]["observed"]["signed"],
+            r["visible"]["grad_cosine_distance"],
+            r["barrier"]["value_l1"],
+        )
     return out
 
 
@@ -84,14 +100,45 @@ def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tm
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}  # loopback only
     # a one-node cluster of this test's own, on loopback, in the foreground (--block) so that
     # stopping it stops only its processes, never another Ray on this machine
-    head = subprocess.Popen([ray_bin, "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
-                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    head = subprocess.Popen(
+        [
+            ray_bin,
+            "start",
+            "--head",
+            "--block",
+            "--node-ip-address=127.0.0.1",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         wait_for_port(port, head, timeout=120)
-        r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "ray", "--executor", "ray",
-                            "--ray-address", f"127.0.0.1:{port}", "--cpus-per-task", "1", "--json"],
-                           capture_output=True, text=True, timeout=300, env=env)
+        r = subprocess.run(
+            [
+                *RNBF,
+                "sweep",
+                spec,
+                "--work",
+                tmp_path / "ray",
+                "--executor",
+                "ray",
+                "--ray-address",
+                f"127.0.0.1:{port}",
+                "--cpus-per-task",
+                "1",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+        )
         assert r.returncode == 0, r.stderr[-2000:]
     finally:
         os.killpg(head.pid, signal.SIGTERM)
@@ -105,9 +152,16 @@ def test_local_pool_and_ray_cluster_agree_cell_for_cell(cli, fixture_dataset, tm
     assert json.loads(r.stdout)["run"]["ran"] == 2
     assert table(tmp_path / "ray") == local  # CPU runs are deterministic per seed and thread count
     described = json.loads((tmp_path / "ray" / "results.json").read_text())["executor"]
-    assert described == {"executor": "ray", "address": f"127.0.0.1:{port}", "cpus_per_task": 1, "threads_per_cell": 1,
-                         "gpus_per_task": 0.0, "cluster": "joined", "gcs_address": described["gcs_address"],
-                         "cluster_cpus": described["cluster_cpus"]}
+    assert described == {
+        "executor": "ray",
+        "address": f"127.0.0.1:{port}",
+        "cpus_per_task": 1,
+        "threads_per_cell": 1,
+        "gpus_per_task": 0.0,
+        "cluster": "joined",
+        "gcs_address": described["gcs_address"],
+        "cluster_cpus": described["cluster_cpus"],
+    }
     assert described["cluster_cpus"] >= 1 and described["gcs_address"].endswith(f":{port}")  # the cluster Ray names
     report = (tmp_path / "ray" / "report.md").read_text()
     assert f"Ran on Ray, joined at {described['gcs_address']}" in report and "1 torch thread(s) per cell" in report
@@ -121,8 +175,13 @@ def test_a_ray_address_that_does_not_answer_is_one_line_within_30_s(fixture_data
     port = free_port()  # nothing listens there
     for flags, extra_env in (([f"--ray-address=127.0.0.1:{port}"], {}), ([], {"RAY_ADDRESS": f"127.0.0.1:{port}"})):
         start = time.time()
-        r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", *flags],
-                           capture_output=True, text=True, timeout=60, env={**os.environ, **extra_env})
+        r = subprocess.run(
+            [*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", *flags],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, **extra_env},
+        )
         assert time.time() - start < 30 and r.returncode == EXIT_USAGE, r.stderr[-2000:]
         lines = [l for l in r.stderr.splitlines() if l.startswith("error:")]
         assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and "Traceback" not in r.stderr
@@ -133,8 +192,13 @@ def test_ray_started_here_runs_on_loopback_and_shuts_down(fixture_dataset, tmp_p
     need("ray")
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False, seeds=(0,))
     before = raylets()
-    r = subprocess.run([*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", "--json"],
-                       capture_output=True, text=True, timeout=300, env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    r = subprocess.run(
+        [*RNBF, "sweep", spec, "--work", tmp_path / "w", "--executor", "ray", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout)["run"]["ran"] == 2
     rows = json.loads((tmp_path / "w" / "results.json").read_text())["cells"]
@@ -146,8 +210,12 @@ def test_ray_started_here_runs_on_loopback_and_shuts_down(fixture_dataset, tmp_p
 def test_a_killed_sweep_reruns_only_the_missing_cells(cli, fixture_dataset, tmp_path):
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False)
     work = tmp_path / "w"
-    proc = subprocess.Popen([*RNBF, "sweep", spec, "--work", work, "--jobs", "1"], start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*RNBF, "sweep", spec, "--work", work, "--jobs", "1"],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 240
     while time.time() < deadline and not list(work.glob("cells/*/cell.json")):
         time.sleep(0.2)
@@ -190,14 +258,17 @@ def test_a_failed_cell_is_reported_and_the_others_finish(cli, fixture_dataset, t
     assert "Ran on the local pool, 2 at a time; 1 torch thread(s) per cell." in report
 
 
-@pytest.mark.parametrize("text, words", [
-    ("datasets: [DS]\ngrid: {loss.near_surface: [l1, hubr]}\n", "loss.near_surface"),
-    ("datasets: [DS]\ngrid: {model.no_such_key: [1]}\n", "unknown config key"),
-    ("datasets: [DS]\nseeds: [zero]\n", "seeds must be integers"),
-    ("datasets: [DS]\ncolours: red\n", "unknown key 'colours'"),
-    ("[a, b]\n", "a sweep spec is a mapping"),
-    ("datasets: [DS\n", "cannot read the sweep spec"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("datasets: [DS]\ngrid: {loss.near_surface: [l1, hubr]}\n", "loss.near_surface"),
+        ("datasets: [DS]\ngrid: {model.no_such_key: [1]}\n", "unknown config key"),
+        ("datasets: [DS]\nseeds: [zero]\n", "seeds must be integers"),
+        ("datasets: [DS]\ncolours: red\n", "unknown key 'colours'"),
+        ("[a, b]\n", "a sweep spec is a mapping"),
+        ("datasets: [DS\n", "cannot read the sweep spec"),
+    ],
+)
 def test_a_bad_spec_is_one_line_and_exit_2(cli, fixture_dataset, tmp_path, text, words):
     spec = tmp_path / "spec.yaml"
     spec.write_text(text.replace("DS", str(fixture_dataset)))
@@ -211,8 +282,17 @@ def test_a_missing_dataset_is_exit_3_in_sweep_and_compare_losses_as_in_train(cli
     spec.write_text("datasets: [nowhere]\n")
     line = error_line(cli("sweep", spec, "--work", tmp_path / "w", expect=EXIT_INPUT))
     assert str(spec) in line and "nowhere is not an rnbf dataset" in line
-    line = error_line(cli("compare-losses", tmp_path / "nowhere", "--gt", FIXTURES / "scene_mesh.ply",
-                          "--work", tmp_path / "w2", expect=EXIT_INPUT))
+    line = error_line(
+        cli(
+            "compare-losses",
+            tmp_path / "nowhere",
+            "--gt",
+            FIXTURES / "scene_mesh.ply",
+            "--work",
+            tmp_path / "w2",
+            expect=EXIT_INPUT,
+        )
+    )
     assert "nowhere: not an rnbf dataset" in line
     line = error_line(cli("train", tmp_path / "nowhere", "--out", tmp_path / "run", expect=EXIT_INPUT))
     assert "nowhere" in line
@@ -220,8 +300,7 @@ def test_a_missing_dataset_is_exit_3_in_sweep_and_compare_losses_as_in_train(cli
 
 def test_unknown_executor_and_missing_ray_are_usage_errors(cli, fixture_dataset, tmp_path, monkeypatch):
     spec = write_spec(tmp_path / "spec.yaml", [fixture_dataset], gt=False)
-    assert "--executor must be one of local, ray" in error_line(
-        cli("sweep", spec, "--executor", "slurm", expect=EXIT_USAGE))
+    assert "--executor must be one of local, ray" in error_line(cli("sweep", spec, "--executor", "slurm", expect=EXIT_USAGE))
     assert "--jobs must be >= 1" in error_line(cli("sweep", spec, "--jobs", 0, expect=EXIT_USAGE))
     monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
     line = error_line(cli("sweep", spec, "--work", tmp_path / "w", "--executor", "ray", expect=EXIT_USAGE))
@@ -242,8 +321,7 @@ def test_a_record_from_before_the_placeholder_fingerprint_survives_a_move(tmp_pa
     old = cell(tmp_path / "w" / "cells" / "a")
     old.folder.mkdir(parents=True)
     digest = hashlib.sha256(json.dumps([list(s) for s in old.steps]).encode()).hexdigest()[:16]
-    (old.folder / CELL_JSON).write_text(json.dumps({"status": "done", "fingerprint": digest,
-                                                    "log": str(old.folder / "log.txt")}))
+    (old.folder / CELL_JSON).write_text(json.dumps({"status": "done", "fingerprint": digest, "log": str(old.folder / "log.txt")}))
     assert old.is_done()
     (tmp_path / "w").rename(tmp_path / "moved")
     here = tmp_path / "moved" / "cells" / "a"

@@ -19,9 +19,12 @@ from rnbf_cli.sdf.run import Interrupted, StopFlag, train_run
 
 from conftest import ROOT
 
-TINY = {"model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4, "concat_layer": 1},
-        "sampling": {"rays_per_frame": 40}, "keyframes": {"test_rays": 50, "render_samples": 16},
-        "train": {"device": "cpu", "checkpoint_every": 5}}
+TINY = {
+    "model": {"hidden_layers": 2, "hidden_dim": 32, "embed_freqs": 4, "concat_layer": 1},
+    "sampling": {"rays_per_frame": 40},
+    "keyframes": {"test_rays": 50, "render_samples": 16},
+    "train": {"device": "cpu", "checkpoint_every": 5},
+}
 
 
 def tiny(**over) -> Config:
@@ -76,6 +79,7 @@ def test_gpu_runs_use_deterministic_algorithms_and_restore_the_process_settings(
     """A CUDA run turns torch's deterministic algorithms on (the grid's table gradient adds with
     atomics otherwise) and fixes cuBLAS's workspace, keeping a user's own; both are undone after."""
     from rnbf_cli.sdf.online import compute_settings, resolve_device
+
     assert resolve_device("cpu").type == "cpu"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
@@ -95,16 +99,25 @@ def test_gpu_runs_use_deterministic_algorithms_and_restore_the_process_settings(
         assert not torch.are_deterministic_algorithms_enabled()  # a CPU run keeps its kernels
 
 
-CLOUD = {"sampling__bound_frame_points": 100, "sampling__cloud_rays": 30, "optim__out_lr_scale": 0.3,
-         "train__served_average": 0.8}
+CLOUD = {
+    "sampling__bound_frame_points": 100,
+    "sampling__cloud_rays": 30,
+    "optim__out_lr_scale": 0.3,
+    "train__served_average": 0.8,
+}
 
 
 @pytest.mark.parametrize("clock, extra", [("simulated", {}), ("every-frame", {}), ("simulated", CLOUD)])
 def test_interrupted_then_resumed_equals_uninterrupted(fixture_dataset, tmp_path, clock, extra):
     """Also with the frame cloud's replay rays, the output layer's own learning rate and the served
     average: the cloud, both optimiser groups and the average are in the checkpoint."""
-    kw = {"train__clock": clock, "train__max_updates": 25, "keyframes__iters_first": 6,
-          "keyframes__iters_keyframe": 4, "keyframes__iters_other": 2} | extra
+    kw = {
+        "train__clock": clock,
+        "train__max_updates": 25,
+        "keyframes__iters_first": 6,
+        "keyframes__iters_keyframe": 4,
+        "keyframes__iters_other": 2,
+    } | extra
     train_run(fixture_dataset, tmp_path / "full", tiny(**kw))
     with pytest.raises(Interrupted, match="--resume"):
         train_run(fixture_dataset, tmp_path / "cut", tiny(**kw), stop=StopFlag(after_update=13))
@@ -122,8 +135,16 @@ def test_run_folder_outputs(fixture_dataset, tmp_path):
     cfg = tiny(train__max_updates=30, train__snapshot_every_s=1.0, train__probe_offset=[0.0, 0.0, -0.5])
     s = train_run(fixture_dataset, tmp_path / "r", cfg)
     r = tmp_path / "r"
-    for name in ("run.json", "config.yaml", "log.jsonl", "probe.jsonl", "model.pt", "checkpoints/latest.pt",
-                 "snapshots/index.json", "floor.json"):
+    for name in (
+        "run.json",
+        "config.yaml",
+        "log.jsonl",
+        "probe.jsonl",
+        "model.pt",
+        "checkpoints/latest.pt",
+        "snapshots/index.json",
+        "floor.json",
+    ):
         assert (r / name).exists(), name
     assert Config.load(r / "config.yaml").to_dict()["model"] == cfg.to_dict()["model"]
     log = [json.loads(l) for l in (r / "log.jsonl").read_text().splitlines()]
@@ -181,8 +202,13 @@ def test_sigint_writes_a_checkpoint_and_resume_finishes(fixture_dataset, tmp_pat
     run = tmp_path / "run"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     exe = [sys.executable, "-m", "rnbf_cli.cli.main"]
-    proc = subprocess.Popen(exe + ["train", str(fixture_dataset), "--out", str(run), "--config", str(cfg)],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        exe + ["train", str(fixture_dataset), "--out", str(run), "--config", str(cfg)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 60
     while time.time() < deadline:
         log = run / "log.jsonl"
@@ -208,6 +234,7 @@ def test_the_output_layer_learns_at_its_own_rate(fixture_dataset):
     hidden layers' by lr."""
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.sdf.online import OnlineSDF
+
     ds = Dataset(fixture_dataset)
     cfg = tiny(optim__out_lr_scale=0.1)
     online = OnlineSDF(cfg, ds.intrinsics)
@@ -226,6 +253,7 @@ def test_the_served_field_is_the_average_of_the_trained_weights(fixture_dataset,
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.fields.neural import load_neural_field
     from rnbf_cli.sdf.online import OnlineSDF, query_model
+
     ds = Dataset(fixture_dataset)
     online = OnlineSDF(tiny(train__served_average=0.75), ds.intrinsics)
     online.add_frame(ds[0])
@@ -256,6 +284,7 @@ def test_train_force_keeps_the_old_run_until_the_new_one_completes(tmp_path, fix
     from rnbf_cli.runfolder import staging_path
 
     from conftest import digest
+
     old, cfg = tmp_path / "run", tiny(train__max_updates=8, train__seed=1)
     train_run(fixture_dataset, old, tiny(train__max_updates=8))
     before = digest(old)
@@ -282,18 +311,29 @@ RESUME_RUNS = {"fast": 60, "paper": 30}  # updates in all; the signal comes afte
 
 
 @pytest.mark.slow(minutes=2)
-@pytest.mark.parametrize("preset, sig", [("fast", "SIGINT"), ("fast", "SIGTERM"), ("fast", "SIGKILL"),
-                                         ("paper", "SIGKILL")])
+@pytest.mark.parametrize("preset, sig", [("fast", "SIGINT"), ("fast", "SIGTERM"), ("fast", "SIGKILL"), ("paper", "SIGKILL")])
 def test_resume_after_a_signal_is_bit_exact_for_every_preset(fixture_dataset, tmp_path, preset, sig):
     """Stopped by Ctrl-C, SIGTERM (a checkpoint at the stop) or SIGKILL (the last periodic one),
     `--resume` ends with the weights, served field and logs of the run never stopped. Ctrl-C and
     SIGTERM take one path (cli/common.stop_on_signals), so paper runs the kill that differs."""
-    exe = [sys.executable, "-m", "rnbf_cli.cli.main", "train", str(fixture_dataset), "--preset", preset,
-           "--set", "train.warmup_iters=6", "--max-updates", str(RESUME_RUNS[preset]), "--checkpoint-every", "4"]
+    exe = [
+        sys.executable,
+        "-m",
+        "rnbf_cli.cli.main",
+        "train",
+        str(fixture_dataset),
+        "--preset",
+        preset,
+        "--set",
+        "train.warmup_iters=6",
+        "--max-updates",
+        str(RESUME_RUNS[preset]),
+        "--checkpoint-every",
+        "4",
+    ]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cut, full = tmp_path / "cut", tmp_path / "full"
-    proc = subprocess.Popen(exe + ["--out", str(cut)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(exe + ["--out", str(cut)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
         log = cut / "log.jsonl"
@@ -312,7 +352,7 @@ def test_resume_after_a_signal_is_bit_exact_for_every_preset(fixture_dataset, tm
     for part in ("model", "served"):
         assert all(torch.equal(a[part][k], b[part][k]) for k in a[part]), part
     for name in ("log.jsonl", "probe.jsonl"):
-        strip = [{k: v for k, v in json.loads(l).items() if k != "step_ms"}
-                 for l in (full / name).read_text().splitlines()]
-        assert strip == [{k: v for k, v in json.loads(l).items() if k != "step_ms"}
-                         for l in (cut / name).read_text().splitlines()], name
+        strip = [{k: v for k, v in json.loads(l).items() if k != "step_ms"} for l in (full / name).read_text().splitlines()]
+        assert strip == [
+            {k: v for k, v in json.loads(l).items() if k != "step_ms"} for l in (cut / name).read_text().splitlines()
+        ], name

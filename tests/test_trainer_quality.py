@@ -82,6 +82,7 @@ def test_fast_and_reference_training_reach_the_same_sdf_error(fixture_dataset, t
 def test_floor_masks_on_the_fixture(method, fixture_info):
     from rnbf_cli.config import FloorConfig
     from rnbf_cli.fixtures.scene import SceneSpec, build_scene_mesh, trajectory
+
     spec = SceneSpec()
     _, poses = trajectory(spec)
     s = score_sequence(MeshRenderer(build_scene_mesh()), poses, spec.intrinsics, FloorConfig(method=method))
@@ -93,6 +94,7 @@ def test_geometric_floor_on_replica_office0():
     from rnbf_cli.config import FloorConfig
     from rnbf_cli.readers.folders import load_matrix_poses
     from rnbf_cli.readers.replica import load_cam_params
+
     src = shared_data("replica-office0")
     intr, _ = load_cam_params(src / "cam_params.json")
     poses = load_matrix_poses(src / "traj.txt")[:300]
@@ -104,6 +106,7 @@ def test_floor_ransac_is_seeded_and_finds_the_plane():
     """A noisy floor with clutter above it: the same seed gives the same inliers (whatever the
     threads or the load: it is plain numpy), and the plane is the floor, not the clutter."""
     from rnbf_cli.perception.floor import ransac_plane
+
     rng = np.random.default_rng(5)
     floor = np.c_[rng.uniform(-3, 3, (20000, 2)), rng.normal(-1.1, 0.005, 20000)]
     clutter = rng.uniform([-3, -3, -1.05], [3, 3, 1.0], (12000, 3))

@@ -18,13 +18,24 @@ from conftest import FIXTURES, error_line, need
 # one xdist worker runs this whole module (make test's --dist loadgroup): checked_run, a module fixture, is built once
 pytestmark = pytest.mark.xdist_group("test_view")
 
-TINY = ["--set", "model.hidden_layers=2", "--set", "model.hidden_dim=32", "--set", "model.concat_layer=1",
-        "--set", "sampling.rays_per_frame=40", "--set", "keyframes.test_rays=40"]
+TINY = [
+    "--set",
+    "model.hidden_layers=2",
+    "--set",
+    "model.hidden_dim=32",
+    "--set",
+    "model.concat_layer=1",
+    "--set",
+    "sampling.rays_per_frame=40",
+    "--set",
+    "keyframes.test_rays=40",
+]
 
 
 def logged(rrd: Path) -> tuple[Counter, set]:
     """(non-null values per (entity, component column), timelines) of a recording, via rerun.chunk."""
     from rerun.chunk import RrdReader
+
     counts, timelines = Counter(), set()
     for chunk in RrdReader(rrd).stream():
         batch = chunk.to_record_batch()
@@ -87,6 +98,7 @@ def test_view_of_an_interrupted_run_shows_what_is_there(cli, fixture_dataset, tm
     from rnbf_cli.sdf.run import StopFlag, train_run
 
     from conftest import TEST_CONFIG
+
     cfg = Config.from_dict(TEST_CONFIG)
     with pytest.raises(Interrupted):
         train_run(fixture_dataset, tmp_path / "run", cfg, stop=StopFlag(after_update=60))
@@ -102,20 +114,32 @@ def test_view_of_a_folder_that_is_not_a_run(cli, tmp_path):
     assert "not a run folder" in line and str(FIXTURES / "tum") in line
 
 
-def test_without_rerun_view_and_train_say_how_to_install_it(cli, fixture_dataset, trained_fixture_run, tmp_path,
-                                                           monkeypatch):
+def test_without_rerun_view_and_train_say_how_to_install_it(cli, fixture_dataset, trained_fixture_run, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)
     line = error_line(cli("view", trained_fixture_run, "--out", tmp_path / "x.rrd", expect=EXIT_USAGE))
     assert "pip install 'rnbf[view]'" in line
-    line = error_line(cli("train", fixture_dataset, "--out", tmp_path / "r", "--rerun", tmp_path / "t.rrd",
-                          "--max-updates", 3, *TINY, expect=EXIT_USAGE))
+    line = error_line(
+        cli(
+            "train",
+            fixture_dataset,
+            "--out",
+            tmp_path / "r",
+            "--rerun",
+            tmp_path / "t.rrd",
+            "--max-updates",
+            3,
+            *TINY,
+            expect=EXIT_USAGE,
+        )
+    )
     assert "pip install 'rnbf[view]'" in line and not (tmp_path / "t.rrd").exists()
 
 
 def test_train_rerun_logs_live(cli, fixture_dataset, tmp_path):
     need("rerun")
-    summary = json.loads(cli("train", fixture_dataset, "--out", tmp_path / "run", "--rerun", tmp_path / "live.rrd",
-                             "--json", *TINY).stdout)
+    summary = json.loads(
+        cli("train", fixture_dataset, "--out", tmp_path / "run", "--rerun", tmp_path / "live.rrd", "--json", *TINY).stdout
+    )
     counts, timelines = logged(tmp_path / "live.rrd")
     assert {"replay", "update"} <= timelines
     assert counts[("/losses/total", "Scalars:scalars")] == summary["updates"] == summary["rerun"]["updates"]
@@ -128,10 +152,22 @@ def test_train_rerun_logs_live(cli, fixture_dataset, tmp_path):
 def test_simulate_trial_rerun_logs_every_frame_and_tick(tmp_path, cli):
     need("rerun")
     from conftest import ROOT
+
     rrd = tmp_path / "sim.rrd"
-    res = cli("simulate-trial", ROOT / "scenarios" / "box.yaml", "--method", "parametric", "--out", tmp_path / "trial",
-              "--noise", "none", "--rerun", rrd, "--json")
-    out = json.loads(res.stdout[res.stdout.index("{"):])
+    res = cli(
+        "simulate-trial",
+        ROOT / "scenarios" / "box.yaml",
+        "--method",
+        "parametric",
+        "--out",
+        tmp_path / "trial",
+        "--noise",
+        "none",
+        "--rerun",
+        rrd,
+        "--json",
+    )
+    out = json.loads(res.stdout[res.stdout.index("{") :])
     counts, timelines = logged(rrd)
     ticks, frames = out["ticks"], (out["ticks"] + 1) // 2  # the camera at 10 Hz, the controller at 20
     assert out["rerun"]["ticks"] == ticks and out["rerun"]["frames"] == frames

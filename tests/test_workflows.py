@@ -25,8 +25,12 @@ def test_ingest_train_cbf_check_export_mesh_chain_with_no_other_flag(tmp_path):
     """`rnbf ingest BAG ds && rnbf train ds --out run && rnbf cbf-check run && rnbf export-mesh run`
     on the shipped ROS1 bag, each with its defaults (the default preset, no snapshots asked)."""
     ds, run = tmp_path / "ds", tmp_path / "run"
-    for args in (["ingest", str(FIXTURES / "scene.bag"), str(ds)], ["train", str(ds), "--out", str(run)],
-                 ["cbf-check", str(run)], ["export-mesh", str(run)]):
+    for args in (
+        ["ingest", str(FIXTURES / "scene.bag"), str(ds)],
+        ["train", str(ds), "--out", str(run)],
+        ["cbf-check", str(run)],
+        ["export-mesh", str(run)],
+    ):
         r = subprocess.run(RNBF + args, cwd=ROOT, capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, (args[0], r.stderr[-3000:])
     check = json.loads((run / "cbf-check" / "cbf_check.json").read_text())
@@ -38,6 +42,7 @@ def test_a_batch_log_gets_a_progress_line_on_a_timer(monkeypatch, capsys):
     """Not a terminal: rich would draw the bar once, at the end; rnbf prints the count, rate and
     ETA every LOG_EVERY_S seconds instead, also while nothing advances."""
     from rnbf_cli.cli import common
+
     monkeypatch.setattr(common, "LOG_EVERY_S", 0.1)
     assert not common.console.is_terminal
     with common.progress() as bar:
@@ -51,8 +56,13 @@ def test_a_batch_log_gets_a_progress_line_on_a_timer(monkeypatch, capsys):
 
 
 def test_train_in_a_batch_log_shows_its_progress(fixture_dataset, tmp_path):
-    r = subprocess.run(RNBF + ["train", str(fixture_dataset), "--out", str(tmp_path / "run"), *TINY,
-                               "--max-updates", "20"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        RNBF + ["train", str(fixture_dataset), "--out", str(tmp_path / "run"), *TINY, "--max-updates", "20"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     lines = [l for l in r.stderr.splitlines() if l.startswith("train: ")]
     assert lines and lines[-1].startswith("train: 20/20") and "upd/s" in lines[-1]
@@ -61,8 +71,12 @@ def test_train_in_a_batch_log_shows_its_progress(fixture_dataset, tmp_path):
 def test_a_live_recording_is_at_its_name_while_the_run_trains(fixture_dataset, tmp_path):
     need("rerun")
     rrd, run = tmp_path / "live.rrd", tmp_path / "run"
-    proc = subprocess.Popen(RNBF + ["train", str(fixture_dataset), "--out", str(run), *TINY, "--clock", "every-frame",
-                                    "--rerun", str(rrd)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        RNBF + ["train", str(fixture_dataset), "--out", str(run), *TINY, "--clock", "every-frame", "--rerun", str(rrd)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     seen = None
     deadline = time.time() + 300
     while proc.poll() is None and time.time() < deadline:
@@ -83,6 +97,7 @@ def test_export_mesh_keeps_to_the_space_the_frames_saw(cli, trained_fixture_run,
     from rnbf_cli.export import CROP_OBSERVED
     from rnbf_cli.fields.run import Run
     from rnbf_cli.geometry.nearest import NearestPoints
+
     default, whole = tmp_path / "m.ply", tmp_path / "whole.ply"
     cli("export-mesh", trained_fixture_run, "--resolution", 0.05, "--out", default)
     cli("export-mesh", trained_fixture_run, "--resolution", 0.05, "--out", whole, "--crop-observed", 0)
@@ -95,6 +110,7 @@ def test_export_mesh_keeps_to_the_space_the_frames_saw(cli, trained_fixture_run,
 
 def test_a_tsdf_run_exports_its_own_fused_surface(cli, fixture_dataset, tmp_path):
     import trimesh
+
     run = tmp_path / "tsdf"
     cli("train", fixture_dataset, "--out", run, "--method", "tsdf")
     cli("export-mesh", run, "--out", tmp_path / "m.ply", "--crop-observed", 0)
@@ -109,9 +125,22 @@ def test_a_one_seed_win_is_not_called_clear(tmp_path):
 
     def row(loss, l1):
         s = {"mean": l1, "std": 0.0}
-        return {"noise": "d435", "floor": "none", "loss": loss, "seeds": 1, "visible_l1": s, "visible_l1_whole": s,
-                "signed": s, "grad_cos": s, "f_score": s, "barrier_l1": s, "barrier_l1_observed": s, "wall_s": s,
-                "memory_mb": s}
+        return {
+            "noise": "d435",
+            "floor": "none",
+            "loss": loss,
+            "seeds": 1,
+            "visible_l1": s,
+            "visible_l1_whole": s,
+            "signed": s,
+            "grad_cos": s,
+            "f_score": s,
+            "barrier_l1": s,
+            "barrier_l1_observed": s,
+            "wall_s": s,
+            "memory_mb": s,
+        }
+
     text = report([row("l1", 0.03), row("huber 0.05", 0.02)], tmp_path / "r").read_text()
     assert "clearly ahead" not in text.replace("not clearly ahead", "")
     assert "on 1 seed (no spread to judge by), so not clearly ahead" in text
@@ -122,16 +151,20 @@ def two_camera_bag(path, frames):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from rnbf_cli.readers.bag_io import ros2_typestore
+
     intr, m = SceneSpec().intrinsics, Msgs(ros2_typestore(), ros1=False)
     with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
         out = BagOut(w, m)
         for f in frames:
             for cam in ("/cam1", "/cam2"):
                 out.write(f"{cam}/info", "sensor_msgs/msg/CameraInfo", f.stamp, m.camera_info(f.stamp, CAMERA_FRAME, intr))
-                out.write(f"{cam}/depth/image", "sensor_msgs/msg/Image", f.stamp,
-                          m.image(f.stamp, CAMERA_FRAME, f.depth.astype(np.float32), "32FC1"))
-                out.write(f"{cam}/color/image", "sensor_msgs/msg/Image", f.stamp,
-                          m.image(f.stamp, CAMERA_FRAME, f.rgb, "rgb8"))
+                out.write(
+                    f"{cam}/depth/image",
+                    "sensor_msgs/msg/Image",
+                    f.stamp,
+                    m.image(f.stamp, CAMERA_FRAME, f.depth.astype(np.float32), "32FC1"),
+                )
+                out.write(f"{cam}/color/image", "sensor_msgs/msg/Image", f.stamp, m.image(f.stamp, CAMERA_FRAME, f.rgb, "rgb8"))
             out.write("/pose", "geometry_msgs/msg/PoseStamped", f.stamp, m.pose_stamped(f.stamp, "map", f.pose))
     return path
 
@@ -144,8 +177,24 @@ def test_two_cameras_pair_colour_and_info_with_the_chosen_depth(cli, tmp_path, r
 
 
 def test_compare_losses_speaks_json(cli, fixture_dataset, tmp_path):
-    out = json.loads(cli("compare-losses", fixture_dataset, "--gt", FIXTURES / "scene_mesh.ply", "--work", tmp_path / "w",
-                         "--seeds", "0", "--deltas", "0.05", "--floor", "off", "--script-only", "--json").stdout)
+    out = json.loads(
+        cli(
+            "compare-losses",
+            fixture_dataset,
+            "--gt",
+            FIXTURES / "scene_mesh.ply",
+            "--work",
+            tmp_path / "w",
+            "--seeds",
+            "0",
+            "--deltas",
+            "0.05",
+            "--floor",
+            "off",
+            "--script-only",
+            "--json",
+        ).stdout
+    )
     assert out["runs"] == 2 and out["script"] == str(tmp_path / "w" / "sweep.sh") and out["report"] is None
 
 
@@ -155,11 +204,12 @@ def test_the_top_down_figures_share_one_frame(cli, trained_fixture_run, tmp_path
     the same plotted coordinates."""
     from rnbf_cli.export.slice import SliceSpec
     from rnbf_cli.geometry.up import plane_axes
-    out = json.loads(cli("export-slice", trained_fixture_run, "--at", 0.3, "--resolution", 0.1,
-                         "--out", tmp_path / "s", "--json").stdout)
+
+    out = json.loads(
+        cli("export-slice", trained_fixture_run, "--at", 0.3, "--resolution", 0.1, "--out", tmp_path / "s", "--json").stdout
+    )
     sidecar = json.loads(open(out["outputs"][0]["npy"].replace(".npy", ".json")).read())
-    check = json.loads(cli("cbf-check", trained_fixture_run, "--field", "final", "--out", tmp_path / "c",
-                           "--json").stdout)
+    check = json.loads(cli("cbf-check", trained_fixture_run, "--field", "final", "--out", tmp_path / "c", "--json").stdout)
     u, v, e1, e2 = (np.array(x) for x in (sidecar["u"], sidecar["v"], check["plane"]["e1"], check["plane"]["e2"]))
     assert np.allclose(u, e1) and np.allclose(v, e2)
     n = np.cross(u, v)

@@ -50,8 +50,10 @@ def report(run: Path, mesh: SignedMeshField, queries: int, seed: int) -> None:
         m = (counts >= lo) & (counts <= (hi or counts.max()))
         if m.any():
             name = f"{lo}" if lo == hi else f"{lo}-{hi}" if hi else f">={lo}"
-            print(f"  read {name:>4}: {100 * m.mean():5.1f} % of voxels, averaged point {100 * dist[m].mean():.2f} cm "
-                  f"from the mesh (90th percentile {100 * np.percentile(dist[m], 90):.2f})")
+            print(
+                f"  read {name:>4}: {100 * m.mean():5.1f} % of voxels, averaged point {100 * dist[m].mean():.2f} cm "
+                f"from the mesh (90th percentile {100 * np.percentile(dist[m], 90):.2f})"
+            )
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(pts), min(queries, len(pts)), replace=False)
     q = pts[pick] - dirs[pick] * rng.uniform(0.1, 0.8, len(pick))[:, None]
@@ -59,8 +61,10 @@ def report(run: Path, mesh: SignedMeshField, queries: int, seed: int) -> None:
     err = NearestPoints(pts).query(q)[0] - true
     for lo, hi in BANDS:
         m = (true >= lo) & (true < hi)
-        print(f"  true distance {lo}-{hi} m: bound - true {100 * err[m].mean():+.2f} cm, "
-              f"over by > 5 cm {100 * (err[m] > 0.05).mean():.1f} % ({int(m.sum())} points)")
+        print(
+            f"  true distance {lo}-{hi} m: bound - true {100 * err[m].mean():+.2f} cm, "
+            f"over by > 5 cm {100 * (err[m] > 0.05).mean():.1f} % ({int(m.sum())} points)"
+        )
 
 
 def main(argv=None) -> None:

@@ -50,8 +50,10 @@ def main(argv=None) -> None:
             t = time.perf_counter()
             index.query(q)
             query.append(time.perf_counter() - t)
-        print(f"{run.name}: {len(cloud)} voxels, build {1000 * statistics.median(build):.0f} ms, "
-              f"{args.queries} queries {1000 * statistics.median(query):.1f} ms")
+        print(
+            f"{run.name}: {len(cloud)} voxels, build {1000 * statistics.median(build):.0f} ms, "
+            f"{args.queries} queries {1000 * statistics.median(query):.1f} ms"
+        )
 
 
 if __name__ == "__main__":

@@ -66,7 +66,7 @@ def tenths(result: dict) -> list[tuple[int, float, float, float]]:
     size = max(len(a) // 10, 1)
     out = []
     for lo in range(0, len(a), size):
-        b = a[lo:lo + size]
+        b = a[lo : lo + size]
         n = max(b[:, 3].sum(), 1)
         out.append((int(b[-1, 0]), 1e3 * b[:, 1].mean(), 1e3 * b[:, 2].sum() / n, 1e3 * b[:, 4].sum() / n))
     return out
@@ -87,8 +87,10 @@ def main(argv=None) -> None:
     for mode, runs in results.items():
         walls = ", ".join(f"{r['wall_s']:.1f}" for r in runs)
         print(f"{mode}: wall {walls} s for {runs[0]['updates']} updates")
-    print("\n| frames | voxels | add (ms a frame) | search, one tree (ms an update) | search | "
-          "update, one tree (ms) | update |\n|---|---|---|---|---|---|---|")
+    print(
+        "\n| frames | voxels | add (ms a frame) | search, one tree (ms an update) | search | "
+        "update, one tree (ms) | update |\n|---|---|---|---|---|---|---|"
+    )
     inc, ref = tenths(results["incremental"][-1]), tenths(results["one tree"][-1])
     size = max(len(results["incremental"][-1]["rows"]) // 10, 1)
     for k, (a, b) in enumerate(zip(inc, ref)):

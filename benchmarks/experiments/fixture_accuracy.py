@@ -40,8 +40,11 @@ with tempfile.TemporaryDirectory() as tmp:
     write_dataset(iter(reader), tmp / "ds", source="fixtures/tum", source_format="tum", drops=reader.drops)
     ds = Dataset(tmp / "ds")
     gt = MeshRenderer(GT)
-    for name, config, fast in (("l1", FIXTURE_CONFIG, True), ("huber", FIXTURE_HUBER, True),
-                               ("l1_reference", FIXTURE_CONFIG, False)):
+    for name, config, fast in (
+        ("l1", FIXTURE_CONFIG, True),
+        ("huber", FIXTURE_HUBER, True),
+        ("l1_reference", FIXTURE_CONFIG, False),
+    ):
         cfg = Config.from_dict(config)
         cfg.train.fast = fast
         t = time.perf_counter()
@@ -50,17 +53,36 @@ with tempfile.TemporaryDirectory() as tmp:
         field = Run(tmp / name).field()
         pts = points_along_rays(ds, range(0, len(ds), 5), per_frame=300)
         e = field.query(pts)[0] - gt.unsigned_distance(pts)
-        subprocess.run([sys.executable, "-m", "rnbf_cli.cli.main", "export-mesh", str(tmp / name), "--out",
-                        str(tmp / f"{name}.ply"), "--resolution", "0.03"], check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rnbf_cli.cli.main",
+                "export-mesh",
+                str(tmp / name),
+                "--out",
+                str(tmp / f"{name}.ply"),
+                "--resolution",
+                "0.03",
+            ],
+            check=True,
+            capture_output=True,
+        )
         obs = NearestPoints(Run(tmp / name).observed_points(max_points=100_000))
         ours = trimesh.load(tmp / f"{name}.ply", force="mesh")
         po, pg = ours.sample(100_000, seed=1), trimesh.load(GT, force="mesh").sample(100_000, seed=2)
         po, pg = po[obs.query(po)[0] < 0.05], pg[obs.query(pg)[0] < 0.05]
         acc = gt.unsigned_distance(po).mean()
         comp = MeshRenderer(o3d.io.read_triangle_mesh(str(tmp / f"{name}.ply"))).unsigned_distance(pg).mean()
-        out[name] = {"sdf_mean_abs_m": float(np.abs(e).mean()), "sdf_signed_mean_m": float(e.mean()),
-                     "mesh_accuracy_m": float(acc), "mesh_completion_m": float(comp),
-                     "mesh_symmetric_m": float((acc + comp) / 2), "train_wall_s": wall}
+        out[name] = {
+            "sdf_mean_abs_m": float(np.abs(e).mean()),
+            "sdf_signed_mean_m": float(e.mean()),
+            "mesh_accuracy_m": float(acc),
+            "mesh_completion_m": float(comp),
+            "mesh_symmetric_m": float((acc + comp) / 2),
+            "train_wall_s": wall,
+        }
         print(name, out[name], flush=True)
 Path(sys.argv[1] if len(sys.argv) > 1 else ROOT / "docs" / "bench" / "fixture_accuracy.json").write_text(
-    json.dumps(out, indent=2) + "\n")
+    json.dumps(out, indent=2) + "\n"
+)

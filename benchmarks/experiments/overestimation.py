@@ -31,6 +31,7 @@ def cloud_distance(run: Run, pts: np.ndarray) -> np.ndarray | None:
     import torch
 
     from rnbf_cli.sdf.surface_cloud import FrameCloud
+
     state = load_torch_file(run.checkpoint_file, "checkpoint").get("frame_cloud")
     if state is None or not state["keys"].numel():
         return None
@@ -54,22 +55,35 @@ def breakdown(path: Path, gt_path: Path, sections: int) -> dict:
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         k = band & (source >= lo) & (source < hi)
-        rows.append({"frames": f"{lo}-{hi - 1}", "field": overestimated_share(sdf, true, k),
-                     "bound": None if bound is None else overestimated_share(bound, true, k & (true > 0))})
-    return {"run": path.name, "field": overestimated_share(sdf, true, band),
-            "bound": None if bound is None else overestimated_share(bound, true, band & (true > 0)), "sections": rows}
+        rows.append(
+            {
+                "frames": f"{lo}-{hi - 1}",
+                "field": overestimated_share(sdf, true, k),
+                "bound": None if bound is None else overestimated_share(bound, true, k & (true > 0)),
+            }
+        )
+    return {
+        "run": path.name,
+        "field": overestimated_share(sdf, true, band),
+        "bound": None if bound is None else overestimated_share(bound, true, band & (true > 0)),
+        "sections": rows,
+    }
 
 
 def markdown(results: list[dict]) -> str:
     def pct(v):
         return "" if v is None else f"{100 * v:.1f}"
+
     head = [r["frames"] for r in results[0]["sections"]]
     lines = ["| run | all | " + " | ".join(f"frames {h}" for h in head) + " |", "|---" * (len(head) + 2) + "|"]
     for r in results:
         lines.append(f"| {r['run']} field | {pct(r['field'])} | " + " | ".join(pct(s["field"]) for s in r["sections"]) + " |")
         if r["bound"] is not None:
-            lines.append(f"| {r['run']} frame-cloud bound | {pct(r['bound'])} | "
-                         + " | ".join(pct(s["bound"]) for s in r["sections"]) + " |")
+            lines.append(
+                f"| {r['run']} frame-cloud bound | {pct(r['bound'])} | "
+                + " | ".join(pct(s["bound"]) for s in r["sections"])
+                + " |"
+            )
     return "\n".join(lines)
 
 

@@ -55,16 +55,15 @@ def main() -> None:
             for keep in (False, True):
                 res.setdefault((preset, keep), []).append(run_child(preset, keep, args.steps))
                 print(f"round {r + 1}: {preset} kept={keep}: {res[(preset, keep)][-1]}", file=sys.stderr)
-    print("| preset | glibc defaults: update (median of rounds) | faults / update | kept memory: update | "
-          "faults / update | ratio |")
+    print(
+        "| preset | glibc defaults: update (median of rounds) | faults / update | kept memory: update | faults / update | ratio |"
+    )
     print("|---|---|---|---|---|---|")
     for preset in ("fast", "paper"):
         d = [statistics.median(x["median_s"] for x in res[(preset, k)]) for k in (False, True)]
         f = [statistics.median(x["faults_per_update"] for x in res[(preset, k)]) for k in (False, True)]
-        rounds = ", ".join(f"{a['median_s']:.3f}/{b['median_s']:.3f}" for a, b in zip(res[(preset, False)],
-                                                                                   res[(preset, True)]))
-        print(f"| {preset} | {d[0]:.3f} s | {f[0]:,.0f} | {d[1]:.3f} s | {f[1]:,.0f} | {d[0] / d[1]:.2f}x "
-              f"(rounds: {rounds}) |")
+        rounds = ", ".join(f"{a['median_s']:.3f}/{b['median_s']:.3f}" for a, b in zip(res[(preset, False)], res[(preset, True)]))
+        print(f"| {preset} | {d[0]:.3f} s | {f[0]:,.0f} | {d[1]:.3f} s | {f[1]:,.0f} | {d[0] / d[1]:.2f}x (rounds: {rounds}) |")
 
 
 if __name__ == "__main__":

@@ -32,20 +32,27 @@ class TsdfFusion:
     def __init__(self, cfg: Config, intrinsics, up: np.ndarray, voxel: float, block_count: int = 60000):
         from rnbf_cli.perception.floor import make_floor
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         o3c = o3d.core
         self.o3d, self.o3c, self.cfg, self.intr, self.voxel = o3d, o3c, cfg, intrinsics, voxel
         self.floor = make_floor(cfg.floor, cfg.train.seed, up)
         self.floor_up = np.asarray(up, float)
         self.K = o3c.Tensor(intrinsics.K, o3c.float64)
-        self.vbg = o3d.t.geometry.VoxelBlockGrid(["tsdf", "weight"], [o3c.float32, o3c.float32], [[1], [1]],
-                                                 voxel_size=voxel, block_resolution=BLOCK_RESOLUTION,
-                                                 block_count=block_count)
+        self.vbg = o3d.t.geometry.VoxelBlockGrid(
+            ["tsdf", "weight"],
+            [o3c.float32, o3c.float32],
+            [[1], [1]],
+            voxel_size=voxel,
+            block_resolution=BLOCK_RESOLUTION,
+            block_count=block_count,
+        )
         self.frames = 0
 
     def integrate(self, f) -> None:
         """Fuse one frame (readers/base.Frame: depth, pose, rgb), its floor masked out."""
         from rnbf_cli.geometry.normals import depth_normals
+
         s, intr = self.cfg.sampling, self.intr
         mask = self.floor.mask(f.rgb, f.depth, f.pose, intr, depth_normals(f.depth, intr, f.pose))
         d = np.where((f.depth >= s.min_depth) & (f.depth <= s.max_depth) & ~mask, f.depth, 0).astype(np.float32)
@@ -80,17 +87,27 @@ class TsdfFusion:
             raise InputError(f"{where}: TSDF fusion produced an empty mesh (no depth in range?)")
         with writer.tsdf_files() as (mesh_tmp, voxels_tmp):
             self.o3d.io.write_triangle_mesh(str(mesh_tmp), mesh)
-            np.savez_compressed(voxels_tmp, coords=coords.astype(np.float32), tsdf=tsdf.astype(np.float16),
-                                voxel=np.float32(self.voxel))
+            np.savez_compressed(
+                voxels_tmp, coords=coords.astype(np.float32), tsdf=tsdf.astype(np.float16), voxel=np.float32(self.voxel)
+            )
         writer.write_config(self.cfg)
         writer.write_floor(self.floor)
         blocks = int(self.vbg.hashmap().size())
-        summary = {"method": "tsdf", "voxel": self.voxel, "trunc_m": self.voxel * TRUNC_VOXELS,
-                   "frames_used": self.frames, **meta, "voxel_blocks": blocks, "triangles": int(len(mesh.triangles)),
-                   # the grid's own memory: blocks of 16^3 voxels with a float32 tsdf and weight each
-                   "grid_bytes": blocks * BLOCK_RESOLUTION ** 3 * 8}
-        writer.write_meta({"rnbf": __version__, "status": "complete", "seed": self.cfg.train.seed,
-                           "up": [float(v) for v in self.floor_up]} | summary)
+        summary = {
+            "method": "tsdf",
+            "voxel": self.voxel,
+            "trunc_m": self.voxel * TRUNC_VOXELS,
+            "frames_used": self.frames,
+            **meta,
+            "voxel_blocks": blocks,
+            "triangles": int(len(mesh.triangles)),
+            # the grid's own memory: blocks of 16^3 voxels with a float32 tsdf and weight each
+            "grid_bytes": blocks * BLOCK_RESOLUTION**3 * 8,
+        }
+        writer.write_meta(
+            {"rnbf": __version__, "status": "complete", "seed": self.cfg.train.seed, "up": [float(v) for v in self.floor_up]}
+            | summary
+        )
         return summary
 
     def voxel_values(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,7 +120,7 @@ class TsdfFusion:
         buf, found = self.vbg.hashmap().find(self.o3c.Tensor(block.astype(np.int32)))
         buf, found = buf.numpy().astype(np.int64), found.numpy().astype(bool)
         loc = g - block * res
-        flat = self.o3c.Tensor(np.where(found, buf * res ** 3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0))
+        flat = self.o3c.Tensor(np.where(found, buf * res**3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0))
         tsdf = self.vbg.attribute("tsdf").reshape((-1,))[flat].numpy()
         weight = self.vbg.attribute("weight").reshape((-1,))[flat].numpy()
         return tsdf, found & (weight > 0)
@@ -113,13 +130,14 @@ class TsdfFusion:
         queries the map while it grows (rnbf simulate's tsdf method): the mesh extracted now,
         signed by the grid's own voxels (`voxel_values`: the grid as it is when queried)."""
         from rnbf_cli.fields.tsdf import TsdfField
+
         mesh = self.result_mesh() if self.frames else self.o3d.geometry.TriangleMesh()
-        return TsdfField.from_arrays(mesh, None, None, self.voxel, self.voxel * TRUNC_VOXELS,
-                                     lookup=self.voxel_values)
+        return TsdfField.from_arrays(mesh, None, None, self.voxel, self.voxel * TRUNC_VOXELS, lookup=self.voxel_values)
 
 
-def fuse_run(dataset_path: Path, out: Path, cfg: Config, *, force: bool = False, voxel: float = 0.02,
-             on_frame=None, stop=None) -> dict:
+def fuse_run(
+    dataset_path: Path, out: Path, cfg: Config, *, force: bool = False, voxel: float = 0.02, on_frame=None, stop=None
+) -> dict:
     """Fuse every frame of the dataset and write the result as a run folder; returns the summary."""
     ds = Dataset(dataset_path)
     with locked(Path(out)):
@@ -144,6 +162,13 @@ def _fuse(ds: Dataset, dataset_path: Path, writer: RunWriter, cfg: Config, voxel
     wall = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    return fusion.save(writer, {"dataset": str(Path(dataset_path).resolve()), "wall_s": round(wall, 3),
-                                "ms_per_frame": round(1000 * wall / len(ds), 2), "python_peak_bytes": int(peak)},
-                       where=str(dataset_path))
+    return fusion.save(
+        writer,
+        {
+            "dataset": str(Path(dataset_path).resolve()),
+            "wall_s": round(wall, 3),
+            "ms_per_frame": round(1000 * wall / len(ds), 2),
+            "python_peak_bytes": int(peak),
+        },
+        where=str(dataset_path),
+    )

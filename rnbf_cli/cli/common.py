@@ -60,8 +60,15 @@ def progress(transient: bool = False) -> Progress:
     """A rich progress bar with count, rate and ETA, on stderr (stdout stays machine-readable).
     When stderr is not a terminal (a batch log), the same figures as a plain line every
     LOG_EVERY_S seconds instead: rich would draw the bar only once, at the end."""
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
     if console.is_terminal:
         return Progress(*columns, console=console, transient=transient)
     return LogProgress(*columns, console=console, disable=True)
@@ -96,15 +103,19 @@ class LogProgress(Progress):
 
 def log_line(task) -> str:
     """One task's progress as a line: count (of total), rate, elapsed and remaining time."""
+
     def clock(s):
         return "-:--:--" if s is None else str(datetime.timedelta(seconds=int(s)))
+
     def count(x):
         return f"{x:,.0f}" if float(x).is_integer() else f"{x:,.1f}"
+
     done = count(task.completed) + ("" if task.total is None else f"/{count(task.total)}")
     speed = f"{task.speed:.2f}/s" if task.speed else "-/s"
     extra = str(task.fields.get("rate", "")).strip()
-    return (f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(task.time_remaining)}"
-            + (f", {extra}" if extra else ""))
+    return f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(task.time_remaining)}" + (
+        f", {extra}" if extra else ""
+    )
 
 
 def print_warnings(warnings: list[str]) -> None:
@@ -123,6 +134,7 @@ def parse_floats(text: str | None, n: tuple[int, ...], flag: str) -> list[float]
     if text is None:
         return None
     import math
+
     try:
         vals = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
@@ -139,11 +151,13 @@ def stop_on_signals():
     """A StopFlag that Ctrl-C and SIGTERM set, so a long job stops cleanly after its current step
     (and checkpoints); the previous handlers come back afterwards."""
     from rnbf_cli.sdf.run import StopFlag
+
     stop = StopFlag()
 
     def on_signal(signum, frame):
         stop.requested = True
         console.print("[yellow]stopping after this step; writing a checkpoint where it applies...[/yellow]")
+
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield stop
@@ -155,6 +169,7 @@ def stop_on_signals():
 def parse_intrinsics(text: str | None, counts=(4, 6)):
     """'fx fy cx cy [w h]' -> Intrinsics (width and height 0 when not given), or None."""
     from rnbf_cli.geometry.camera import Intrinsics
+
     vals = parse_floats(text, counts, "--intrinsics")
     if vals is None:
         return None
@@ -170,6 +185,7 @@ def parse_extrinsic(text: str | None):
 
     from rnbf_cli.errors import ConfigError
     from rnbf_cli.geometry.poses import checked_pose, pose_from_tq
+
     try:
         if Path(text).is_file():
             return checked_pose(np.loadtxt(text).reshape(4, 4), f"--extrinsic {text}")

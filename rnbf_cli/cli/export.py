@@ -21,6 +21,7 @@ JsonOpt = typer.Option(False, "--json", help="Print a JSON summary on stdout.")
 
 def _region(bounds: str | None, margin: float):
     from rnbf_cli.export.run_export import Region
+
     return Region(parse_floats(bounds, (6,), "--bounds"), margin)
 
 
@@ -32,8 +33,11 @@ def export_mesh(
     bounds: Optional[str] = BoundsOpt,
     margin: float = MarginOpt,
     level: float = typer.Option(0.0, help="Isosurface value; the safety margin shows the barrier's boundary."),
-    crop_observed: float = typer.Option(CROP_OBSERVED, "--crop-observed", help="Drop faces farther than this (m) "
-                                        "from every observed point: space no frame saw (0: keep every face)."),
+    crop_observed: float = typer.Option(
+        CROP_OBSERVED,
+        "--crop-observed",
+        help="Drop faces farther than this (m) from every observed point: space no frame saw (0: keep every face).",
+    ),
     at: Optional[float] = typer.Option(None, "--at", help="Use the snapshot at this replay time (s)."),
     snapshot: Optional[int] = SnapshotOpt,
     simplify_to: Optional[int] = typer.Option(None, "--simplify", help="Decimate to about N faces."),
@@ -46,9 +50,22 @@ def export_mesh(
     """Extract the SDF's level set as a mesh (marching cubes), for any standard viewer."""
     from rnbf_cli.export.run_export import MeshExport
     from rnbf_cli.export.run_export import export_mesh as export
-    opts = MeshExport(out=out, resolution=resolution, grid=grid, region=_region(bounds, margin), level=level,
-                      crop_observed=crop_observed, at=at, snapshot=snapshot, simplify_to=simplify_to, color=color,
-                      fmt=fmt, max_memory_gb=max_memory_gb, force=force)
+
+    opts = MeshExport(
+        out=out,
+        resolution=resolution,
+        grid=grid,
+        region=_region(bounds, margin),
+        level=level,
+        crop_observed=crop_observed,
+        at=at,
+        snapshot=snapshot,
+        simplify_to=simplify_to,
+        color=color,
+        fmt=fmt,
+        max_memory_gb=max_memory_gb,
+        force=force,
+    )
     with progress() as bar:
         task = bar.add_task("query", total=None, rate="")
         summary = export(run, opts, on_chunk=lambda j, n: bar.update(task, completed=j, total=n))
@@ -58,8 +75,9 @@ def export_mesh(
 def print_mesh(summary: dict) -> None:
     g = summary["grid"]
     made = "the TSDF's fused surface" if g is None else f"{'x'.join(map(str, g['shape']))} grid at {g['voxel']:g} m"
-    stdout.print(f"wrote {summary['mesh']}: {summary['vertices']} vertices, {summary['faces']} faces "
-                 f"({made}, {summary['model']})")
+    stdout.print(
+        f"wrote {summary['mesh']}: {summary['vertices']} vertices, {summary['faces']} faces ({made}, {summary['model']})"
+    )
 
 
 def export_slice(
@@ -82,9 +100,22 @@ def export_slice(
 ):
     """Write an SDF slice (axis-aligned, or parallel to the fitted floor): .npy + JSON, PNG heat map."""
     from rnbf_cli.export.run_export import SliceExport, export_slices
-    opts = SliceExport(out=out, axis=axis, at=at, above_floor=above_floor, region=_region(bounds, margin),
-                       resolution=resolution, time=time, snapshot=snapshot, every=every, animation=animation,
-                       safety_margin=safety_margin, quiver=quiver, force=force)
+
+    opts = SliceExport(
+        out=out,
+        axis=axis,
+        at=at,
+        above_floor=above_floor,
+        region=_region(bounds, margin),
+        resolution=resolution,
+        time=time,
+        snapshot=snapshot,
+        every=every,
+        animation=animation,
+        safety_margin=safety_margin,
+        quiver=quiver,
+        force=force,
+    )
     with progress() as bar:
         summary = export_slices(run, opts, on_start=lambda n: _counter(bar, n))
     emit_json(summary) if json_out else print_slices(summary)

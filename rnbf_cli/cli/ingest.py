@@ -31,8 +31,9 @@ def ingest(
     end: Optional[float] = typer.Option(None, help="Stop after this many seconds."),
     max_frames: Optional[int] = typer.Option(None, help="Keep at most N frames."),
     max_dt: float = typer.Option(0.02, help="Colour/pose matching tolerance in seconds."),
-    max_pose_gap: float = typer.Option(0.25, help="Drop frames whose pose would be interpolated across a "
-                                       "longer gap (s) in the pose track or /tf."),
+    max_pose_gap: float = typer.Option(
+        0.25, help="Drop frames whose pose would be interpolated across a longer gap (s) in the pose track or /tf."
+    ),
     intrinsics: Optional[str] = IntrinsicsOpt,
     depth_scale: Optional[float] = typer.Option(None, help="Source depth units per metre (integer depth)."),
     fps: float = typer.Option(30.0, help="Frame rate for folders without timestamps."),
@@ -43,8 +44,9 @@ def ingest(
     world_frame: Optional[str] = typer.Option(None, help="TF world frame (default: the tree's root)."),
     camera_frame: Optional[str] = typer.Option(None, help="TF camera optical frame (default: depth header)."),
     extrinsic: Optional[str] = typer.Option(None, help="Pose frame -> camera: 'x y z qx qy qz qw' or a 4x4 file."),
-    out_scale: Optional[float] = typer.Option(None, "--out-depth-scale", help="Stored uint16 units per metre "
-                                              "(default: the source's, else 5000)."),
+    out_scale: Optional[float] = typer.Option(
+        None, "--out-depth-scale", help="Stored uint16 units per metre (default: the source's, else 5000)."
+    ),
     color_format: str = typer.Option("png", help="Stored colour: png or jpg."),
     json_out: bool = typer.Option(False, "--json", help="Print the manifest as JSON on stdout."),
 ):
@@ -52,13 +54,32 @@ def ingest(
     from rnbf_cli.dataset.ingest import IngestOptions
     from rnbf_cli.dataset.ingest import ingest as ingest_source
     from rnbf_cli.readers.base import ReadOptions
-    read = ReadOptions(every=every, start=start, end=end, max_frames=max_frames, max_dt=max_dt, max_pose_gap=max_pose_gap,
-                       intrinsics=parse_intrinsics(intrinsics), depth_scale=depth_scale, fps=fps,
-                       depth_topic=depth_topic, color_topic=color_topic, info_topic=info_topic,
-                       pose_topic=pose_topic, world_frame=world_frame, camera_frame=camera_frame,
-                       extrinsic=parse_extrinsic(extrinsic)).validate()
-    opts = IngestOptions(fmt=fmt, out_depth_scale=out_scale, color_format=color_format, force=force,
-                         inputs=(Path(extrinsic),) if extrinsic and Path(extrinsic).is_file() else ())
+
+    read = ReadOptions(
+        every=every,
+        start=start,
+        end=end,
+        max_frames=max_frames,
+        max_dt=max_dt,
+        max_pose_gap=max_pose_gap,
+        intrinsics=parse_intrinsics(intrinsics),
+        depth_scale=depth_scale,
+        fps=fps,
+        depth_topic=depth_topic,
+        color_topic=color_topic,
+        info_topic=info_topic,
+        pose_topic=pose_topic,
+        world_frame=world_frame,
+        camera_frame=camera_frame,
+        extrinsic=parse_extrinsic(extrinsic),
+    ).validate()
+    opts = IngestOptions(
+        fmt=fmt,
+        out_depth_scale=out_scale,
+        color_format=color_format,
+        force=force,
+        inputs=(Path(extrinsic),) if extrinsic and Path(extrinsic).is_file() else (),
+    )
     with progress() as bar:
         manifest = ingest_source(src, out, read, opts, on_start=lambda n: _counter(bar, n))
     print_warnings(manifest["warnings"])
@@ -79,6 +100,7 @@ def info(
     """Show what a source holds: topics, TF tree and duration for bags; frames and intrinsics for folders."""
     from rnbf_cli.dataset.sources import describe_source
     from rnbf_cli.readers.base import ReadOptions
+
     desc = describe_source(src, fmt, ReadOptions(intrinsics=parse_intrinsics(intrinsics)))
     emit_json(desc) if json_out else print_source(desc)
 
@@ -93,13 +115,16 @@ def print_source(desc: dict) -> None:
         stdout.print("TF tree: " + ("; ".join(desc["tf_tree"]) or "none"), soft_wrap=True)
         return
     i = desc["intrinsics"]
-    stdout.print(f"frames: {desc['frames']}  image: {i['width']}x{i['height']}  "
-                 f"fx={i['fx']:g} fy={i['fy']:g} cx={i['cx']:g} cy={i['cy']:g}  "
-                 f"depth scale: {desc['depth_scale']:g}  colour: {'yes' if desc['has_color'] else 'no'}")
+    stdout.print(
+        f"frames: {desc['frames']}  image: {i['width']}x{i['height']}  "
+        f"fx={i['fx']:g} fy={i['fy']:g} cx={i['cx']:g} cy={i['cy']:g}  "
+        f"depth scale: {desc['depth_scale']:g}  colour: {'yes' if desc['has_color'] else 'no'}"
+    )
 
 
 def print_summary(manifest: dict, out: Path) -> None:
     from rich.table import Table
+
     i = manifest["intrinsics"]
     t = Table(title=f"dataset {out}", show_header=False)
     t.add_row("source", f"{manifest['source']} ({manifest['source_format']})")

@@ -13,10 +13,15 @@ from rnbf_cli.cli import control, evaluate, export, ingest, render, simulate, sw
 from rnbf_cli.process import configure_process
 from rnbf_cli.version import __version__
 
-app = typer.Typer(name="rnbf", rich_markup_mode="rich", no_args_is_help=True, add_completion=False,
-                  help="Real-time RGB-D neural barrier functions from recorded datasets.\n\n"
-                       "Exit codes: 0 ok, 1 internal error, 2 bad flags or config, 3 bad input data, "
-                       "4 output exists (use --force), 5 a check failed (cbf-check), 130 interrupted.")
+app = typer.Typer(
+    name="rnbf",
+    rich_markup_mode="rich",
+    no_args_is_help=True,
+    add_completion=False,
+    help="Real-time RGB-D neural barrier functions from recorded datasets.\n\n"
+    "Exit codes: 0 ok, 1 internal error, 2 bad flags or config, 3 bad input data, "
+    "4 output exists (use --force), 5 a check failed (cbf-check), 130 interrupted.",
+)
 
 
 def _version(value: bool):
@@ -26,8 +31,7 @@ def _version(value: bool):
 
 
 @app.callback()
-def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="Print the version and exit.")):
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit.")):
     pass
 
 

@@ -27,8 +27,17 @@ def render(
     """Render a posed RGB-D sequence of a mesh (open3d raycasting) into the normalized dataset."""
     from rnbf_cli.cli.ingest import parse_intrinsics, print_summary
     from rnbf_cli.render.sequence import RenderOptions, render_dataset
-    opts = RenderOptions(intrinsics=parse_intrinsics(intrinsics, (6,)), scale=scale, first=first, every=every,
-                         fps=fps, noise=noise, seed=seed, force=force)
+
+    opts = RenderOptions(
+        intrinsics=parse_intrinsics(intrinsics, (6,)),
+        scale=scale,
+        first=first,
+        every=every,
+        fps=fps,
+        noise=noise,
+        seed=seed,
+        force=force,
+    )
     with progress() as bar:
         manifest = render_dataset(mesh, out, poses, opts, on_start=lambda n: _counter(bar, n))
     emit_json(manifest) if json_out else print_summary(manifest, out)

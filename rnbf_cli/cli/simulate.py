@@ -10,39 +10,61 @@ import typer
 from rnbf_cli.cli.common import emit_json, handle_errors, progress, stdout
 from rnbf_cli.cli.sweep import EXECUTOR_HELP, _cell_bar, _executor
 
-METHOD_HELP = ("rnbf (Huber, floor segmented), isdf (L1, no floor segmentation), tsdf (a TSDF fused online from "
-               "the same frames, floor segmented), parametric (the scene's true SDF), nominal (no filter); "
-               "comma-separated.")
-BARRIER_HELP = ("point (default): the SDF at the camera, on the robot's axis, minus its radius and --margin | "
-                "body: the min SDF over the robot's axis, minus radius and margin (sees low obstacles, but its low "
-                "samples lie in the camera's blind spot) | rnbf-code: the RNBF authors' controller (SDF x cos "
-                "elevation, margin 0.46, 15 h^5).")
+METHOD_HELP = (
+    "rnbf (Huber, floor segmented), isdf (L1, no floor segmentation), tsdf (a TSDF fused online from "
+    "the same frames, floor segmented), parametric (the scene's true SDF), nominal (no filter); "
+    "comma-separated."
+)
+BARRIER_HELP = (
+    "point (default): the SDF at the camera, on the robot's axis, minus its radius and --margin | "
+    "body: the min SDF over the robot's axis, minus radius and margin (sees low obstacles, but its low "
+    "samples lie in the camera's blind spot) | rnbf-code: the RNBF authors' controller (SDF x cos "
+    "elevation, margin 0.46, 15 h^5)."
+)
 
 
-PRESET_HELP = ("The learned methods' starting config: bare (the paper's exact settings, as its Table I), paper or "
-               "fast (as rnbf train --preset); the method's loss and floor, then --set, on top.")
+PRESET_HELP = (
+    "The learned methods' starting config: bare (the paper's exact settings, as its Table I), paper or "
+    "fast (as rnbf train --preset); the method's loss and floor, then --set, on top."
+)
 
 
-def _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method="rnbf",
-             seed=0):
+def _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method="rnbf", seed=0):
     from rnbf_cli.sim.trial import TrialOptions
-    return TrialOptions(method=method, seed=seed, barrier=barrier, noise=noise, sdf_rate=sdf_rate, clock=clock,
-                        rate=rate, margin=margin, gamma=gamma, w_weight=w_weight, preset=preset,
-                        sets=list(sets or []), device=device).validate()
+
+    return TrialOptions(
+        method=method,
+        seed=seed,
+        barrier=barrier,
+        noise=noise,
+        sdf_rate=sdf_rate,
+        clock=clock,
+        rate=rate,
+        margin=margin,
+        gamma=gamma,
+        w_weight=w_weight,
+        preset=preset,
+        sets=list(sets or []),
+        device=device,
+    ).validate()
 
 
 def simulate(
     scenarios: List[Path] = typer.Argument(..., help="Scenario YAML files (see scenarios/)."),
-    out: Path = typer.Option(..., "--out", "-o", help="The simulation folder; rerunning into it runs only the "
-                             "trials not yet complete."),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="The simulation folder; rerunning into it runs only the trials not yet complete."
+    ),
     method: str = typer.Option("rnbf,isdf,parametric,nominal", "--method", help=METHOD_HELP),
     trials: int = typer.Option(5, "--trials", help="Trials (seeds) per learned method."),
     seed: int = typer.Option(0, "--seed", help="The first trial's seed (noise and training)."),
     barrier: str = typer.Option("point", "--barrier", help=BARRIER_HELP),
     noise: str = typer.Option("d435", "--noise", help="Depth noise: none, kinect, d435 or a YAML file."),
     sdf_rate: float = typer.Option(10.0, "--sdf-rate", help="SDF updates per simulated second."),
-    clock: str = typer.Option("sim", "--clock", help="sim: updates take no simulated time (deterministic) | "
-                              "wall: each update lands after its measured compute time."),
+    clock: str = typer.Option(
+        "sim",
+        "--clock",
+        help="sim: updates take no simulated time (deterministic) | wall: each update lands after its measured compute time.",
+    ),
     rate: float = typer.Option(20.0, "--rate", help="Controller rate (Hz)."),
     margin: float = typer.Option(0.1, "--margin", help="Metres kept beyond the robot's radius."),
     gamma: float = typer.Option(1.0, "--gamma", help="CBF gain: h' >= -gamma h."),
@@ -54,8 +76,12 @@ def simulate(
     jobs: int = typer.Option(1, "--jobs", help="local: trials at a time (the cores are split between them)."),
     cpus_per_task: int = typer.Option(1, "--cpus-per-task", help="ray: CPUs per trial."),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="ray: join this cluster."),
-    rerun: bool = typer.Option(False, "--rerun", help="Each trial also logs itself live to a Rerun recording "
-                               "(SIM/trials/SCENARIO/METHOD-sSEED/sim.rrd; needs rnbf[view])."),
+    rerun: bool = typer.Option(
+        False,
+        "--rerun",
+        help="Each trial also logs itself live to a Rerun recording "
+        "(SIM/trials/SCENARIO/METHOD-sSEED/sim.rrd; needs rnbf[view]).",
+    ),
     force: bool = typer.Option(False, "--force", help="Clear an earlier simulation folder and start over."),
     as_json: bool = typer.Option(False, "--json", help="Print sim.json's content on stdout."),
 ):
@@ -63,10 +89,18 @@ def simulate(
     the CBF-QP on that SDF filters every input. Writes sim.json, report.md and path figures."""
     from rnbf_cli.sim.campaign import Campaign
     from rnbf_cli.sim.campaign import simulate as run
+
     opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset)
-    c = Campaign(scenarios=[Path(s) for s in scenarios], out=out,
-                 methods=[m.strip() for m in method.split(",") if m.strip()], trials=trials, seed=seed,
-                 opts=opts, force=force, rerun=rerun)
+    c = Campaign(
+        scenarios=[Path(s) for s in scenarios],
+        out=out,
+        methods=[m.strip() for m in method.split(",") if m.strip()],
+        trials=trials,
+        seed=seed,
+        opts=opts,
+        force=force,
+        rerun=rerun,
+    )
     ex = _executor(executor, jobs, cpus_per_task, ray_address, device)
     with progress() as bar:
         res = run(c, ex, _cell_bar(bar))
@@ -76,8 +110,10 @@ def simulate(
 def print_table(res: dict, out: Path) -> None:
     for r in res["table"]:
         dur = "–" if r["duration_mean_s"] is None else f"{r['duration_mean_s']:.1f} s"
-        stdout.print(f"{r['scenario']:<18} {r['method']:<11} safe {r['safe_pct']:5.0f} %  reached "
-                     f"{r['reached_pct']:5.0f} %  duration {dur}  ({r['trials']} trials)")
+        stdout.print(
+            f"{r['scenario']:<18} {r['method']:<11} safe {r['safe_pct']:5.0f} %  reached "
+            f"{r['reached_pct']:5.0f} %  duration {dur}  ({r['trials']} trials)"
+        )
     stdout.print(f"report: {out / 'report.md'}")
 
 
@@ -103,14 +139,16 @@ def simulate_trial(
 ):
     """One trial of `rnbf simulate` into its own folder (what each of its cells runs)."""
     from rnbf_cli.sim.campaign import run_one
-    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method,
-                    seed)
+
+    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method, seed)
     res = run_one(scenario, out, opts, force, rerun=rerun)
     if as_json:
         emit_json(res)
     else:
-        stdout.print(f"{res['scenario']} {res['method']} seed {res['seed']}: {res['outcome']}; "
-                     f"min clearance {res['min_clearance_m']:.3f} m; {out / 'trial.json'}")
+        stdout.print(
+            f"{res['scenario']} {res['method']} seed {res['seed']}: {res['outcome']}; "
+            f"min clearance {res['min_clearance_m']:.3f} m; {out / 'trial.json'}"
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -47,8 +47,9 @@ class BodyBarrier:
     margin: float
 
     @classmethod
-    def cylinder(cls, frame: PlanarFrame, radius: float, height: float, margin: float, low: float = 0.1,
-                 samples: int = 5) -> "BodyBarrier":
+    def cylinder(
+        cls, frame: PlanarFrame, radius: float, height: float, margin: float, low: float = 0.1, samples: int = 5
+    ) -> "BodyBarrier":
         return cls(frame, np.linspace(low, height, samples), radius, margin)
 
     def __call__(self, field, xi) -> tuple[float, np.ndarray]:

@@ -42,14 +42,17 @@ class CBFConfig:
     def validate(self) -> "CBFConfig":
         """Refuse gains and bounds that make no controller (NaN included), naming the flag."""
         from rnbf_cli.errors import ConfigError
+
         vals = [self.a, self.margin, self.gamma, self.rate, self.gain, *self.lo, *self.hi]
         if not all(math.isfinite(v) for v in vals):
             raise ConfigError("--rate, --margin, --gamma, --lookahead, --gain and the input ranges must be finite")
         if not (self.rate > 0 and self.margin >= 0 and self.gamma > 0 and self.a > 0):
             raise ConfigError("--rate, --gamma and --lookahead must be positive and --margin not negative")
         if self.rate > MAX_RATE_HZ:
-            raise ConfigError(f"--rate {self.rate:g}: at most {MAX_RATE_HZ:g} Hz (a controller tick per "
-                              f"{1000 / MAX_RATE_HZ:g} ms; the paper's runs at 20)")
+            raise ConfigError(
+                f"--rate {self.rate:g}: at most {MAX_RATE_HZ:g} Hz (a controller tick per "
+                f"{1000 / MAX_RATE_HZ:g} ms; the paper's runs at 20)"
+            )
         if self.alpha not in ("linear", "quintic") or not self.w_weight > 0:
             raise ConfigError("the CBF's alpha must be linear or quintic and its omega weight positive")
         if not (self.v_min < self.v_max and self.w_min < self.w_max):
@@ -88,7 +91,7 @@ class SafetyFilter:
         return self._barrier(self.field, xi)
 
     def constraint(self, state, h: float, grad: np.ndarray) -> tuple[np.ndarray, float]:
-        alpha = h if self.cfg.alpha == "linear" else h ** 5
+        alpha = h if self.cfg.alpha == "linear" else h**5
         return input_matrix(float(state[2]), self.cfg.a).T @ grad, -self.cfg.gamma * alpha
 
     def __call__(self, state, u_nom) -> FilterStep:

@@ -45,8 +45,9 @@ class CheckOptions:
     force: bool = False
 
 
-def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
-              progress: Callable[[int], Callable[[], None]] | None = None) -> dict:
+def cbf_check(
+    run_path: Path, cbf: CBFConfig, opts: CheckOptions, progress: Callable[[int], Callable[[], None]] | None = None
+) -> dict:
     """Run the check on a trained run and write its report folder; returns the summary.
 
     `progress(total)` may return a callable that is called once per controller tick."""
@@ -55,6 +56,7 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
     from rnbf_cli.fields.run import Run
     from rnbf_cli.io import atomic_write_json
     from rnbf_cli.output import output_dir
+
     cbf.validate()
     run = Run(run_path)
     source = opts.field if opts.field != "auto" else (FIELD_SOURCES[0] if run.snapshots else FIELD_SOURCES[1])
@@ -70,13 +72,28 @@ def cbf_check(run_path: Path, cbf: CBFConfig, opts: CheckOptions,
         rec = run_check(field_at, ref, cbf, truth, progress=tick)
         summary = summarise(rec, cbf, truth_name, opts.fail_below)
         plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}
-        warnings = [] if source == opts.field or source == FIELD_SOURCES[0] else [
-            "the final field throughout: the run has no snapshots; train with --snapshot-every S for a check "
-            "of what the controller knew at each moment"]
-        summary |= {"run": str(run_path), "field": source, "warnings": warnings, "seed": opts.seed, "plane": plane,
-                    "report": str(out),
-                    "files": {"summary": str(out / REPORT_JSON), "ticks": str(out / TICKS),
-                              "trajectory_png": str(out / "trajectory.png"), "barrier_png": str(out / "barrier.png")}}
+        warnings = (
+            []
+            if source == opts.field or source == FIELD_SOURCES[0]
+            else [
+                "the final field throughout: the run has no snapshots; train with --snapshot-every S for a check "
+                "of what the controller knew at each moment"
+            ]
+        )
+        summary |= {
+            "run": str(run_path),
+            "field": source,
+            "warnings": warnings,
+            "seed": opts.seed,
+            "plane": plane,
+            "report": str(out),
+            "files": {
+                "summary": str(out / REPORT_JSON),
+                "ticks": str(out / TICKS),
+                "trajectory_png": str(out / "trajectory.png"),
+                "barrier_png": str(out / "barrier.png"),
+            },
+        }
         np.savez(tmp / TICKS, **rec)
         plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png")
         atomic_write_json(tmp / REPORT_JSON, summary)
@@ -93,6 +110,7 @@ def _check_inputs(run, opts: CheckOptions, source: str):
     if len(ds) < 2:
         raise InputError(f"{run.path}: its dataset has {len(ds)} frame(s); a trajectory needs at least 2")
     from rnbf_cli.geometry.up import parse_up
+
     normal = parse_up(opts.up) if opts.up else None
     if normal is None:
         plane = run.floor_plane()
@@ -141,8 +159,25 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) ->
     x0, _, th0 = ref.at(0.0)
     state = np.array([x0[0], x0[1], th0])
     filt = SafetyFilter(None, ref.frame, cfg)
-    keys = ("t", "x", "y", "theta", "ref_x", "ref_y", "v_nom", "w_nom", "v", "w", "h", "active", "feasible",
-            "rec_h", "rec_active", "rec_violates", "solve_ms")
+    keys = (
+        "t",
+        "x",
+        "y",
+        "theta",
+        "ref_x",
+        "ref_y",
+        "v_nom",
+        "w_nom",
+        "v",
+        "w",
+        "h",
+        "active",
+        "feasible",
+        "rec_h",
+        "rec_active",
+        "rec_violates",
+        "solve_ms",
+    )
     rec = {k: np.zeros(n) for k in keys}
     for k in range(n):
         t = k * dt
@@ -166,10 +201,25 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) ->
 def _record_tick(rec: dict, k: int, t: float, state, r, u_nom, st, rst, u_rec, solve: float) -> None:
     """Tick k's row: the closed loop's state, inputs and barrier, and the recorded pose's decision."""
     c, d = rst.constraint
-    row = {"t": t, "x": state[0], "y": state[1], "theta": state[2], "ref_x": r[0], "ref_y": r[1], "v_nom": u_nom[0],
-           "w_nom": u_nom[1], "v": st.u[0], "w": st.u[1], "h": st.h, "active": st.active, "feasible": st.feasible,
-           "rec_h": rst.h, "rec_active": rst.active, "rec_violates": float(c @ u_rec < d - 1e-9),
-           "solve_ms": solve * 1e3}
+    row = {
+        "t": t,
+        "x": state[0],
+        "y": state[1],
+        "theta": state[2],
+        "ref_x": r[0],
+        "ref_y": r[1],
+        "v_nom": u_nom[0],
+        "w_nom": u_nom[1],
+        "v": st.u[0],
+        "w": st.u[1],
+        "h": st.h,
+        "active": st.active,
+        "feasible": st.feasible,
+        "rec_h": rst.h,
+        "rec_active": rst.active,
+        "rec_violates": float(c @ u_rec < d - 1e-9),
+        "solve_ms": solve * 1e3,
+    }
     for key, val in row.items():
         rec[key][k] = val
 
@@ -180,23 +230,42 @@ def summarise(rec: dict, cfg: CBFConfig, truth_name: str, fail_below: float) -> 
     track = np.hypot(rec["x"] - rec["ref_x"], rec["y"] - rec["ref_y"])
     p99 = float(np.percentile(rec["solve_ms"], 99))
     clearance = float(rec["true"].min())
-    return {"ticks": int(len(rec["t"])), "rate_hz": cfg.rate, "duration_s": float(rec["t"][-1]), "config": asdict(cfg),
-            "truth": truth_name, "fail_below_m": fail_below, "passed": bool(clearance >= fail_below),
-            "closed_loop": {"min_clearance_m": clearance, "inside_margin_ticks": int((rec["true"] < cfg.margin).sum()),
-                            "min_h": float(rec["h"].min()), "interventions": float(rec["active"].mean()),
-                            "infeasible_ticks": int((rec["feasible"] == 0).sum()),
-                            "tracking_error_mean_m": float(track.mean()), "tracking_error_max_m": float(track.max()),
-                            "final_error_m": float(track[-1])},
-            "recorded": {"min_clearance_m": float(rec["rec_true"].min()), "min_h": float(rec["rec_h"].min()),
-                         "would_intervene": float(rec["rec_active"].mean()),
-                         "violating_ticks": int(rec["rec_violates"].sum())},
-            "timing": {"filter_step_ms_median": float(np.median(rec["solve_ms"])), "filter_step_ms_p99": p99,
-                       "max_rate_hz": 1e3 / max(p99, 1e-6)}}
+    return {
+        "ticks": int(len(rec["t"])),
+        "rate_hz": cfg.rate,
+        "duration_s": float(rec["t"][-1]),
+        "config": asdict(cfg),
+        "truth": truth_name,
+        "fail_below_m": fail_below,
+        "passed": bool(clearance >= fail_below),
+        "closed_loop": {
+            "min_clearance_m": clearance,
+            "inside_margin_ticks": int((rec["true"] < cfg.margin).sum()),
+            "min_h": float(rec["h"].min()),
+            "interventions": float(rec["active"].mean()),
+            "infeasible_ticks": int((rec["feasible"] == 0).sum()),
+            "tracking_error_mean_m": float(track.mean()),
+            "tracking_error_max_m": float(track.max()),
+            "final_error_m": float(track[-1]),
+        },
+        "recorded": {
+            "min_clearance_m": float(rec["rec_true"].min()),
+            "min_h": float(rec["rec_h"].min()),
+            "would_intervene": float(rec["rec_active"].mean()),
+            "violating_ticks": int(rec["rec_violates"].sum()),
+        },
+        "timing": {
+            "filter_step_ms_median": float(np.median(rec["solve_ms"])),
+            "filter_step_ms_p99": p99,
+            "max_rate_hz": 1e3 / max(p99, 1e-6),
+        },
+    }
 
 
 def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_time: Path) -> None:
     """The paths over the final field's barrier on the robot's plane; h and inputs over time."""
     from rnbf_cli.plots import save_png, subplots
+
     # drawn in the top-down frame of the slices and eval's error map: world points projected on
     # the plane's axes (for a z-up world, world x and y), not relative to the plane's origin
     f = ref.frame

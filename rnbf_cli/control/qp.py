@@ -64,6 +64,7 @@ def solve_reference(u_nom, c, d: float, lo, hi, w_weight: float = 1.0) -> QPSolu
     """The same QP through Clarabel: A u <= b with rows -c, I, -I; cost diag(1, w_weight)."""
     import clarabel
     from scipy import sparse
+
     u_nom, c = np.asarray(u_nom, float), np.asarray(c, float)
     P = sparse.diags([1.0, w_weight], format="csc")
     A = sparse.csc_matrix(np.vstack([-c[None, :], np.eye(2), -np.eye(2)]))

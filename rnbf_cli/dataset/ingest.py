@@ -28,13 +28,15 @@ class IngestOptions:
             raise ConfigError(f"--out-depth-scale must be > 0 (got {self.out_depth_scale})")
 
 
-def ingest(src: Path, out: Path, read: ReadOptions, opts: IngestOptions,
-           on_start: Callable[[int], Callable[[int], None]] | None = None) -> dict:
+def ingest(
+    src: Path, out: Path, read: ReadOptions, opts: IngestOptions, on_start: Callable[[int], Callable[[int], None]] | None = None
+) -> dict:
     """Read `src` and write the dataset `out`; returns the manifest, with "warnings" for a person.
     `on_start(n)` may return a callable told of each frame written."""
     from rnbf_cli.dataset.sources import guess_format, open_source
     from rnbf_cli.dataset.store import MANIFEST, write_dataset
     from rnbf_cli.output import check_not_an_input, check_replaceable
+
     opts.validate()
     check_not_an_input(out, (src, *opts.inputs))  # before the (possibly long) read: fail fast
     check_replaceable(out, opts.force, MANIFEST, "dataset", "pass --force to overwrite it")
@@ -49,10 +51,22 @@ def ingest(src: Path, out: Path, read: ReadOptions, opts: IngestOptions,
         extra["distortion"] = reader.distortion
         warnings.append("camera has non-zero distortion; frames are stored as recorded (not undistorted)")
     scale = opts.out_depth_scale or reader.lossless_depth_scale or DEFAULT_DEPTH_SCALE
-    manifest = write_dataset(iter(reader), out, source=str(src), source_format=fmt, drops=reader.drops,
-                             depth_scale=scale, color_format=opts.color_format, force=opts.force, extra=extra,
-                             on_frame=on_start(len(reader)) if on_start else None, inputs=(Path(src), *opts.inputs))
+    manifest = write_dataset(
+        iter(reader),
+        out,
+        source=str(src),
+        source_format=fmt,
+        drops=reader.drops,
+        depth_scale=scale,
+        color_format=opts.color_format,
+        force=opts.force,
+        extra=extra,
+        on_frame=on_start(len(reader)) if on_start else None,
+        inputs=(Path(src), *opts.inputs),
+    )
     if manifest.get("color_missing_at"):
-        warnings.append(f"{manifest['color_missing_at']} has no colour image, so the dataset keeps none "
-                        f"(the colour floor segmenter needs colour; the geometric one does not)")
+        warnings.append(
+            f"{manifest['color_missing_at']} has no colour image, so the dataset keeps none "
+            f"(the colour floor segmenter needs colour; the geometric one does not)"
+        )
     return manifest | {"warnings": warnings}

@@ -10,31 +10,37 @@ from rnbf_cli.readers.base import Reader, ReadOptions
 
 def _ros(path, opts):
     from rnbf_cli.readers.rosbag import BagReader
+
     return BagReader(bag_path(Path(path)), opts)
 
 
 def _tum(path, opts):
     from rnbf_cli.readers.tum import TumReader
+
     return TumReader(path, opts)
 
 
 def _sevenscenes(path, opts):
     from rnbf_cli.readers.sevenscenes import SevenScenesReader
+
     return SevenScenesReader(path, opts)
 
 
 def _replica(path, opts):
     from rnbf_cli.readers.replica import ReplicaReader
+
     return ReplicaReader(path, opts)
 
 
 def _folder(path, opts):
     from rnbf_cli.readers.generic import GenericReader
+
     return GenericReader(path, opts)
 
 
 def _dataset(path, opts):
     from rnbf_cli.dataset.store import Dataset
+
     return Dataset(path)
 
 
@@ -69,6 +75,7 @@ def guess_format(path: Path) -> str:
     if (path / "metadata.yaml").exists():
         return "ros2"
     from rnbf_cli.dataset.store import MANIFEST
+
     if (path / MANIFEST).exists():
         return "rnbf"
     if (path / "depth.txt").exists():
@@ -76,6 +83,7 @@ def guess_format(path: Path) -> str:
     if (path / "traj.txt").exists() and (path / "cam_params.json").exists():
         return "replica"
     from rnbf_cli.readers.sevenscenes import frames_dir
+
     if frames_dir(path) is not None:
         return "7scenes"
     if (path / "depth").is_dir():
@@ -98,5 +106,6 @@ def describe_source(path: Path, fmt: str | None = None, opts: ReadOptions | None
     fmt = fmt or guess_format(path)
     if fmt in ("ros1", "ros2"):
         from rnbf_cli.readers.tf_tree import inspect_bag
+
         return inspect_bag(bag_path(Path(path)))
     return open_source(path, fmt, opts).describe()

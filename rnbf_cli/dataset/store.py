@@ -32,10 +32,20 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
 
-def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_format: str,
-                  drops: DropLog, depth_scale: float = 5000.0, color_format: str = "png",
-                  force: bool = False, extra: dict | None = None,
-                  on_frame: Callable[[int], None] | None = None, inputs=()) -> dict:
+def write_dataset(
+    frames: Iterable[Frame],
+    out: Path,
+    *,
+    source: str,
+    source_format: str,
+    drops: DropLog,
+    depth_scale: float = 5000.0,
+    color_format: str = "png",
+    force: bool = False,
+    extra: dict | None = None,
+    on_frame: Callable[[int], None] | None = None,
+    inputs=(),
+) -> dict:
     """Write frames into `out` atomically; returns the manifest.
 
     Frames without a single valid depth pixel are dropped and counted. Depth beyond what uint16
@@ -50,12 +60,15 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
             if intr is None:
                 intr = f.intrinsics.validate(f"{source} (camera of frame {f.name})", InputError)
             if f.depth.shape != (intr.height, intr.width):
-                raise InputError(f"{f.name}: frame {f.index} is {f.depth.shape[1]}x{f.depth.shape[0]}, "
-                                 f"earlier frames were {intr.width}x{intr.height} (mixed image sizes)")
+                raise InputError(
+                    f"{f.name}: frame {f.index} is {f.depth.shape[1]}x{f.depth.shape[0]}, "
+                    f"earlier frames were {intr.width}x{intr.height} (mixed image sizes)"
+                )
             if stamps and f.timestamp <= stamps[-1]:
                 how = "repeats" if f.timestamp == stamps[-1] else "is before"
-                raise InputError(f"{f.name}: frame {f.index} timestamp {f.timestamp:.6f} s {how} "
-                                 f"the previous frame's {stamps[-1]:.6f} s")
+                raise InputError(
+                    f"{f.name}: frame {f.index} timestamp {f.timestamp:.6f} s {how} the previous frame's {stamps[-1]:.6f} s"
+                )
             depth = f.depth
             too_far = depth > max_depth
             if too_far.any():
@@ -80,8 +93,7 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
             raise InputError(f"{source}: no frame with valid depth (dropped: {dict(drops.dropped)})")
         np.save(tmp / "poses.npy", np.asarray(poses, dtype=np.float64))
         np.save(tmp / "timestamps.npy", np.asarray(stamps, dtype=np.float64))
-        manifest = _manifest(source, source_format, stamps, intr, depth_scale, color_format if has_rgb else None,
-                             drops, clipped)
+        manifest = _manifest(source, source_format, stamps, intr, depth_scale, color_format if has_rgb else None, drops, clipped)
         if extra:
             manifest.update(extra)
         if no_rgb is not None and any((tmp / "rgb").iterdir()):  # some frames had colour: say where it ended
@@ -92,9 +104,9 @@ def write_dataset(frames: Iterable[Frame], out: Path, *, source: str, source_for
     return manifest
 
 
-def _store_frame(root: Path, k: int, depth: np.ndarray, rgb: np.ndarray | None, depth_scale: float,
-                 color_format: str) -> None:
+def _store_frame(root: Path, k: int, depth: np.ndarray, rgb: np.ndarray | None, depth_scale: float, color_format: str) -> None:
     from rnbf_cli.readers.images import encode_image
+
     (root / "depth" / f"{k:06d}.png").write_bytes(encode_image(".png", np.round(depth * depth_scale).astype(np.uint16)))
     if rgb is not None:
         bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
@@ -102,18 +114,34 @@ def _store_frame(root: Path, k: int, depth: np.ndarray, rgb: np.ndarray | None, 
         (root / "rgb" / f"{k:06d}.{color_format}").write_bytes(encode_image(f".{color_format}", bgr, params))
 
 
-def _manifest(source, source_format: str, stamps: list[float], intr: Intrinsics, depth_scale: float,
-              color_format: str | None, drops: DropLog, clipped: int) -> dict:
+def _manifest(
+    source,
+    source_format: str,
+    stamps: list[float],
+    intr: Intrinsics,
+    depth_scale: float,
+    color_format: str | None,
+    drops: DropLog,
+    clipped: int,
+) -> dict:
     return {
-        "format": "rnbf-dataset", "format_version": FORMAT_VERSION,
-        "created_by": f"rnbf {__version__}", "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "source": str(source), "source_format": source_format,
-        "units": "metres", "pose_convention": "camera-to-world, optical frame (x right, y down, z forward)",
-        "frame_count": len(stamps), "duration_s": float(stamps[-1] - stamps[0]),
-        "intrinsics": intr.to_dict(), "depth_scale": float(depth_scale),
-        "color": f"rgb/%06d.{color_format}" if color_format else None, "depth": "depth/%06d.png",
+        "format": "rnbf-dataset",
+        "format_version": FORMAT_VERSION,
+        "created_by": f"rnbf {__version__}",
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source": str(source),
+        "source_format": source_format,
+        "units": "metres",
+        "pose_convention": "camera-to-world, optical frame (x right, y down, z forward)",
+        "frame_count": len(stamps),
+        "duration_s": float(stamps[-1] - stamps[0]),
+        "intrinsics": intr.to_dict(),
+        "depth_scale": float(depth_scale),
+        "color": f"rgb/%06d.{color_format}" if color_format else None,
+        "depth": "depth/%06d.png",
         "dropped": dict(drops.dropped),
-        "invalid_depth_pixels": drops.invalid_depth_pixels, "out_of_range_depth_pixels": clipped,
+        "invalid_depth_pixels": drops.invalid_depth_pixels,
+        "out_of_range_depth_pixels": clipped,
     }
 
 
@@ -177,8 +205,10 @@ class Dataset(Reader):
         self.timestamps = _load_array(self.root / "timestamps.npy", (-1,))
         self.drops = DropLog()
         if not len(self.poses) == len(self.timestamps) == self.manifest["frame_count"]:
-            raise InputError(f"{self.root}: poses.npy has {len(self.poses)} poses and timestamps.npy "
-                             f"{len(self.timestamps)} stamps, manifest says {self.manifest['frame_count']} frames")
+            raise InputError(
+                f"{self.root}: poses.npy has {len(self.poses)} poses and timestamps.npy "
+                f"{len(self.timestamps)} stamps, manifest says {self.manifest['frame_count']} frames"
+            )
         _check_poses(self.poses, self.root / "poses.npy")
         if not np.all(np.isfinite(self.timestamps)) or np.any(np.diff(self.timestamps) <= 0):
             raise InputError(f"{self.root / 'timestamps.npy'}: timestamps are not finite and strictly increasing")
@@ -200,8 +230,10 @@ class Dataset(Reader):
         if d is None:
             raise InputError(f"{path}: missing or unreadable depth frame {i}")
         if d.dtype != np.uint16 or d.ndim != 2:
-            raise InputError(f"{path}: depth frame {i} is {d.dtype} with {1 if d.ndim == 2 else d.shape[2]} "
-                             f"channel(s); an rnbf dataset stores 16-bit single-channel depth")
+            raise InputError(
+                f"{path}: depth frame {i} is {d.dtype} with {1 if d.ndim == 2 else d.shape[2]} "
+                f"channel(s); an rnbf dataset stores 16-bit single-channel depth"
+            )
         self._check_size(path, d, i)
         return d.astype(np.float32) / np.float32(self.depth_scale)
 
@@ -228,12 +260,26 @@ class Dataset(Reader):
         without a colour floor or a recording has no use for it, and it costs as much as depth."""
         if not 0 <= i < len(self):
             raise IndexError(i)
-        return Frame(i, float(self.timestamps[i]), self.depth(i), self.poses[i].copy(),
-                     self.intrinsics, self.rgb(i) if color else None, name=f"{self.root.name}/{i:06d}")
+        return Frame(
+            i,
+            float(self.timestamps[i]),
+            self.depth(i),
+            self.poses[i].copy(),
+            self.intrinsics,
+            self.rgb(i) if color else None,
+            name=f"{self.root.name}/{i:06d}",
+        )
 
     def describe(self) -> dict:
         m = self.manifest
-        return {"format": "rnbf", "path": str(self.root), "frames": len(self),
-                "duration_s": m.get("duration_s"), "intrinsics": m["intrinsics"],
-                "depth_scale": self.depth_scale, "has_color": bool(m.get("color")),
-                "source": m.get("source"), "dropped": m.get("dropped", {})}
+        return {
+            "format": "rnbf",
+            "path": str(self.root),
+            "frames": len(self),
+            "duration_s": m.get("duration_s"),
+            "intrinsics": m["intrinsics"],
+            "depth_scale": self.depth_scale,
+            "has_color": bool(m.get("color")),
+            "source": m.get("source"),
+            "dropped": m.get("dropped", {}),
+        }

@@ -15,19 +15,21 @@ def load_trajectory(path: Path) -> tuple[np.ndarray | None, np.ndarray]:
     path = Path(path)
     if path.is_dir():
         from rnbf_cli.dataset.store import Dataset
+
         ds = Dataset(path)
         return ds.timestamps, ds.poses
     if not path.is_file():
         raise InputError(f"{path}: pose file not found")
     try:
-        widths = {len(line.split()) for line in path.read_text().splitlines()
-                  if line.strip() and not line.startswith("#")}
+        widths = {len(line.split()) for line in path.read_text().splitlines() if line.strip() and not line.startswith("#")}
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text pose file") from None
     if widths == {16}:
         from rnbf_cli.readers.folders import load_matrix_poses
+
         return None, load_matrix_poses(path)
     if widths == {8}:
         from rnbf_cli.readers.tum import read_groundtruth
+
         return read_groundtruth(path)
     raise InputError(f"{path}: poses need 16 floats (a 4x4) or 8 (TUM) per line")

@@ -28,15 +28,24 @@ def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, se
     sdf, grad = field.query(pts)
     far = np.abs(observed) > 0.02  # central differences need room on both sides
     g_true = gt_gradient(obs, pts[far], sign[far])
-    return {"observed": sdf_errors(sdf, observed), "whole_mesh": sdf_errors(sdf, whole),
-            "grad_cosine_distance": cosine_distance(grad[far], g_true), "points": int(len(pts))}
+    return {
+        "observed": sdf_errors(sdf, observed),
+        "whole_mesh": sdf_errors(sdf, whole),
+        "grad_cosine_distance": cosine_distance(grad[far], g_true),
+        "points": int(len(pts)),
+    }
 
 
 def observed_volume(field, gt: MeshGT, ds, frames, voxel: float = 0.1, max_points: int = 60_000) -> dict:
     from rnbf_cli.export.grid import Grid, observed_bounds
     from rnbf_cli.geometry.camera import backproject
-    obs_pts = np.concatenate([backproject(ds.depth(i)[::4, ::4], ds.intrinsics.scaled(0.25), ds.poses[i])
-                              for i in frames[:: max(1, len(frames) // 20)]])
+
+    obs_pts = np.concatenate(
+        [
+            backproject(ds.depth(i)[::4, ::4], ds.intrinsics.scaled(0.25), ds.poses[i])
+            for i in frames[:: max(1, len(frames) // 20)]
+        ]
+    )
     lo, hi = observed_bounds(obs_pts, 0.1)
     g = Grid.from_bounds(lo, hi, voxel)
     pts = g.points(0, int(np.prod(g.shape)))
@@ -62,11 +71,13 @@ def barrier_at_robot(field, gt: MeshGT, ds, offset, frames) -> dict:
         g_true = gt_gradient(renderer, pts, np.ones(len(pts)))
         norms = np.maximum(np.linalg.norm(grad, axis=1) * np.linalg.norm(g_true, axis=1), 1e-12)
         cos = np.clip((grad * g_true).sum(1) / norms, -1, 1)
-        return {"value_l1": float(np.abs(sdf - true).mean()), "value_signed": float((sdf - true).mean()),
-                "gradient_angle_deg": float(np.degrees(np.arccos(cos)).mean())}
+        return {
+            "value_l1": float(np.abs(sdf - true).mean()),
+            "value_signed": float((sdf - true).mean()),
+            "gradient_angle_deg": float(np.degrees(np.arccos(cos)).mean()),
+        }
 
-    return {"positions": int(len(pts)), **against(gt.full),
-            "observed": against(gt.observed(ds.poses[frames], ds.intrinsics))}
+    return {"positions": int(len(pts)), **against(gt.full), "observed": against(gt.observed(ds.poses[frames], ds.intrinsics))}
 
 
 def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 100_000) -> dict:
@@ -75,12 +86,15 @@ def mesh_quality(field, gt: MeshGT, ds, frames, voxel: float = 0.03, n: int = 10
     from rnbf_cli.export.grid import Grid, observed_bounds, sample_field
     from rnbf_cli.export.mesh import extract_mesh
     from rnbf_cli.geometry.camera import backproject
-    obs_pts = np.concatenate([backproject(ds.depth(i)[::2, ::2], ds.intrinsics.scaled(0.5), ds.poses[i])
-                              for i in frames[:: max(1, len(frames) // 40)]])
+
+    obs_pts = np.concatenate(
+        [backproject(ds.depth(i)[::2, ::2], ds.intrinsics.scaled(0.5), ds.poses[i]) for i in frames[:: max(1, len(frames) // 40)]]
+    )
     lo, hi = observed_bounds(obs_pts, 0.1)
     grid = Grid.from_bounds(lo, hi, voxel)
     ours = extract_mesh(sample_field(field, grid), grid)
     from rnbf_cli.geometry.nearest import NearestPoints
+
     tree = NearestPoints(obs_pts)
     gt_mesh = trimesh.Trimesh(np.asarray(gt.mesh.vertices), np.asarray(gt.mesh.triangles), process=False)
     return mesh_metrics(ours, gt_mesh, 0.05, n, crop=lambda p: tree.query(p)[0] < 0.05)
@@ -91,6 +105,7 @@ def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: f
     from rnbf_cli.export.grid import observed_bounds
     from rnbf_cli.export.slice import SliceSpec
     from rnbf_cli.plots import save_png, subplots
+
     cams = ds.poses[frames, :3, 3]
     lo, hi = observed_bounds(cams, 2.0)
     height = float((cams @ (np.asarray(up, float) / np.linalg.norm(up))).mean())
@@ -112,9 +127,18 @@ def error_map(field, gt: MeshGT, ds, frames, up: np.ndarray, png: Path, voxel: f
     save_png(fig, png)
 
 
-def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = False, every: int = 5,
-                 per_frame: int = 400, with_mesh: bool = True, error_map_png: Path | None = None) -> dict:
+def evaluate_run(
+    run_path: Path,
+    gt_path: Path | None,
+    *,
+    over_time: bool = False,
+    every: int = 5,
+    per_frame: int = 400,
+    with_mesh: bool = True,
+    error_map_png: Path | None = None,
+) -> dict:
     from rnbf_cli.fields.run import Run
+
     run = Run(run_path)
     ds = run.dataset()
     gt = run_ground_truth(run, gt_path)
@@ -125,14 +149,22 @@ def evaluate_run(run_path: Path, gt_path: Path | None, *, over_time: bool = Fals
     field = run.field()
     frames = np.arange(len(ds))
     loss = cfg.loss.near_surface + (f" {cfg.loss.huber_delta:g}" if cfg.loss.near_surface == "huber" else "")
-    out = {"run": str(run_path), "gt": str(gt.path), "method": "tsdf" if tsdf else "neural",
-           "loss": "tsdf" if tsdf else loss, "floor": cfg.floor.method, "seed": cfg.train.seed,
-           "wall_s": run.meta.get("wall_s"), "updates": run.meta.get("updates"),
-           "memory_bytes": run.meta.get("grid_bytes") if tsdf else
-           int(sum(p.numel() * p.element_size() for p in field.model.parameters())),
-           "visible": visible_region(field, gt, ds, frames, every, per_frame),
-           "volume": observed_volume(field, gt, ds, frames),
-           "barrier": barrier_at_robot(field, gt, ds, cfg.train.probe_offset, frames)}
+    out = {
+        "run": str(run_path),
+        "gt": str(gt.path),
+        "method": "tsdf" if tsdf else "neural",
+        "loss": "tsdf" if tsdf else loss,
+        "floor": cfg.floor.method,
+        "seed": cfg.train.seed,
+        "wall_s": run.meta.get("wall_s"),
+        "updates": run.meta.get("updates"),
+        "memory_bytes": run.meta.get("grid_bytes")
+        if tsdf
+        else int(sum(p.numel() * p.element_size() for p in field.model.parameters())),
+        "visible": visible_region(field, gt, ds, frames, every, per_frame),
+        "volume": observed_volume(field, gt, ds, frames),
+        "barrier": barrier_at_robot(field, gt, ds, cfg.train.probe_offset, frames),
+    }
     if with_mesh:
         out["mesh"] = mesh_quality(field, gt, ds, frames)
     if error_map_png is not None:
@@ -152,26 +184,51 @@ def error_over_time(run, gt: MeshGT, every: int, per_frame: int) -> list[dict]:
         f = run.field(snapshot=s["snapshot"])
         fr = np.arange(run.frames_until(s["time"]))
         v = visible_region(f, gt, ds, fr, max(1, every), per_frame // 2)
-        series.append({"time_s": s["time"] - t0, "frames_seen": int(len(fr)), "l1": v["observed"]["l1"],
-                       "l1_whole_mesh": v["whole_mesh"]["l1"], "grad_cosine_distance": v["grad_cosine_distance"]})
+        series.append(
+            {
+                "time_s": s["time"] - t0,
+                "frames_seen": int(len(fr)),
+                "l1": v["observed"]["l1"],
+                "l1_whole_mesh": v["whole_mesh"]["l1"],
+                "grad_cosine_distance": v["grad_cosine_distance"],
+            }
+        )
     return series
 
 
-def evaluate_runs(runs: list[Path], gt: Path | None, out: Path, *, over_time: bool = False, every: int = 5,
-                  per_frame: int = 400, with_mesh: bool = True, force: bool = False,
-                  on_run: Callable[[], None] | None = None) -> dict:
+def evaluate_runs(
+    runs: list[Path],
+    gt: Path | None,
+    out: Path,
+    *,
+    over_time: bool = False,
+    every: int = 5,
+    per_frame: int = 400,
+    with_mesh: bool = True,
+    force: bool = False,
+    on_run: Callable[[], None] | None = None,
+) -> dict:
     """Evaluate runs side by side and write the report folder (metrics.json, report.md, plots)."""
     from rnbf_cli.eval.report import METRICS_JSON, REPORT_FILES, error_map_name, write_report
     from rnbf_cli.output import output_dir
+
     if every < 1 or per_frame < 1:
         raise ConfigError(f"--every and --per-frame must be >= 1 (got {every} and {per_frame})")
     out = Path(out)
-    with output_dir(out, force, marker=METRICS_JSON, kind="evaluation report", inputs=(*runs, gt),
-                    own=REPORT_FILES) as tmp:
+    with output_dir(out, force, marker=METRICS_JSON, kind="evaluation report", inputs=(*runs, gt), own=REPORT_FILES) as tmp:
         results = []
         for k, r in enumerate(runs):
-            results.append(evaluate_run(r, gt, over_time=over_time, every=every, per_frame=per_frame,
-                                        with_mesh=with_mesh, error_map_png=tmp / error_map_name(k, r)))
+            results.append(
+                evaluate_run(
+                    r,
+                    gt,
+                    over_time=over_time,
+                    every=every,
+                    per_frame=per_frame,
+                    with_mesh=with_mesh,
+                    error_map_png=tmp / error_map_name(k, r),
+                )
+            )
             if results[-1].get("error_map"):  # named where the report will lie
                 results[-1]["error_map"] = str(out / error_map_name(k, r))
             if on_run:

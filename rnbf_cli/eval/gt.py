@@ -23,6 +23,7 @@ from rnbf_cli.render.raycast import MeshRenderer, load_mesh
 class MeshGT:
     def __init__(self, mesh_path: Path):
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         self.path = Path(mesh_path)
         self.mesh = load_mesh(mesh_path)
@@ -43,10 +44,10 @@ class MeshGT:
                 t = self.full.render(T, small).triangle
                 hit[t[t >= 0]] = True
             if not hit.any():
-                raise InputError(f"{self.path}: no triangle of the mesh is seen from these poses "
-                                 f"(is the run in another frame than the mesh?)")
-            sub = self._o3d.geometry.TriangleMesh(self.mesh.vertices,
-                                                  self._o3d.utility.Vector3iVector(self.full.triangles[hit]))
+                raise InputError(
+                    f"{self.path}: no triangle of the mesh is seen from these poses (is the run in another frame than the mesh?)"
+                )
+            sub = self._o3d.geometry.TriangleMesh(self.mesh.vertices, self._o3d.utility.Vector3iVector(self.full.triangles[hit]))
             self._observed[key] = MeshRenderer(sub)
         return self._observed[key]
 
@@ -78,18 +79,29 @@ def run_ground_truth(run, gt_path: Path | None, required: bool = True) -> MeshGT
     probe = list(range(0, len(ds), max(1, len(ds) // 5)))[:5]
     mismatch = gt.check_frame(ds.poses[probe], ds.intrinsics, [ds.depth(i) for i in probe])
     if mismatch > 0.1:
-        raise InputError(f"{run.path}: its frames do not line up with {path} (median depth disagreement "
-                         f"{mismatch:.2f} m): is the mesh in another frame than the run?")
+        raise InputError(
+            f"{run.path}: its frames do not line up with {path} (median depth disagreement "
+            f"{mismatch:.2f} m): is the mesh in another frame than the run?"
+        )
     return gt
 
 
-def signed_along_rays(gt: MeshGT, dataset, frames, per_frame: int = 400, near: float = 0.07, band: float = 0.1,
-                      seed: int = 0, renderer: MeshRenderer | None = None):
+def signed_along_rays(
+    gt: MeshGT,
+    dataset,
+    frames,
+    per_frame: int = 400,
+    near: float = 0.07,
+    band: float = 0.1,
+    seed: int = 0,
+    renderer: MeshRenderer | None = None,
+):
     """iSDF's visible region: points on the rays of `frames` from `near` to `band` behind the
     surface (the GT mesh's own depth), with GT signed distance (to `renderer`'s triangles, by
     default the whole mesh). Returns (points (N, 3), signed distance (N,))."""
     from rnbf_cli.eval.visible import sample_on_rays
     from rnbf_cli.geometry.camera import pixel_directions
+
     rng = np.random.default_rng(seed)
     intr = dataset.intrinsics
     dirs = pixel_directions(intr).reshape(-1, 3)
@@ -113,6 +125,7 @@ def label_volume(gt: MeshGT, points: np.ndarray, poses, intr: Intrinsics, band: 
     free = np.zeros(len(points), bool)
     behind = np.zeros(len(points), bool)
     from rnbf_cli.geometry.camera import project
+
     for T in poses:
         depth = gt.render_depth(T, small).depth
         u, v, z, ok = project(points, T, small, min_z=0.05)
@@ -127,4 +140,5 @@ def label_volume(gt: MeshGT, points: np.ndarray, poses, intr: Intrinsics, band: 
 def gt_gradient(renderer: MeshRenderer, points: np.ndarray, sign: np.ndarray, delta: float = 0.01) -> np.ndarray:
     """Central differences of the signed GT distance (iSDF's practice, delta = 1 cm)."""
     from rnbf_cli.fields.base import central_difference_gradient
+
     return central_difference_gradient(renderer.unsigned_distance, points, delta) * sign[:, None]

@@ -27,16 +27,26 @@ def sdf_errors(pred: np.ndarray, gt: np.ndarray, bins=BINS) -> dict:
     ok = np.isfinite(gt)
     pred, gt = np.asarray(pred, float)[ok], np.asarray(gt, float)[ok]
     e = pred - gt
-    out = {"l1": float(np.abs(e).mean()) if len(e) else float("nan"),
-           "signed": float(e.mean()) if len(e) else float("nan"),
-           "overestimated": float((e > 0).mean()) if len(e) else float("nan"), "n": int(len(e)), "bins": []}
+    out = {
+        "l1": float(np.abs(e).mean()) if len(e) else float("nan"),
+        "signed": float(e.mean()) if len(e) else float("nan"),
+        "overestimated": float((e > 0).mean()) if len(e) else float("nan"),
+        "n": int(len(e)),
+        "bins": [],
+    }
     a = np.abs(gt)
     out["overestimated_5cm"] = overestimated_share(pred, gt, danger_band(gt))
     for lo, hi in zip(bins[:-1], bins[1:]):
         k = (a >= lo) & (a < hi)
-        out["bins"].append({"from": lo, "to": None if np.isinf(hi) else hi, "n": int(k.sum()),
-                            "l1": float(np.abs(e[k]).mean()) if k.any() else None,
-                            "signed": float(e[k].mean()) if k.any() else None})
+        out["bins"].append(
+            {
+                "from": lo,
+                "to": None if np.isinf(hi) else hi,
+                "n": int(k.sum()),
+                "l1": float(np.abs(e[k]).mean()) if k.any() else None,
+                "signed": float(e[k].mean()) if k.any() else None,
+            }
+        )
     return out
 
 
@@ -57,13 +67,16 @@ def mesh_metrics(ours, gt, threshold: float = 0.05, n: int = 200_000, crop=None,
     each. `crop(points) -> bool` keeps only samples in the observed region.
     """
     from rnbf_cli.thirdparty import open3d
+
     o3d = open3d()
 
     from rnbf_cli.render.raycast import MeshRenderer
 
     def renderer(m):
-        return MeshRenderer(o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(m.vertices),
-                                                      o3d.utility.Vector3iVector(m.faces)))
+        return MeshRenderer(
+            o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(m.vertices), o3d.utility.Vector3iVector(m.faces))
+        )
+
     po = ours.sample(n, seed=seed)
     pg = gt.sample(n, seed=seed + 1)
     if crop is not None:
@@ -73,5 +86,11 @@ def mesh_metrics(ours, gt, threshold: float = 0.05, n: int = 200_000, crop=None,
     precision = float((d_acc < threshold).mean())
     recall = float((d_comp < threshold).mean())
     f = 2 * precision * recall / max(precision + recall, 1e-12)
-    return {"accuracy": float(d_acc.mean()), "completion": float(d_comp.mean()),
-            "completion_ratio": recall, "precision": precision, "f_score": f, "threshold": threshold}
+    return {
+        "accuracy": float(d_acc.mean()),
+        "completion": float(d_comp.mean()),
+        "completion_ratio": recall,
+        "precision": precision,
+        "f_score": f,
+        "threshold": threshold,
+    }

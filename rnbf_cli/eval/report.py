@@ -23,24 +23,36 @@ def _cm(v):
 
 
 def markdown(results: list[dict]) -> str:
-    head = ("| run | loss | floor | seed | visible L1, observed (cm) | visible L1, whole mesh (cm) | signed (cm) "
-            "| over-estimated | grad cos dist | volume L1 (cm) | mesh acc / comp (cm) | F-score @5 cm "
-            "| barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |")
+    head = (
+        "| run | loss | floor | seed | visible L1, observed (cm) | visible L1, whole mesh (cm) | signed (cm) "
+        "| over-estimated | grad cos dist | volume L1 (cm) | mesh acc / comp (cm) | F-score @5 cm "
+        "| barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |"
+    )
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
     for r in results:
         v, m, b = r["visible"], r.get("mesh") or {}, r.get("barrier") or {}
-        lines.append(f"| {Path(r['run']).name} | {r['loss']} | {r['floor']} | {r['seed']} | {_cm(v['observed']['l1'])} "
-                     f"| {_cm(v['whole_mesh']['l1'])} | {_cm(v['observed']['signed'])} "
-                     f"| {100 * v['observed']['overestimated']:.0f} % | {v['grad_cosine_distance']:.3f} "
-                     f"| {_cm(r['volume']['l1'])} | {_cm(m.get('accuracy'))} / {_cm(m.get('completion'))} "
-                     f"| {m.get('f_score', float('nan')):.3f} | {_cm((b.get('observed') or {}).get('value_l1'))} / "
-                     f"{_cm(b.get('value_l1'))} "
-                     f"| {r['wall_s'] if r['wall_s'] is not None else '-'} "
-                     f"| {'-' if not r.get('memory_bytes') else format(r['memory_bytes'] / 1e6, '.1f')} |")
-    bins = ["", "Visible-region L1 (observed surfaces) by true distance, cm:", "",
-            "| run | " + " | ".join(f"{b['from']:g}-{'inf' if b['to'] is None else format(b['to'], 'g')} m"
-                                     for b in results[0]["visible"]["observed"]["bins"]) + " |",
-            "|" + "|".join(["---"] * (1 + len(results[0]["visible"]["observed"]["bins"]))) + "|"]
+        lines.append(
+            f"| {Path(r['run']).name} | {r['loss']} | {r['floor']} | {r['seed']} | {_cm(v['observed']['l1'])} "
+            f"| {_cm(v['whole_mesh']['l1'])} | {_cm(v['observed']['signed'])} "
+            f"| {100 * v['observed']['overestimated']:.0f} % | {v['grad_cosine_distance']:.3f} "
+            f"| {_cm(r['volume']['l1'])} | {_cm(m.get('accuracy'))} / {_cm(m.get('completion'))} "
+            f"| {m.get('f_score', float('nan')):.3f} | {_cm((b.get('observed') or {}).get('value_l1'))} / "
+            f"{_cm(b.get('value_l1'))} "
+            f"| {r['wall_s'] if r['wall_s'] is not None else '-'} "
+            f"| {'-' if not r.get('memory_bytes') else format(r['memory_bytes'] / 1e6, '.1f')} |"
+        )
+    bins = [
+        "",
+        "Visible-region L1 (observed surfaces) by true distance, cm:",
+        "",
+        "| run | "
+        + " | ".join(
+            f"{b['from']:g}-{'inf' if b['to'] is None else format(b['to'], 'g')} m"
+            for b in results[0]["visible"]["observed"]["bins"]
+        )
+        + " |",
+        "|" + "|".join(["---"] * (1 + len(results[0]["visible"]["observed"]["bins"]))) + "|",
+    ]
     for r in results:
         bins.append(f"| {Path(r['run']).name} | " + " | ".join(_cm(b["l1"]) for b in r["visible"]["observed"]["bins"]) + " |")
     return "\n".join(lines + bins) + "\n"
@@ -50,6 +62,7 @@ def plots(results: list[dict], out: Path) -> list[Path]:
     import numpy as np
 
     from rnbf_cli.plots import save_png, subplots
+
     made = []
     fig, ax = subplots(figsize=(7, 4), dpi=110)
     nb = len(results[0]["visible"]["observed"]["bins"])

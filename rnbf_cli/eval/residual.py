@@ -30,38 +30,50 @@ def held_out_frames(holdout, trained_stamps: np.ndarray, tol: float = 1e-4) -> l
 def surface_residual(field, holdout, frames: list[int], max_depth: float) -> dict:
     """Mean |SDF| and signed mean at the held-out frames' depth points (within max_depth)."""
     from rnbf_cli.geometry.camera import backproject
+
     intr = holdout.intrinsics.scaled(1.0 / STRIDE)
     per_frame, values = [], []
     for i in frames:
-        d = holdout.depth(i)[::STRIDE, ::STRIDE][:intr.height, :intr.width]
+        d = holdout.depth(i)[::STRIDE, ::STRIDE][: intr.height, : intr.width]
         d = np.where(d < max_depth, d, 0.0)
         s = field.query(backproject(d, intr, holdout.poses[i]))[0]
         per_frame.append(float(np.abs(s).mean()) if len(s) else float("nan"))
         values.append(s)
     s = np.concatenate(values) if values else np.zeros(0)
-    return {"frames": len(frames), "points": int(len(s)), "mean_abs": float(np.abs(s).mean()),
-            "median_abs": float(np.median(np.abs(s))), "signed": float(s.mean()),
-            "per_frame_mean_abs": per_frame}
+    return {
+        "frames": len(frames),
+        "points": int(len(s)),
+        "mean_abs": float(np.abs(s).mean()),
+        "median_abs": float(np.median(np.abs(s))),
+        "signed": float(s.mean()),
+        "per_frame_mean_abs": per_frame,
+    }
 
 
 def residual_run(run_path: Path, holdout) -> dict:
     from rnbf_cli.fields.run import Run
+
     run = Run(run_path)
     frames = held_out_frames(holdout, run.dataset().timestamps)
     if not frames:
-        raise InputError(f"{holdout.root}: every frame has a timestamp the run {run_path} trained on; "
-                         f"nothing is held out")
+        raise InputError(f"{holdout.root}: every frame has a timestamp the run {run_path} trained on; nothing is held out")
     cfg = run.config()
     out = surface_residual(run.field(), holdout, frames, cfg.sampling.max_depth)
-    return {"run": str(run_path), "method": "tsdf" if run.is_tsdf else "neural",
-            "encoding": None if run.is_tsdf else cfg.model.encoding, "updates": run.meta.get("updates"),
-            "wall_s": run.meta.get("wall_s"), "real_time_factor": run.meta.get("real_time_factor")} | out
+    return {
+        "run": str(run_path),
+        "method": "tsdf" if run.is_tsdf else "neural",
+        "encoding": None if run.is_tsdf else cfg.model.encoding,
+        "updates": run.meta.get("updates"),
+        "wall_s": run.meta.get("wall_s"),
+        "real_time_factor": run.meta.get("real_time_factor"),
+    } | out
 
 
 def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool = False, on_run=None) -> dict:
     """Score each run on the held-out frames; write residual.json, residual.md and a bar chart."""
     from rnbf_cli.dataset.store import Dataset
     from rnbf_cli.output import output_dir
+
     holdout = Dataset(holdout_path)
     with output_dir(out, force, marker=RESIDUAL_JSON, kind="residual report", inputs=(*runs, holdout_path)) as tmp:
         results = []
@@ -75,14 +87,23 @@ def residual_report(runs: list[Path], holdout_path: Path, out: Path, force: bool
 
 def _write_residual(out: Path, holdout_path: Path, results: list[dict]) -> None:
     from rnbf_cli.io import atomic_write_json, atomic_write_text
+
     atomic_write_json(out / RESIDUAL_JSON, {"holdout": str(holdout_path), "runs": results})
-    lines = ["# Surface residual on held-out frames", "", f"held-out dataset: `{holdout_path}`", "",
-             "| run | method | updates | frames | mean abs SDF (cm) | median (cm) | signed (cm) |",
-             "|---|---|---|---|---|---|---|"]
-    lines += [f"| {Path(r['run']).name} | {r['method']}{'/' + r['encoding'] if r['encoding'] else ''} | {r['updates']} | "
-              f"{r['frames']} | {100 * r['mean_abs']:.2f} | {100 * r['median_abs']:.2f} | {100 * r['signed']:+.2f} |"
-              for r in results]
+    lines = [
+        "# Surface residual on held-out frames",
+        "",
+        f"held-out dataset: `{holdout_path}`",
+        "",
+        "| run | method | updates | frames | mean abs SDF (cm) | median (cm) | signed (cm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {Path(r['run']).name} | {r['method']}{'/' + r['encoding'] if r['encoding'] else ''} | {r['updates']} | "
+        f"{r['frames']} | {100 * r['mean_abs']:.2f} | {100 * r['median_abs']:.2f} | {100 * r['signed']:+.2f} |"
+        for r in results
+    ]
     from rnbf_cli.plots import save_png, subplots
+
     fig, ax = subplots(figsize=(max(4, 1.2 * len(results)), 3))
     ax.bar([Path(r["run"]).name for r in results], [100 * r["mean_abs"] for r in results])
     ax.set_ylabel("mean |SDF| at held-out depth (cm)")
@@ -90,4 +111,3 @@ def _write_residual(out: Path, holdout_path: Path, results: list[dict]) -> None:
     fig.tight_layout()
     png = save_png(fig, out / "residual.png")
     atomic_write_text(out / "residual.md", "\n".join(lines) + f"\n\n![residual]({png.name})\n")
-

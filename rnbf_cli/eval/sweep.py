@@ -36,6 +36,7 @@ class Job:
 
 def plan(datasets, deltas, floors, seeds, tsdf: bool) -> list[Job]:
     from rnbf_cli.dataset.store import Dataset
+
     jobs = []
     for ds in datasets:
         noise = (Dataset(ds).manifest.get("noise") or {}).get("name", Path(ds).name)
@@ -57,16 +58,22 @@ def cells(jobs: list[Job], work: Path, gt: Path, extra: list[str], over_time: bo
     for j in jobs:
         folder = work / "cells" / j.name
         run = folder / j.name
-        train = [str(Path(j.dataset).resolve()), "--out", str(run), "--force", "--seed", str(j.seed),
-                 "--floor", j.floor]
+        train = [str(Path(j.dataset).resolve()), "--out", str(run), "--force", "--seed", str(j.seed), "--floor", j.floor]
         if j.loss == "tsdf":
             train += ["--method", "tsdf"]
         else:
             train += ["--loss", j.loss] + (["--huber-delta", str(j.delta)] if j.delta is not None else []) + extra
         ev = [str(run), "--gt", str(gt), "--out", str(folder / "eval"), "--force"]
         ev += ["--over-time"] if over_time else []
-        out.append(Cell(name=j.name, folder=folder, steps=(("train", *train), ("eval", *ev)),
-                        result=f"eval/{METRICS_JSON}", params=asdict(j) | {"dataset": str(j.dataset)}))
+        out.append(
+            Cell(
+                name=j.name,
+                folder=folder,
+                steps=(("train", *train), ("eval", *ev)),
+                result=f"eval/{METRICS_JSON}",
+                params=asdict(j) | {"dataset": str(j.dataset)},
+            )
+        )
     return out
 
 
@@ -80,26 +87,36 @@ def aggregate(jobs: list[Job], planned: list[Cell]) -> list[dict]:
         m = json.loads(p.read_text())["runs"][0]
         groups.setdefault((j.noise, j.floor, j.loss, j.delta), []).append(m)
     for (noise, floor, loss, delta), ms in groups.items():
+
         def stat(f, ms=ms):
             v = np.array([f(m) for m in ms], float)
             v = v[np.isfinite(v)]
             return {"mean": float(v.mean()) if len(v) else None, "std": float(v.std()) if len(v) else None}
-        rows.append({"noise": noise, "floor": floor, "loss": loss if delta is None else f"huber {delta:g}",
-                     "seeds": len(ms), "visible_l1": stat(lambda m: m["visible"]["observed"]["l1"]),
-                     "visible_l1_whole": stat(lambda m: m["visible"]["whole_mesh"]["l1"]),
-                     "signed": stat(lambda m: m["visible"]["observed"]["signed"]),
-                     "grad_cos": stat(lambda m: m["visible"]["grad_cosine_distance"]),
-                     "f_score": stat(lambda m: (m.get("mesh") or {}).get("f_score", np.nan)),
-                     "barrier_l1": stat(lambda m: m["barrier"]["value_l1"]),
-                     "barrier_l1_observed": stat(lambda m: (m["barrier"].get("observed") or {}).get("value_l1", np.nan)),
-                     "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan),
-                     "memory_mb": stat(lambda m: (m.get("memory_bytes") or np.nan) / 1e6)})
+
+        rows.append(
+            {
+                "noise": noise,
+                "floor": floor,
+                "loss": loss if delta is None else f"huber {delta:g}",
+                "seeds": len(ms),
+                "visible_l1": stat(lambda m: m["visible"]["observed"]["l1"]),
+                "visible_l1_whole": stat(lambda m: m["visible"]["whole_mesh"]["l1"]),
+                "signed": stat(lambda m: m["visible"]["observed"]["signed"]),
+                "grad_cos": stat(lambda m: m["visible"]["grad_cosine_distance"]),
+                "f_score": stat(lambda m: (m.get("mesh") or {}).get("f_score", np.nan)),
+                "barrier_l1": stat(lambda m: m["barrier"]["value_l1"]),
+                "barrier_l1_observed": stat(lambda m: (m["barrier"].get("observed") or {}).get("value_l1", np.nan)),
+                "wall_s": stat(lambda m: m["wall_s"] if m["wall_s"] is not None else np.nan),
+                "memory_mb": stat(lambda m: (m.get("memory_bytes") or np.nan) / 1e6),
+            }
+        )
     return rows
 
 
 def collect_run_reports(planned: list[Cell], out: Path) -> list[str]:
     """Copy each run's own report and plots (error over time, error map) under OUT/runs/."""
     import shutil
+
     links = []
     for c in planned:
         src = c.folder / "eval"
@@ -117,22 +134,30 @@ def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> P
 
     def ms(s, k=100, fmt=".2f"):
         return "-" if s["mean"] is None else f"{k * s['mean']:{fmt}} ± {k * s['std']:{fmt}}"
-    lines = ["# Huber against L1: the loss ablation", "",
-             "Means ± standard deviation over seeds. Visible-region L1 is against the observed surfaces (the main "
-             "figure; see docs/ARCHITECTURE.md), also against the whole mesh. Lower is better except F-score.", "",
-             "| noise | floor | near-surface loss | seeds | visible L1 (cm) | whole-mesh L1 (cm) | signed (cm) "
-             "| grad cos dist | F-score @5 cm | barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    lines = [
+        "# Huber against L1: the loss ablation",
+        "",
+        "Means ± standard deviation over seeds. Visible-region L1 is against the observed surfaces (the main "
+        "figure; see docs/ARCHITECTURE.md), also against the whole mesh. Lower is better except F-score.",
+        "",
+        "| noise | floor | near-surface loss | seeds | visible L1 (cm) | whole-mesh L1 (cm) | signed (cm) "
+        "| grad cos dist | F-score @5 cm | barrier L1 at robot, observed / whole mesh (cm) | train s | memory (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in sorted(rows, key=lambda r: (r["noise"], r["floor"], r["loss"])):
-        lines.append(f"| {r['noise']} | {r['floor']} | {r['loss']} | {r['seeds']} | {ms(r['visible_l1'])} "
-                     f"| {ms(r['visible_l1_whole'])} | {ms(r['signed'])} | {ms(r['grad_cos'], 1, '.3f')} "
-                     f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1_observed'])} / {ms(r['barrier_l1'])} "
-                     f"| {ms(r['wall_s'], 1, '.0f')} "
-                     f"| {ms(r['memory_mb'], 1, '.1f')} |")
+        lines.append(
+            f"| {r['noise']} | {r['floor']} | {r['loss']} | {r['seeds']} | {ms(r['visible_l1'])} "
+            f"| {ms(r['visible_l1_whole'])} | {ms(r['signed'])} | {ms(r['grad_cos'], 1, '.3f')} "
+            f"| {ms(r['f_score'], 1, '.3f')} | {ms(r['barrier_l1_observed'])} / {ms(r['barrier_l1'])} "
+            f"| {ms(r['wall_s'], 1, '.0f')} "
+            f"| {ms(r['memory_mb'], 1, '.1f')} |"
+        )
     lines += ["", "## Which wins where", ""]
     for key in sorted({(r["noise"], r["floor"]) for r in rows}):
-        cand = [r for r in rows if (r["noise"], r["floor"]) == key and r["loss"] != "tsdf"
-                and r["visible_l1"]["mean"] is not None]
+        cand = [
+            r for r in rows if (r["noise"], r["floor"]) == key and r["loss"] != "tsdf" and r["visible_l1"]["mean"] is not None
+        ]
         if len(cand) < 2:
             continue
         cand.sort(key=lambda r: r["visible_l1"]["mean"])
@@ -143,9 +168,11 @@ def report(rows: list[dict], out: Path, run_links: list[str] | None = None) -> P
             verdict = f"on {min(a['seeds'], b['seeds'])} seed (no spread to judge by), so not clearly"
         else:
             verdict = "clearly" if gap > 2 * spread else "within the seed spread, so not clearly"
-        lines.append(f"- {key[0]} noise, floor {key[1]}: **{a['loss']}** has the lowest visible-region error "
-                     f"({100 * a['visible_l1']['mean']:.2f} cm), {verdict} ahead of {b['loss']} "
-                     f"({100 * b['visible_l1']['mean']:.2f} cm).")
+        lines.append(
+            f"- {key[0]} noise, floor {key[1]}: **{a['loss']}** has the lowest visible-region error "
+            f"({100 * a['visible_l1']['mean']:.2f} cm), {verdict} ahead of {b['loss']} "
+            f"({100 * b['visible_l1']['mean']:.2f} cm)."
+        )
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "sweep.json", rows)
     _plot(rows, out / "huber_vs_l1.png")
@@ -164,8 +191,13 @@ def _plot(rows, path: Path) -> None:
     mean = [100 * (r["visible_l1"]["mean"] or np.nan) for r in rows]
     std = [100 * (r["visible_l1"]["std"] or 0) for r in rows]
     fig, ax = subplots(figsize=(max(6, len(rows) * 0.9), 4), dpi=110)
-    ax.bar(range(len(rows)), mean, yerr=std, capsize=3,
-           color=["tab:gray" if r["loss"] == "tsdf" else "tab:blue" if r["loss"] == "l1" else "tab:orange" for r in rows])
+    ax.bar(
+        range(len(rows)),
+        mean,
+        yerr=std,
+        capsize=3,
+        color=["tab:gray" if r["loss"] == "tsdf" else "tab:blue" if r["loss"] == "l1" else "tab:orange" for r in rows],
+    )
     ax.set_xticks(range(len(rows)), labels, fontsize=7)
     ax.set_ylabel("visible-region L1, observed (cm)")
     fig.tight_layout()
@@ -196,6 +228,7 @@ class LossSweep:
     def validate(self) -> None:
         from rnbf_cli.dataset.store import MANIFEST
         from rnbf_cli.presets import preset_values
+
         preset_values(self.preset)  # an unknown one: one line naming the known
         if self.floor not in FLOOR_CHOICES:
             raise ConfigError(f"--floor must be on, off or both (got '{self.floor}')")
@@ -214,10 +247,25 @@ class LossSweep:
     def report_args(self) -> list[str]:
         """`rnbf compare-losses ... --report-only` for this sweep, every path absolute: what
         WORK/sweep.sh runs last, from wherever it is started."""
-        args = ["compare-losses", *(str(Path(d).resolve()) for d in self.datasets), "--gt", str(Path(self.gt).resolve()),
-                "--work", str(self.work.resolve()), "--report", str(self.report_path),
-                "--deltas", " ".join(f"{d:g}" for d in self.deltas), "--seeds", " ".join(map(str, self.seeds)),
-                "--floor", self.floor, "--preset", self.preset, "--report-only"]
+        args = [
+            "compare-losses",
+            *(str(Path(d).resolve()) for d in self.datasets),
+            "--gt",
+            str(Path(self.gt).resolve()),
+            "--work",
+            str(self.work.resolve()),
+            "--report",
+            str(self.report_path),
+            "--deltas",
+            " ".join(f"{d:g}" for d in self.deltas),
+            "--seeds",
+            " ".join(map(str, self.seeds)),
+            "--floor",
+            self.floor,
+            "--preset",
+            self.preset,
+            "--report-only",
+        ]
         args += [a for s in self.sets for a in ("--set", s)]
         return args + (["--tsdf"] if self.tsdf else []) + (["--over-time"] if self.over_time else [])
 
@@ -227,14 +275,14 @@ class LossSweep:
         return js, cells(js, self.work.resolve(), Path(self.gt).resolve(), extra, self.over_time)
 
 
-def compare_losses(sw: LossSweep, executor, *, script_only: bool = False,
-                   report_only: bool = False, on_progress: Progress | None = None) -> dict:
+def compare_losses(
+    sw: LossSweep, executor, *, script_only: bool = False, report_only: bool = False, on_progress: Progress | None = None
+) -> dict:
     """Plan the sweep, write WORK/sweep.sh (which ends with the report-only command), run its cells on
     `executor` unless `script_only` (complete cells are skipped), and aggregate the report;
     `report_only` only aggregates what WORK holds."""
     sw.validate()
-    with work_dir(sw.work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(*sw.datasets, sw.gt),
-                  adopt=is_earlier_sweep):
+    with work_dir(sw.work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(*sw.datasets, sw.gt), adopt=is_earlier_sweep):
         return _compare(sw, executor, script_only, report_only, on_progress)
 
 

@@ -7,8 +7,9 @@ import numpy as np
 from rnbf_cli.geometry.camera import pixel_directions
 
 
-def sample_on_rays(pose, dirs: np.ndarray, depth: np.ndarray, ok: np.ndarray, n: int, near: float,
-                   band: float, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def sample_on_rays(
+    pose, dirs: np.ndarray, depth: np.ndarray, ok: np.ndarray, n: int, near: float, band: float, rng
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """n points on random rays of one frame (pixels where `ok`), uniform in depth from `near` to
     `band` behind the surface `depth`: (world points, their depth, the ray's surface depth)."""
     idx = np.nonzero(ok)[0]
@@ -19,8 +20,7 @@ def sample_on_rays(pose, dirs: np.ndarray, depth: np.ndarray, ok: np.ndarray, n:
     return pose[:3, 3] + (dirs[pix] * z[:, None]) @ pose[:3, :3].T, z, depth[pix]
 
 
-def points_along_rays(dataset, frames, per_frame: int = 300, near: float = 0.07, seed: int = 0,
-                      pixel_filter=None) -> np.ndarray:
+def points_along_rays(dataset, frames, per_frame: int = 300, near: float = 0.07, seed: int = 0, pixel_filter=None) -> np.ndarray:
     """World points uniformly between `near` and the measured depth on random valid pixels.
 
     `pixel_filter(i, depth) -> bool mask` restricts which pixels are used (e.g. not the floor).

@@ -27,8 +27,7 @@ class Grid:
     shape: tuple[int, ...]
 
     @classmethod
-    def from_bounds(cls, lo, hi, voxel: float | None = None, n: int | None = None,
-                    budget: int = DEFAULT_MEMORY_BUDGET) -> "Grid":
+    def from_bounds(cls, lo, hi, voxel: float | None = None, n: int | None = None, budget: int = DEFAULT_MEMORY_BUDGET) -> "Grid":
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         if np.any(hi <= lo):
             raise ConfigError(f"empty bounds: min {lo.round(3).tolist()} is not below max {hi.round(3).tolist()}")
@@ -39,9 +38,11 @@ class Grid:
         shape = grid_shape(lo, hi, voxel)
         need = int(np.prod(shape, dtype=np.float64)) * 4 * 4  # values plus gradients
         if need > budget:
-            raise ConfigError(f"a {voxel:g} m grid over these bounds is {'x'.join(map(str, shape))} "
-                              f"= {need / 2**30:.1f} GiB, over the {budget / 2**30:.1f} GiB budget; "
-                              f"use a coarser --resolution or smaller --bounds")
+            raise ConfigError(
+                f"a {voxel:g} m grid over these bounds is {'x'.join(map(str, shape))} "
+                f"= {need / 2**30:.1f} GiB, over the {budget / 2**30:.1f} GiB budget; "
+                f"use a coarser --resolution or smaller --bounds"
+            )
         return cls(lo, float(voxel), shape)
 
     @property
@@ -57,12 +58,17 @@ class Grid:
         return self.index_to_world(idx).astype(np.float32)
 
     def to_dict(self) -> dict:
-        return {"lo": self.lo.tolist(), "voxel": self.voxel, "shape": list(self.shape),
-                "index_to_world": "world = lo + index * voxel (index order as shape)"}
+        return {
+            "lo": self.lo.tolist(),
+            "voxel": self.voxel,
+            "shape": list(self.shape),
+            "index_to_world": "world = lo + index * voxel (index order as shape)",
+        }
 
 
-def sample_field(field, grid: Grid, chunk: int = 131072, with_grad: bool = False,
-                 on_chunk: Callable[[int, int], None] | None = None):
+def sample_field(
+    field, grid: Grid, chunk: int = 131072, with_grad: bool = False, on_chunk: Callable[[int, int], None] | None = None
+):
     """Query a field over a grid chunk by chunk; returns sdf (shape) [and grad (shape + (3,))].
 
     Fields that offer a values-only `sdf(points)` are asked for that when no gradient is needed.

@@ -17,17 +17,20 @@ def extract_mesh(sdf: np.ndarray, grid: Grid, level: float = 0.0):
     """A trimesh.Trimesh of {x : sdf(x) = level}, in world coordinates, normals pointing to +sdf."""
     import trimesh
     from skimage.measure import marching_cubes
+
     if not (sdf.min() < level < sdf.max()):
-        raise InputError(f"the field never crosses level {level:g} m inside these bounds "
-                         f"(range {sdf.min():.3f} .. {sdf.max():.3f} m): no surface to mesh")
-    verts, faces, _, _ = marching_cubes(sdf, level=level, spacing=(grid.voxel,) * 3,
-                                        gradient_direction="descent")
+        raise InputError(
+            f"the field never crosses level {level:g} m inside these bounds "
+            f"(range {sdf.min():.3f} .. {sdf.max():.3f} m): no surface to mesh"
+        )
+    verts, faces, _, _ = marching_cubes(sdf, level=level, spacing=(grid.voxel,) * 3, gradient_direction="descent")
     return trimesh.Trimesh(verts + grid.lo, faces, process=False)
 
 
 def crop_to_observed(mesh, observed: np.ndarray, max_dist: float):
     """Drop faces whose centroid is farther than `max_dist` from every observed point (iSDF)."""
     from rnbf_cli.geometry.nearest import NearestPoints
+
     d, _ = NearestPoints(observed).query(mesh.triangles_center)
     mesh.update_faces(d <= max_dist)
     mesh.remove_unreferenced_vertices()
@@ -37,10 +40,11 @@ def crop_to_observed(mesh, observed: np.ndarray, max_dist: float):
 def simplify(mesh, faces: int):
     """Quadric decimation to about `faces` triangles (open3d)."""
     from rnbf_cli.thirdparty import open3d
+
     o3d = open3d()
     import trimesh
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices),
-                                  o3d.utility.Vector3iVector(mesh.faces))
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
     m = m.simplify_quadric_decimation(int(faces))
     return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles), process=False)
 
@@ -49,14 +53,14 @@ def color_by_normals(mesh, field):
     """Vertex colours from the field's gradient direction: (n + 1) / 2 as RGB."""
     _, g = field.query(mesh.vertices)
     n = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
-    mesh.visual.vertex_colors = np.c_[np.clip((n + 1) * 127.5, 0, 255).astype(np.uint8),
-                                      np.full(len(n), 255, np.uint8)]
+    mesh.visual.vertex_colors = np.c_[np.clip((n + 1) * 127.5, 0, 255).astype(np.uint8), np.full(len(n), 255, np.uint8)]
     return mesh
 
 
 def color_from_frames(mesh, dataset, frames: list[int], tol: float = 0.05):
     """Vertex colours averaged over the frames that see each vertex (depth test within `tol`)."""
     from rnbf_cli.geometry.camera import project
+
     v = np.asarray(mesh.vertices)
     acc = np.zeros((len(v), 3))
     cnt = np.zeros(len(v))

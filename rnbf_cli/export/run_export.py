@@ -27,6 +27,7 @@ class Region:
     def resolve(self, run, until: float | None = None):
         """(lo, hi, the observed points or None when the bounds were given)."""
         from rnbf_cli.export.grid import observed_bounds
+
         if self.bounds is not None:
             return np.asarray(self.bounds[:3]), np.asarray(self.bounds[3:]), None
         if not (np.isfinite(self.margin) and self.margin >= 0):
@@ -56,6 +57,7 @@ class MeshExport:
         if self.color not in MESH_COLORS:
             raise ConfigError(f"--color must be none, normals or images (got '{self.color}')")
         from rnbf_cli.export.mesh import MESH_FORMATS
+
         if self.fmt not in MESH_FORMATS:
             raise ConfigError(f"--format must be ply, obj or glb (got '{self.fmt}')")
         if self.out is not None and Path(self.out).suffix.lstrip(".").lower() not in ("", self.fmt):
@@ -73,13 +75,15 @@ def export_mesh(run_path: Path, opts: MeshExport, on_chunk: Callable[[int, int],
     from rnbf_cli.export.grid import Grid, sample_field
     from rnbf_cli.export.mesh import extract_mesh, finish_mesh, is_mesh_file, write_mesh
     from rnbf_cli.fields.run import Run
+
     opts.validate()
     run = Run(run_path)
     field = run.field(snapshot=opts.snapshot, at=opts.at)
     which = "final" if field.time is None else f"t{field.time - run.start_time():.2f}"
     out = Path(opts.out or Path(run_path) / f"mesh_{which}.{opts.fmt}")
-    with output_file(out, opts.force, kind=f"{opts.fmt} mesh", inputs=(run.path, run.model_file),
-                     accept=lambda p: is_mesh_file(p, opts.fmt)) as tmp:  # an unwritable place fails now
+    with output_file(
+        out, opts.force, kind=f"{opts.fmt} mesh", inputs=(run.path, run.model_file), accept=lambda p: is_mesh_file(p, opts.fmt)
+    ) as tmp:  # an unwritable place fails now
         lo, hi, pts = opts.region.resolve(run, field.time)
         if run.is_tsdf:  # the fusion's own surface: marching its re-signed field would add phantom faces
             g, mesh = None, tsdf_surface(run)
@@ -89,13 +93,20 @@ def export_mesh(run_path: Path, opts: MeshExport, on_chunk: Callable[[int, int],
             mesh = extract_mesh(sample_field(field, g, on_chunk=on_chunk), g, opts.level)
         mesh = finish_mesh(mesh, run, field, opts, pts)
         write_mesh(mesh, tmp, opts.fmt)
-    return {"mesh": str(out), "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
-            "grid": None if g is None else g.to_dict(), "level": opts.level, "model": field.label}
+    return {
+        "mesh": str(out),
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "grid": None if g is None else g.to_dict(),
+        "level": opts.level,
+        "model": field.label,
+    }
 
 
 def tsdf_surface(run):
     """A TSDF baseline run's fused mesh (its zero level, as the fusion extracted it), as trimesh."""
     import trimesh
+
     if not run.tsdf_mesh_file.exists():
         raise InputError(f"{run.tsdf_mesh_file}: missing; the TSDF run is incomplete, fuse it again with --force")
     try:
@@ -137,6 +148,7 @@ def export_slices(run_path: Path, opts: SliceExport, on_start: Callable[[int], C
     """One slice, or a series with an optional animation; returns the slice spec and the outputs."""
     from rnbf_cli.export.slice import SliceWriter, assemble_animation
     from rnbf_cli.fields.run import Run
+
     opts.validate()
     run = Run(run_path)
     out = Path(opts.out or Path(run_path) / "slices")

@@ -58,8 +58,11 @@ class SliceSpec:
         return "xyz"[a], "xyz"[b]
 
     def index_to_world(self, i, j) -> np.ndarray:
-        return self.origin + np.multiply.outer(np.asarray(i, float) * self.voxel, self.u) \
+        return (
+            self.origin
+            + np.multiply.outer(np.asarray(i, float) * self.voxel, self.u)
             + np.multiply.outer(np.asarray(j, float) * self.voxel, self.v)
+        )
 
     def points(self) -> np.ndarray:
         iu, iv = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
@@ -71,9 +74,15 @@ class SliceSpec:
         return np.stack([d @ self.u, d @ self.v], -1) + self.lo
 
     def to_dict(self) -> dict:
-        d = {"origin": self.origin.tolist(), "u": self.u.tolist(), "v": self.v.tolist(), "voxel": self.voxel,
-             "shape": list(self.shape), "units": "metres",
-             "index_to_world": "[i, j] -> origin + i * voxel * u + j * voxel * v"}
+        d = {
+            "origin": self.origin.tolist(),
+            "u": self.u.tolist(),
+            "v": self.v.tolist(),
+            "voxel": self.voxel,
+            "shape": list(self.shape),
+            "units": "metres",
+            "index_to_world": "[i, j] -> origin + i * voxel * u + j * voxel * v",
+        }
         if self.axis is not None:
             a, b = self.axis_names
             d |= {"axis": self.axis, "at": self.at, "axes": [a, b], "lo": self.lo.tolist()}
@@ -96,10 +105,10 @@ class SliceSpec:
         return cls(origin, u, v, float(voxel), shape, axis, float(at))
 
     @classmethod
-    def on_plane(cls, normal, offset: float, height: float, lo3, hi3, voxel: float,
-                 max_cells: int = 25_000_000) -> "SliceSpec":
+    def on_plane(cls, normal, offset: float, height: float, lo3, hi3, voxel: float, max_cells: int = 25_000_000) -> "SliceSpec":
         """The plane normal . p + offset = height, clipped to the box [lo3, hi3]."""
         from rnbf_cli.geometry.up import plane_axes
+
         n = np.asarray(normal, float) / np.linalg.norm(normal)
         lo3, hi3 = np.asarray(lo3, float), np.asarray(hi3, float)
         u, v = plane_axes(n)  # the frame every top-down figure uses
@@ -113,14 +122,17 @@ class SliceSpec:
 
 def _shape(lo, hi, voxel, max_cells) -> tuple[int, int]:
     from rnbf_cli.export.grid import grid_shape
+
     if np.any(hi <= lo):
         raise ConfigError(f"empty bounds for the slice: {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()}")
     if not voxel > 0:
         raise ConfigError(f"--resolution must be > 0 (got {voxel})")
     shape = grid_shape(lo, hi, voxel)
     if shape[0] * shape[1] > max_cells:
-        raise ConfigError(f"a {voxel:g} m slice over these bounds has {shape[0]}x{shape[1]} cells, over "
-                          f"the {max_cells} budget; use a coarser --resolution")
+        raise ConfigError(
+            f"a {voxel:g} m slice over these bounds has {shape[0]}x{shape[1]} cells, over "
+            f"the {max_cells} budget; use a coarser --resolution"
+        )
     return shape  # type: ignore[return-value]
 
 
@@ -135,21 +147,37 @@ def save_slice_arrays(sdf: np.ndarray, spec: SliceSpec, npy: Path, extra: dict |
     atomic_write_json(npy.with_suffix(".json"), spec.to_dict() | (extra or {}))
 
 
-def plot_slice(sdf, grad, spec: SliceSpec, png: Path, *, margin: float | None = 0.3, quiver: bool = False,
-               trajectory: np.ndarray | None = None, current: np.ndarray | None = None,
-               vmax: float | None = None, title: str = "") -> None:
+def plot_slice(
+    sdf,
+    grad,
+    spec: SliceSpec,
+    png: Path,
+    *,
+    margin: float | None = 0.3,
+    quiver: bool = False,
+    trajectory: np.ndarray | None = None,
+    current: np.ndarray | None = None,
+    vmax: float | None = None,
+    title: str = "",
+) -> None:
     """Heat map (diverging, centred on 0, colour bar in metres) with the zero and margin contours."""
     from matplotlib.colors import TwoSlopeNorm
     from matplotlib.lines import Line2D
 
     from rnbf_cli.plots import save_png, subplots
+
     na, nb = spec.axis_names
-    ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * spec.voxel,
-           spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * spec.voxel]
+    ext = [spec.lo[0], spec.lo[0] + (spec.shape[0] - 1) * spec.voxel, spec.lo[1], spec.lo[1] + (spec.shape[1] - 1) * spec.voxel]
     vmax = vmax or max(float(np.abs(sdf).max()), 1e-3)
     fig, ax = subplots(figsize=(7, 6), dpi=110)
-    im = ax.imshow(sdf.T, origin="lower", extent=ext, cmap="RdBu",
-                   norm=TwoSlopeNorm(vmin=-vmax, vcenter=0.0, vmax=vmax), interpolation="nearest")
+    im = ax.imshow(
+        sdf.T,
+        origin="lower",
+        extent=ext,
+        cmap="RdBu",
+        norm=TwoSlopeNorm(vmin=-vmax, vcenter=0.0, vmax=vmax),
+        interpolation="nearest",
+    )
     fig.colorbar(im, ax=ax, label="signed distance (m)")
     u = np.linspace(ext[0], ext[1], spec.shape[0])
     v = np.linspace(ext[2], ext[3], spec.shape[1])
@@ -187,16 +215,17 @@ def assemble_animation(pngs: list[Path], out: Path, fps: float = 2.0) -> None:
     out = Path(out)
     if out.suffix == ".gif":
         from PIL import Image
+
         frames = [Image.open(p).convert("P", palette=Image.ADAPTIVE) for p in pngs]
         with atomic_path(out) as tmp:
-            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
-                           duration=int(1000 / fps), loop=0)
+            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     elif out.suffix == ".mp4":
         import shutil
         import tempfile
 
         from rnbf_cli.opencv import cv2
         from rnbf_cli.readers.images import read_image
+
         first = read_image(pngs[0], cv2.IMREAD_COLOR)
         h, w = first.shape[:2]
         with atomic_path(out) as tmp, tempfile.TemporaryDirectory() as scratch:
@@ -241,11 +270,23 @@ class SliceWriter:
             check_file_replaceable(p, self.opts.force, "slice file", None)
         ft = field.time
         seen = self.traj if ft is None else self.traj[self.stamps <= ft + 1e-9]
-        save_slice_arrays(sdf, self.spec, npy, {"model": field.label,
-                                                "time_s": None if ft is None else round(ft - self.t0, 6)})
-        title = (f"SDF {self.opts.above_floor:g} m above the fitted floor" if self.opts.above_floor is not None
-                 else f"SDF {self.spec.axis} = {self.spec.at:.2f} m")
+        save_slice_arrays(sdf, self.spec, npy, {"model": field.label, "time_s": None if ft is None else round(ft - self.t0, 6)})
+        title = (
+            f"SDF {self.opts.above_floor:g} m above the fitted floor"
+            if self.opts.above_floor is not None
+            else f"SDF {self.spec.axis} = {self.spec.at:.2f} m"
+        )
         title += "" if ft is None else f", t = {ft - self.t0:.1f} s"
-        plot_slice(sdf, grad, self.spec, png, margin=self.opts.safety_margin, quiver=self.opts.quiver,
-                   trajectory=seen, current=seen[-1] if len(seen) else None, vmax=vmax, title=title)
+        plot_slice(
+            sdf,
+            grad,
+            self.spec,
+            png,
+            margin=self.opts.safety_margin,
+            quiver=self.opts.quiver,
+            trajectory=seen,
+            current=seen[-1] if len(seen) else None,
+            vmax=vmax,
+            title=title,
+        )
         return {"npy": str(npy), "png": str(png), "model": field.label, "min": float(sdf.min()), "max": float(sdf.max())}

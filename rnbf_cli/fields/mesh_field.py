@@ -12,9 +12,11 @@ import numpy as np
 class SignedMeshField:
     def __init__(self, mesh, delta: float = 0.01, label: str = "mesh"):
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         if isinstance(mesh, (str, Path)):
             from rnbf_cli.render.raycast import load_mesh
+
             mesh = load_mesh(mesh)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
@@ -34,4 +36,5 @@ class SignedMeshField:
 
     def query(self, points):
         from rnbf_cli.fields.base import central_difference_gradient
+
         return self.sdf(points), central_difference_gradient(self.sdf, points, self.delta).astype(np.float32)

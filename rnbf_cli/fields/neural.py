@@ -27,9 +27,11 @@ class NeuralField:
         if len(pts) <= self.SMALL and small:  # the numpy path, where it implements the encoding
             if self._small is None:  # the weights of a loaded run never change: copy them once
                 from rnbf_cli.sdf.query import SmallBatchQuery
+
                 self._small = SmallBatchQuery(self.model)
             return self._small(pts)
         from rnbf_cli.sdf.online import query_model
+
         return query_model(self.model, pts, chunk)
 
     @torch.no_grad()
@@ -38,13 +40,14 @@ class NeuralField:
         dev = next(self.model.parameters()).device
         pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
         with denormals_flushed():
-            return torch.cat([self.model.values(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
+            return torch.cat([self.model.values(pts[i : i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
 
 
 def load_neural_field(state: dict, label: str, time: float | None) -> NeuralField:
     """A saved model state (runfolder.load_torch_file) as a field, on the CPU."""
     from rnbf_cli.config import Config
     from rnbf_cli.sdf.model import SDFModel
+
     model = SDFModel(Config.from_dict(state["config"]).model, seed=0)  # seeded: the weights are loaded next
     model.load_state_dict(state.get("served", state["model"]))  # a run's model.pt: the weights it serves
     return NeuralField(model, time, label)

@@ -17,18 +17,22 @@ class Run(RunFolder):
         """The run's dataset, loaded once (exports and eval ask for it repeatedly)."""
         if getattr(self, "_dataset", None) is None:
             from rnbf_cli.dataset.store import Dataset
+
             if not self.dataset_path.exists():
-                raise InputError(f"{self.path}: its dataset {self.dataset_path} is gone; "
-                                 f"observed bounds and colours need it")
+                raise InputError(f"{self.path}: its dataset {self.dataset_path} is gone; observed bounds and colours need it")
             self._dataset = Dataset(self.dataset_path)
         return self._dataset
 
     def _load(self, file: Path, label: str, time: float | None):
         from rnbf_cli.fields.neural import load_neural_field
+
         if not file.exists():
             status = self.meta.get("status", "unknown")
-            hint = ("train it again with --force" if status == "complete" or not self.checkpoint_file.exists()
-                    else f"continue it with: rnbf train --resume {self.path}")
+            hint = (
+                "train it again with --force"
+                if status == "complete" or not self.checkpoint_file.exists()
+                else f"continue it with: rnbf train --resume {self.path}"
+            )
             raise InputError(f"{file}: missing; the run's status is '{status}' ({hint})")
         state = load_torch_file(file, "model file")
         try:
@@ -43,6 +47,7 @@ class Run(RunFolder):
             if snapshot is not None or at is not None:
                 raise InputError(f"{self.path}: a TSDF baseline run has no snapshots")
             from rnbf_cli.fields.tsdf import TsdfField
+
             return TsdfField(self)
         if snapshot is None and at is None:
             return self._load(self.model_file, "final", None)
@@ -55,8 +60,10 @@ class Run(RunFolder):
         else:
             k = self.snapshot_index_at(at)
             if k is None:
-                raise InputError(f"{self.path}: no snapshot at or before t = {at} s "
-                                 f"(first is at {self.snapshots[0]['time'] - self.start_time():.2f} s)")
+                raise InputError(
+                    f"{self.path}: no snapshot at or before t = {at} s "
+                    f"(first is at {self.snapshots[0]['time'] - self.start_time():.2f} s)"
+                )
             s = self.snapshots[k]
         return self._load(self.snapshot_file(s), f"snapshot {s['snapshot']}", s["time"])
 
@@ -70,8 +77,7 @@ class Run(RunFolder):
         if source == FIELD_SOURCES[1]:
             return lambda t: final
         if not self.snapshots:
-            raise InputError(f"{self.path}: the run has no snapshots; train with --snapshot-every S, "
-                             f"or pass --field final")
+            raise InputError(f"{self.path}: the run has no snapshots; train with --snapshot-every S, or pass --field final")
         cache: dict[int, object] = {}
 
         def at(t: float):
@@ -81,6 +87,7 @@ class Run(RunFolder):
                 cache.clear()
                 cache[k] = self.field(snapshot=k)
             return cache[k]
+
         return at
 
     def snapshot_index_at(self, at: float) -> int | None:
@@ -101,6 +108,7 @@ class Run(RunFolder):
     def observed_points(self, max_points: int = 200_000, until: float | None = None) -> np.ndarray:
         """World points of the frames the run trained on (depth in range), subsampled evenly."""
         from rnbf_cli.geometry.camera import backproject
+
         s = self.config().sampling
         ds = self.dataset()
         n = self.frames_until(until)

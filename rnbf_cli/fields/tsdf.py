@@ -18,14 +18,14 @@ class TsdfField:
 
     def __init__(self, run, delta: float = 0.01):
         from rnbf_cli.render.raycast import load_mesh
+
         v = np.load(run.tsdf_voxels_file)
         voxel = float(v["voxel"])
         trunc = float(run.meta.get("trunc_m", 8.0 * voxel))  # the fusion's truncation band
         self._init(load_mesh(run.tsdf_mesh_file), v["coords"], v["tsdf"], voxel, trunc, delta)
 
     @classmethod
-    def from_arrays(cls, mesh, coords, tsdf, voxel: float, trunc: float, delta: float = 0.01,
-                    lookup=None) -> "TsdfField":
+    def from_arrays(cls, mesh, coords, tsdf, voxel: float, trunc: float, delta: float = 0.01, lookup=None) -> "TsdfField":
         """A field straight from a fusion in memory (baselines/tsdf.TsdfFusion.field): the
         voxels as arrays, or (coords and tsdf None) `lookup(points) -> (tsdf, integrated)`, the
         voxel sample nearest each point."""
@@ -37,6 +37,7 @@ class TsdfField:
     def _init(self, mesh, coords, tsdf, voxel: float, trunc: float, delta: float) -> None:
         from rnbf_cli.fields.mesh_field import SignedMeshField
         from rnbf_cli.geometry.nearest import NearestPoints
+
         self.empty = len(mesh.triangles) == 0 or (coords is not None and len(coords) == 0)
         self.mesh = None if self.empty else SignedMeshField(mesh, delta, label="tsdf")
         self.tree = None if self.empty or coords is None else NearestPoints(np.asarray(coords, np.float32))
@@ -70,4 +71,5 @@ class TsdfField:
 
     def query(self, points):
         from rnbf_cli.fields.base import central_difference_gradient
+
         return self.sdf(points), central_difference_gradient(self.sdf, points, self.delta).astype(np.float32)

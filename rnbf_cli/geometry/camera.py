@@ -34,38 +34,39 @@ class Intrinsics:
         import math
 
         from rnbf_cli.errors import ConfigError
+
         vals = (self.fx, self.fy, self.cx, self.cy)
         ok = all(math.isfinite(v) for v in vals) and self.fx > 0 and self.fy > 0
         ok = ok and 0 <= self.width <= MAX_SIDE and 0 <= self.height <= MAX_SIDE
         if not ok:
-            raise (error or ConfigError)(f"{where}: invalid camera (fx, fy > 0, finite cx, cy, sides up to "
-                                         f"{MAX_SIDE} px): {self.to_dict()}")
+            raise (error or ConfigError)(
+                f"{where}: invalid camera (fx, fy > 0, finite cx, cy, sides up to {MAX_SIDE} px): {self.to_dict()}"
+            )
         # with the image's size known: a field of view from ~0.5 to ~180 degrees, the principal
         # point inside the image (a camera off these is a typo: fx in mm, cx of another image)
         for f, c, side, axis in ((self.fx, self.cx, self.width, "x"), (self.fy, self.cy, self.height, "y")):
             if side and not (side / 200 <= f <= 100 * side and -0.5 <= c <= side - 0.5):
-                raise (error or ConfigError)(f"{where}: implausible camera along {axis}: f{axis} {f:g}, c{axis} {c:g} "
-                                             f"for a {side} px side (expected {side / 200:g} <= f{axis} <= {100 * side:g}, "
-                                             f"c{axis} inside the image)")
+                raise (error or ConfigError)(
+                    f"{where}: implausible camera along {axis}: f{axis} {f:g}, c{axis} {c:g} "
+                    f"for a {side} px side (expected {side / 200:g} <= f{axis} <= {100 * side:g}, "
+                    f"c{axis} inside the image)"
+                )
         return self
 
     @classmethod
     def from_dict(cls, d: dict) -> "Intrinsics":
-        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
-                   float(d["cx"]), float(d["cy"]))
+        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]))
 
     def scaled(self, factor: float) -> "Intrinsics":
         """Intrinsics of the image resized by `factor` (pixel-centre aware)."""
         w, h = int(round(self.width * factor)), int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height
-        return Intrinsics(w, h, self.fx * sx, self.fy * sy,
-                          (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+        return Intrinsics(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
 
 
 def pixel_directions(intr: Intrinsics) -> np.ndarray:
     """(H, W, 3) camera-frame ray directions with z = 1, so depth * dir is the 3D point."""
-    u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64),
-                       np.arange(intr.height, dtype=np.float64))
+    u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
     return np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
 
 

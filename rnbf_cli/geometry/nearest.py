@@ -14,6 +14,7 @@ import numpy as np
 class NearestPoints:
     def __init__(self, points: np.ndarray):
         from rnbf_cli.thirdparty import open3d
+
         o3c = open3d().core
         self._o3c = o3c
         pts = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 3))
@@ -30,9 +31,9 @@ class NearestPoints:
         dist = np.empty((len(q), k), np.float64)
         idx = np.empty((len(q), k), np.int64)
         for i in range(0, len(q), chunk):
-            ind, d2 = self.nns.knn_search(self._o3c.Tensor(q[i:i + chunk]), k)
-            idx[i:i + chunk] = ind.numpy().reshape(-1, k)
-            dist[i:i + chunk] = np.sqrt(d2.numpy().reshape(-1, k))
+            ind, d2 = self.nns.knn_search(self._o3c.Tensor(q[i : i + chunk]), k)
+            idx[i : i + chunk] = ind.numpy().reshape(-1, k)
+            dist[i : i + chunk] = np.sqrt(d2.numpy().reshape(-1, k))
         return (dist[:, 0], idx[:, 0]) if k == 1 else (dist, idx)
 
 

@@ -52,8 +52,7 @@ def _directions(intr: Intrinsics) -> torch.Tensor:
     return torch.from_numpy(pixel_directions(intr))  # float64, as the points are formed in
 
 
-def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = None,
-                  step: int = 2) -> np.ndarray:
+def depth_normals(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None = None, step: int = 2) -> np.ndarray:
     """(H, W, 3) unit normals facing the camera (world frame when `pose` is given); 0 where invalid.
 
     A pixel is invalid without depth, or when even the smoother neighbour jumps by more than
@@ -81,8 +80,7 @@ def _unit_facing(dx, dy, jx, jy, pts, d, step: int, pose: np.ndarray | None) -> 
     return c
 
 
-def normals_at(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None, flat: torch.Tensor,
-               step: int = 2) -> torch.Tensor:
+def normals_at(depth: np.ndarray, intr: Intrinsics, pose: np.ndarray | None, flat: torch.Tensor, step: int = 2) -> torch.Tensor:
     """`depth_normals` at the flat pixel indices `flat` only, (N, 3) float32: the same rule on
     each pixel's own neighbours. Why: a frame the clock skips adds a few hundred points to the
     frame cloud (OnlineSDF.observe_frame), and without a floor test to feed nothing else needs

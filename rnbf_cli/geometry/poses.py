@@ -38,6 +38,7 @@ def pose_problem(T: np.ndarray, tol: float = 1e-3) -> str | None:
 def checked_pose(T: np.ndarray, where: str) -> np.ndarray:
     """T when it is a rigid transform; else a ConfigError naming `where` (a flag's value)."""
     from rnbf_cli.errors import ConfigError
+
     problem = pose_problem(T)
     if problem:
         raise ConfigError(f"{where}: not a rigid transform ({problem})")
@@ -80,11 +81,13 @@ class PoseTrack:
             moved = float(np.abs(self.poses[i] - self.poses[i - 1]).max())
             if moved > 1e-6:
                 from rnbf_cli.errors import InputError
-                raise InputError(f"{where}: two different poses at stamp {self.stamps[i]:.6f} s "
-                                 f"(they differ by up to {moved:.3g}); which one holds is unknown")
+
+                raise InputError(
+                    f"{where}: two different poses at stamp {self.stamps[i]:.6f} s "
+                    f"(they differ by up to {moved:.3g}); which one holds is unknown"
+                )
         self.stamps, self.poses = self.stamps[keep], self.poses[keep]
-        self._slerp = (Slerp(self.stamps, Rotation.from_matrix(self.poses[:, :3, :3]))
-                       if len(self.stamps) > 1 else None)
+        self._slerp = Slerp(self.stamps, Rotation.from_matrix(self.poses[:, :3, :3])) if len(self.stamps) > 1 else None
 
     def __len__(self) -> int:
         return len(self.stamps)

@@ -63,8 +63,11 @@ def ransac_plane(pts: np.ndarray, dist: float, iters: int, seed: int, chunk: int
     ok = norm > 1e-12  # collinear samples propose no plane
     n = n[ok] / norm[ok, None]
     d = -np.einsum("ij,ij->i", n, tri[ok, 0])
-    counts = np.concatenate([(np.abs(pts @ n[i:i + chunk].T + d[i:i + chunk]) < dist).sum(0)
-                             for i in range(0, len(n), chunk)]) if len(n) else np.zeros(0, int)
+    counts = (
+        np.concatenate([(np.abs(pts @ n[i : i + chunk].T + d[i : i + chunk]) < dist).sum(0) for i in range(0, len(n), chunk)])
+        if len(n)
+        else np.zeros(0, int)
+    )
     if not len(counts):
         return np.zeros(0, int)
     best = int(np.argmax(counts))  # the first of equals: deterministic
@@ -131,13 +134,16 @@ class GeometricFloor(NoFloor):
         unknown = ~normals.any(axis=-1)
         tol = self.cfg.tolerance
         if self.cfg.range_tolerance > 0:  # noise grows with depth: so do the band and its trust
-            tol = tol + self.cfg.range_tolerance * depth ** 2
+            tol = tol + self.cfg.range_tolerance * depth**2
             unknown = unknown | (dist < tol / 2)
         return (depth > 0) & (dist < tol) & (facing | (unknown & (dist < tol / 2)))
 
     def state(self) -> dict:
-        return {"method": self.name, "plane": self.plane.to_dict() if self.plane else None,
-                "up": None if self.up is None else self.up.tolist()}
+        return {
+            "method": self.name,
+            "plane": self.plane.to_dict() if self.plane else None,
+            "up": None if self.up is None else self.up.tolist(),
+        }
 
     def load_state(self, d: dict) -> None:
         self.plane = FloorPlane.from_dict(d["plane"]) if d.get("plane") else None
@@ -185,9 +191,13 @@ class ColorFloor(NoFloor):
         return self.teacher.plane if self.teacher else None
 
     def state(self) -> dict:
-        return {"method": self.name, "hsv_low": self.low.tolist(), "hsv_high": self.high.tolist(),
-                "learning": self.learning,
-                "teacher": self.teacher.state() if self.teacher else None}
+        return {
+            "method": self.name,
+            "hsv_low": self.low.tolist(),
+            "hsv_high": self.high.tolist(),
+            "learning": self.learning,
+            "teacher": self.teacher.state() if self.teacher else None,
+        }
 
     def load_state(self, d: dict) -> None:
         self.low, self.high = np.array(d["hsv_low"], np.uint8), np.array(d["hsv_high"], np.uint8)

@@ -21,6 +21,7 @@ TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
 def ros1_typestore():
     """The ROS1 Noetic store plus tf2_msgs/TFMessage, which rosbags' ROS1 store lacks."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(TF_MESSAGE_MSG, TF))
     return store
@@ -28,6 +29,7 @@ def ros1_typestore():
 
 def ros2_typestore():
     from rosbags.typesys import Stores, get_typestore
+
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
@@ -43,6 +45,7 @@ def stamp_of(msg) -> float:
 def open_bag(path: Path):
     """An opened AnyReader, or an InputError naming the bag."""
     from rosbags.highlevel import AnyReader
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or directory")

@@ -51,12 +51,19 @@ class ReadOptions:
         import math
 
         from rnbf_cli.errors import ConfigError
-        checks = (("--every", self.every, self.every >= 1), ("--fps", self.fps, math.isfinite(self.fps) and self.fps > 0),
-                  ("--max-dt", self.max_dt, math.isfinite(self.max_dt) and self.max_dt >= 0),
-                  ("--max-pose-gap", self.max_pose_gap, self.max_pose_gap > 0),
-                  ("--max-frames", self.max_frames, self.max_frames is None or self.max_frames >= 1),
-                  ("--depth-scale", self.depth_scale, self.depth_scale is None
-                   or (math.isfinite(self.depth_scale) and self.depth_scale > 0)))
+
+        checks = (
+            ("--every", self.every, self.every >= 1),
+            ("--fps", self.fps, math.isfinite(self.fps) and self.fps > 0),
+            ("--max-dt", self.max_dt, math.isfinite(self.max_dt) and self.max_dt >= 0),
+            ("--max-pose-gap", self.max_pose_gap, self.max_pose_gap > 0),
+            ("--max-frames", self.max_frames, self.max_frames is None or self.max_frames >= 1),
+            (
+                "--depth-scale",
+                self.depth_scale,
+                self.depth_scale is None or (math.isfinite(self.depth_scale) and self.depth_scale > 0),
+            ),
+        )
         for flag, value, ok in checks:
             if not ok:
                 raise ConfigError(f"{flag} {value}: out of range (frames and rates must be positive)")
@@ -98,17 +105,20 @@ def clean_depth(depth: np.ndarray, log: DropLog, max_value: float | None = None)
     return d
 
 
-def check_image_sizes(depth: np.ndarray, rgb: np.ndarray | None, intr: Intrinsics, depth_where: str,
-                      color_where: str, expected: str) -> None:
+def check_image_sizes(
+    depth: np.ndarray, rgb: np.ndarray | None, intr: Intrinsics, depth_where: str, color_where: str, expected: str
+) -> None:
     """Refuse a frame whose depth (or colour) size differs from the camera's; `expected` says
     where the camera's size came from ('camera info says', 'the sequence is')."""
     want = (intr.height, intr.width)
     if depth.shape != want:
-        raise InputError(f"{depth_where}: depth is {depth.shape[1]}x{depth.shape[0]}, but {expected} "
-                         f"{want[1]}x{want[0]} (mixed image sizes)")
+        raise InputError(
+            f"{depth_where}: depth is {depth.shape[1]}x{depth.shape[0]}, but {expected} {want[1]}x{want[0]} (mixed image sizes)"
+        )
     if rgb is not None and rgb.shape[:2] != want:
-        raise InputError(f"{color_where}: colour is {rgb.shape[1]}x{rgb.shape[0]}, but depth is "
-                         f"{want[1]}x{want[0]} (mixed image sizes)")
+        raise InputError(
+            f"{color_where}: colour is {rgb.shape[1]}x{rgb.shape[0]}, but depth is {want[1]}x{want[0]} (mixed image sizes)"
+        )
 
 
 def select_indices(stamps: np.ndarray, opts: ReadOptions) -> np.ndarray:
@@ -140,8 +150,7 @@ def check_monotonic(stamps, what: str) -> None:
         if len(bad):
             i = int(bad[0]) + 1
             how = "repeated" if stamps[i] == stamps[i - 1] else "out of order"
-            raise InputError(f"{what}: timestamp {how} at entry {i} "
-                             f"({stamps[i]:.6f} s after {stamps[i - 1]:.6f} s)")
+            raise InputError(f"{what}: timestamp {how} at entry {i} ({stamps[i]:.6f} s after {stamps[i - 1]:.6f} s)")
 
 
 class Reader:

@@ -52,9 +52,16 @@ def load_matrix_poses(path: Path) -> np.ndarray:
 class FolderReader(Reader):
     """A reader over FolderEntry items; subclasses only parse their layout into entries."""
 
-    def __init__(self, root: Path, entries: list[FolderEntry], intrinsics: Intrinsics | None,
-                 depth_scale: float, opts: ReadOptions, drops: DropLog | None = None,
-                 depth_invalid_value: int | None = None):
+    def __init__(
+        self,
+        root: Path,
+        entries: list[FolderEntry],
+        intrinsics: Intrinsics | None,
+        depth_scale: float,
+        opts: ReadOptions,
+        drops: DropLog | None = None,
+        depth_invalid_value: int | None = None,
+    ):
         self.root = Path(root)
         self.opts = opts
         self.drops = drops or DropLog()
@@ -96,8 +103,13 @@ class FolderReader(Reader):
 
     def describe(self) -> dict:
         stamps = [e.stamp for e in self.entries]
-        return {"format": self.format_name, "path": str(self.root), "frames": len(self),
-                "duration_s": round(stamps[-1] - stamps[0], 6) if stamps else 0.0,
-                "intrinsics": self.intrinsics.to_dict(), "depth_scale": self.depth_scale,
-                "has_color": self.entries[0].color is not None,
-                "dropped": dict(self.drops.dropped)}
+        return {
+            "format": self.format_name,
+            "path": str(self.root),
+            "frames": len(self),
+            "duration_s": round(stamps[-1] - stamps[0], 6) if stamps else 0.0,
+            "intrinsics": self.intrinsics.to_dict(),
+            "depth_scale": self.depth_scale,
+            "has_color": self.entries[0].color is not None,
+            "dropped": dict(self.drops.dropped),
+        }

@@ -68,8 +68,7 @@ class GenericReader(FolderReader):
         cdir = next((root / d for d in ("rgb", "color") if (root / d).is_dir()), None)
         ckeyed = numbered([p for p in cdir.glob("*") if p.suffix.lower() in _IMG], cdir) if cdir else []
         if ckeyed and [k for k, _ in ckeyed] != [k for k, _ in keyed]:
-            raise InputError(f"{cdir}: its {len(ckeyed)} colour images do not have the numbers of the "
-                             f"{len(depth)} depth images")
+            raise InputError(f"{cdir}: its {len(ckeyed)} colour images do not have the numbers of the {len(depth)} depth images")
         colors = [p for _, p in ckeyed]
         if not (root / "poses.txt").exists():
             raise InputError(f"{root}: depth without poses (poses.txt missing)")
@@ -80,6 +79,5 @@ class GenericReader(FolderReader):
             stamps = read_timestamps(root / "timestamps.txt", len(depth))
         else:
             stamps = np.arange(len(depth)) / opts.fps
-        entries = [FolderEntry(float(stamps[i]), depth[i], colors[i] if colors else None, poses[i])
-                   for i in range(len(depth))]
+        entries = [FolderEntry(float(stamps[i]), depth[i], colors[i] if colors else None, poses[i]) for i in range(len(depth))]
         super().__init__(root, entries, find_intrinsics(root), opts.depth_scale or 1000.0, opts)

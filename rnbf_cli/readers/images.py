@@ -71,14 +71,20 @@ def ros_color(msg, where: str) -> np.ndarray:
     if enc not in COLOR_ENCODINGS:
         raise InputError(f"{where}: unsupported colour encoding '{enc}' (supported: {', '.join(COLOR_ENCODINGS)})")
     img = _raw_image(msg, where)
-    conv = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB,
-            "bgra8": cv2.COLOR_BGRA2RGB, "mono8": cv2.COLOR_GRAY2RGB}[enc]
+    conv = {
+        "rgb8": None,
+        "bgr8": cv2.COLOR_BGR2RGB,
+        "rgba8": cv2.COLOR_RGBA2RGB,
+        "bgra8": cv2.COLOR_BGRA2RGB,
+        "mono8": cv2.COLOR_GRAY2RGB,
+    }[enc]
     return np.ascontiguousarray(img if conv is None else cv2.cvtColor(img, conv))
 
 
 def _raw_image(msg, where: str) -> np.ndarray:
     """Unpack a raw sensor_msgs/Image honouring `step` padding and byte order."""
     from rosbags.image.image import to_cvtype
+
     _, _, typestr, nchan = to_cvtype(msg.encoding)
     dtype = np.dtype(typestr)
     row_bytes = msg.width * nchan * dtype.itemsize
@@ -124,7 +130,7 @@ def _compressed_depth(msg, where: str) -> np.ndarray:
     if fmt.startswith("32fc1"):
         if start < 12:
             raise InputError(f"{where}: compressedDepth 32FC1 lacks its quantisation header")
-        _, qa, qb = struct.unpack("<iff", raw[start - 12:start])
+        _, qa, qb = struct.unpack("<iff", raw[start - 12 : start])
         v = img.astype(np.float32)
         with np.errstate(divide="ignore"):
             out = np.where(v > 0, qa / (v - qb), 0.0).astype(np.float32)

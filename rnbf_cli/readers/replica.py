@@ -17,8 +17,7 @@ _DEPTH = re.compile(r"depth(\d+)\.png$")
 def load_cam_params(path: Path) -> tuple[Intrinsics, float]:
     try:
         cam = json.loads(Path(path).read_text())["camera"]
-        intr = Intrinsics(int(cam["w"]), int(cam["h"]), float(cam["fx"]), float(cam["fy"]),
-                          float(cam["cx"]), float(cam["cy"]))
+        intr = Intrinsics(int(cam["w"]), int(cam["h"]), float(cam["fx"]), float(cam["fy"]), float(cam["cx"]), float(cam["cy"]))
         return intr, float(cam["scale"])
     except (KeyError, ValueError, json.JSONDecodeError) as err:
         raise InputError(f"{path}: not a NICE-SLAM cam_params.json ({err})") from None

@@ -42,8 +42,9 @@ from rnbf_cli.readers.tf_tree import TfTree, frame_id, inspect_bag, tf_matrix
 
 
 def _pose_matrix(p) -> np.ndarray:
-    return pose_from_tq([p.position.x, p.position.y, p.position.z],
-                        [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+    return pose_from_tq(
+        [p.position.x, p.position.y, p.position.z], [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
+    )
 
 
 @dataclass
@@ -109,14 +110,14 @@ class BagReader(Reader):
         self._match_frames(headers)
 
     # -- topic choice ------------------------------------------------------------------------
-    def _pick(self, kind: str, flag: str, wanted: str | None, candidates: list[str], required: bool,
-              near: str | None = None):
+    def _pick(self, kind: str, flag: str, wanted: str | None, candidates: list[str], required: bool, near: str | None = None):
         """The topic given, the only candidate, or, beside a chosen depth topic (`near`), the one
         candidate of the same camera: the longest shared namespace (/cam1/color beside /cam1/depth)."""
         if wanted is not None:
             if wanted not in candidates:
-                raise InputError(f"{self.path}: {kind} topic '{wanted}' not found; candidates: "
-                                 + (options_hint(flag, candidates) or "none"))
+                raise InputError(
+                    f"{self.path}: {kind} topic '{wanted}' not found; candidates: " + (options_hint(flag, candidates) or "none")
+                )
             return wanted
         if len(candidates) == 1:
             return candidates[0]
@@ -135,8 +136,7 @@ class BagReader(Reader):
         """(depth topics, colour topics): a topic's first message says whether it carries depth."""
         depth_like, color_like = [], []
         for t in [t for t, c in conns.items() if c.msgtype in (IMAGE, COMPRESSED)]:
-            msg = next((reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=[conns[t]])),
-                       None)
+            msg = next((reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=[conns[t]])), None)
             if msg is None:
                 continue
             fmt = (msg.format if hasattr(msg, "format") else msg.encoding).lower()
@@ -152,23 +152,29 @@ class BagReader(Reader):
         self.encodings: dict[str, str] = {}
         depth_like, color_like = self._image_topics(reader, conns)
         if self.opts.depth_topic in color_like:
-            raise InputError(f"{self.path}: topic '{self.opts.depth_topic}' has unsupported depth encoding "
-                             f"'{self.encodings[self.opts.depth_topic]}' (supported: {', '.join(DEPTH_ENCODINGS)}, "
-                             f"or compressedDepth)")
+            raise InputError(
+                f"{self.path}: topic '{self.opts.depth_topic}' has unsupported depth encoding "
+                f"'{self.encodings[self.opts.depth_topic]}' (supported: {', '.join(DEPTH_ENCODINGS)}, "
+                f"or compressedDepth)"
+            )
         self.depth_topic = self._pick("depth", "--depth-topic", self.opts.depth_topic, depth_like, True)
-        self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False,
-                                      near=self.depth_topic)
+        self.color_topic = self._pick("colour", "--color-topic", self.opts.color_topic, color_like, False, near=self.depth_topic)
         infos = [t for t, c in conns.items() if c.msgtype == CAMERA_INFO]
-        self.info_topic = self._pick("camera info", "--info-topic", self.opts.info_topic, infos, False,
-                                     near=self.depth_topic) if self.opts.intrinsics is None else None
+        self.info_topic = (
+            self._pick("camera info", "--info-topic", self.opts.info_topic, infos, False, near=self.depth_topic)
+            if self.opts.intrinsics is None
+            else None
+        )
         self.topics = {"depth": self.depth_topic, "color": self.color_topic, "camera_info": self.info_topic}
         if self.opts.intrinsics is None and self.info_topic is None:
             raise InputError(f"{self.path}: no CameraInfo topic and no --intrinsics given")
         self.pose_topics = [t for t, c in conns.items() if c.msgtype in POSE_TYPES]
         self.pose_topic = self.opts.pose_topic
         if self.pose_topic is not None and self.pose_topic not in self.pose_topics:
-            raise InputError(f"{self.path}: pose topic '{self.pose_topic}' not found; candidates: "
-                             + (options_hint("--pose-topic", self.pose_topics) or "none"))
+            raise InputError(
+                f"{self.path}: pose topic '{self.pose_topic}' not found; candidates: "
+                + (options_hint("--pose-topic", self.pose_topics) or "none")
+            )
 
     def _read_headers(self, reader) -> BagHeaders:
         """One pass over /tf, the pose topics, camera info and the depth and colour headers."""
@@ -219,13 +225,17 @@ class BagReader(Reader):
             items.append(BagItem(stamp, logtime, color_lt, pose))
         self.items = [items[i] for i in select_indices(np.array([it.stamp for it in items]), self.opts)]
         if items and not self.items:
-            raise InputError(f"{self.path}: no frame of '{self.depth_topic}' lies in the window "
-                             f"{self.opts.window_text()} ({len(items)} matched frames over "
-                             f"{items[-1].stamp - items[0].stamp:.2f} s)")
+            raise InputError(
+                f"{self.path}: no frame of '{self.depth_topic}' lies in the window "
+                f"{self.opts.window_text()} ({len(items)} matched frames over "
+                f"{items[-1].stamp - items[0].stamp:.2f} s)"
+            )
         if not self.items:
-            raise InputError(f"{self.path}: no depth frame on '{self.depth_topic}' could be matched "
-                             f"with colour and pose within --max-dt {self.opts.max_dt} s "
-                             f"(dropped: {dict(self.drops.dropped)})")
+            raise InputError(
+                f"{self.path}: no depth frame on '{self.depth_topic}' could be matched "
+                f"with colour and pose within --max-dt {self.opts.max_dt} s "
+                f"(dropped: {dict(self.drops.dropped)})"
+            )
 
     def _intrinsics(self) -> Intrinsics:
         if self.opts.intrinsics is not None:
@@ -252,8 +262,10 @@ class BagReader(Reader):
                     return at
             use_topic = self._only_pose_topic(tree, camera)
         if self.opts.world_frame:
-            raise ConfigError(f"{where}: --world-frame {self.opts.world_frame} selects a /tf chain, but the poses "
-                              f"come from topic {use_topic} (in its own frame); drop --world-frame, or the pose topic")
+            raise ConfigError(
+                f"{where}: --world-frame {self.opts.world_frame} selects a /tf chain, but the poses "
+                f"come from topic {use_topic} (in its own frame); drop --world-frame, or the pose topic"
+            )
         mine = [(t, m, child) for (t, m, topic, child) in samples if topic == use_topic]
         if not mine:
             raise InputError(f"{where}: pose topic '{use_topic}' has no messages")
@@ -261,8 +273,7 @@ class BagReader(Reader):
         extr = self._extrinsic(tree, mine[0][2], camera)
         track = PoseTrack(np.array([s[0] for s in mine]), np.array([s[1] for s in mine]), f"{where} topic {use_topic}")
         self.pose_source = f"topic:{use_topic}"
-        return lambda t: p if isinstance(p := track.at(t, self.opts.max_dt, self.opts.max_pose_gap), PoseMiss) \
-            else p @ extr
+        return lambda t: p if isinstance(p := track.at(t, self.opts.max_dt, self.opts.max_pose_gap), PoseMiss) else p @ extr
 
     def _only_pose_topic(self, tree: TfTree, camera: str) -> str:
         where = str(self.path)
@@ -274,9 +285,11 @@ class BagReader(Reader):
             tree.chain(self.opts.world_frame, camera, where)  # raises with the tree listed
             raise InputError(f"{where}: TF chain to '{camera}' has no time-varying transform")
         tree_txt = "; ".join(tree.describe()) or "empty"
-        raise InputError(f"{where}: depth topic '{self.depth_topic}' has no pose source: no /tf chain "
-                         f"to its frame '{camera}' and no Odometry/PoseStamped/TransformStamped "
-                         f"topic (TF tree: {tree_txt})")
+        raise InputError(
+            f"{where}: depth topic '{self.depth_topic}' has no pose source: no /tf chain "
+            f"to its frame '{camera}' and no Odometry/PoseStamped/TransformStamped "
+            f"topic (TF tree: {tree_txt})"
+        )
 
     def _extrinsic(self, tree: TfTree, child: str, camera: str) -> np.ndarray:
         """Pose-source child frame -> camera optical frame: --extrinsic, else /tf_static, else identity."""
@@ -288,8 +301,10 @@ class BagReader(Reader):
         T = tree.static_link(child, camera)
         if T is not None:
             return T
-        raise InputError(f"{self.path}: poses are of frame '{child}' but depth is in '{camera}', and no "
-                         f"static TF links them; pass --extrinsic 'x y z qx qy qz qw'")
+        raise InputError(
+            f"{self.path}: poses are of frame '{child}' but depth is in '{camera}', and no "
+            f"static TF links them; pass --extrinsic 'x y z qx qy qz qw'"
+        )
 
     # -- frames ------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -333,24 +348,40 @@ class BagReader(Reader):
                     msg = reader.deserialize(raw, conn.msgtype)
                     for k in by_color[lt]:
                         pending.setdefault(k, {})["rgb"] = ros_color(msg, f"{self.path} topic {self.color_topic} frame {k}")
-                while nxt in pending and "depth" in pending[nxt] and \
-                        ("rgb" in pending[nxt] or self.items[nxt].color_logtime is None):
+                while (
+                    nxt in pending
+                    and "depth" in pending[nxt]
+                    and ("rgb" in pending[nxt] or self.items[nxt].color_logtime is None)
+                ):
                     p = pending.pop(nxt)
                     it = self.items[nxt]
                     yield self._frame(nxt, it.stamp, p["depth"], p.get("rgb"), it.pose)
                     nxt += 1
         if nxt < len(self.items):
-            raise InputError(f"{self.path}: {len(self.items) - nxt} of {len(self.items)} frames could not be read "
-                             f"back from topic {self.depth_topic} (a damaged bag?)")
+            raise InputError(
+                f"{self.path}: {len(self.items) - nxt} of {len(self.items)} frames could not be read "
+                f"back from topic {self.depth_topic} (a damaged bag?)"
+            )
 
     def _frame(self, i, stamp, depth, rgb, pose) -> Frame:
-        check_image_sizes(depth, rgb, self.intrinsics, f"{self.path} topic {self.depth_topic} frame {i}",
-                          f"{self.path} topic {self.color_topic} frame {i}", "camera info says")
+        check_image_sizes(
+            depth,
+            rgb,
+            self.intrinsics,
+            f"{self.path} topic {self.depth_topic} frame {i}",
+            f"{self.path} topic {self.color_topic} frame {i}",
+            "camera info says",
+        )
         depth = clean_depth(depth, self.drops)
         return Frame(i, stamp, depth, pose, self.intrinsics, rgb, name=f"{self.depth_topic}@{stamp:.6f}")
 
     def describe(self) -> dict:
         info = inspect_bag(self.path)
-        info.update(frames=len(self), depth_topic=self.depth_topic, color_topic=self.color_topic,
-                    pose_source=self.pose_source, intrinsics=self.intrinsics.to_dict())
+        info.update(
+            frames=len(self),
+            depth_topic=self.depth_topic,
+            color_topic=self.color_topic,
+            pose_source=self.pose_source,
+            intrinsics=self.intrinsics.to_dict(),
+        )
         return info

@@ -44,7 +44,6 @@ class SevenScenesReader(FolderReader):
             colors = sorted(fdir.glob(f"frame-{n:06d}.color.*"))
             entries.append(FolderEntry(n / opts.fps, p, colors[0] if colors else None, pose))
         entries.sort(key=lambda e: e.stamp)
-        intr_file = next((f for f in (root / "camera-intrinsics.txt", fdir / "camera-intrinsics.txt")
-                          if f.exists()), None)
+        intr_file = next((f for f in (root / "camera-intrinsics.txt", fdir / "camera-intrinsics.txt") if f.exists()), None)
         intr = load_intrinsics_file(intr_file) if intr_file else None
         super().__init__(root, entries, intr, opts.depth_scale or 1000.0, opts, depth_invalid_value=65535)

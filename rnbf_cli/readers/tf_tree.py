@@ -75,8 +75,7 @@ class TfTree:
         for e in edges:
             if e in self.dynamic:
                 ts = self.dynamic[e]
-                parts.append(PoseTrack(np.array([t for t, _ in ts]), np.array([m for _, m in ts]),
-                                       f"/tf {e[0]} -> {e[1]}"))
+                parts.append(PoseTrack(np.array([t for t, _ in ts]), np.array([m for _, m in ts]), f"/tf {e[0]} -> {e[1]}"))
             else:
                 parts.append(self.static[e])
 
@@ -118,8 +117,13 @@ def read_tf_tree(reader):
 def inspect_bag(path: Path) -> dict:
     """What `rnbf info` shows for a bag: topics, types, counts, duration and the TF tree."""
     with reading(path) as reader:
-        return {"format": "ros1" if is_ros1(path) else "ros2", "path": str(path),
-                "duration_s": round((reader.end_time - reader.start_time) * 1e-9, 6),
-                "topics": [{"topic": c.topic, "type": c.msgtype, "count": c.msgcount}
-                           for c in sorted(reader.connections, key=lambda c: c.topic)],
-                "tf_tree": read_tf_tree(reader).describe()}
+        return {
+            "format": "ros1" if is_ros1(path) else "ros2",
+            "path": str(path),
+            "duration_s": round((reader.end_time - reader.start_time) * 1e-9, 6),
+            "topics": [
+                {"topic": c.topic, "type": c.msgtype, "count": c.msgcount}
+                for c in sorted(reader.connections, key=lambda c: c.topic)
+            ],
+            "tf_tree": read_tf_tree(reader).describe(),
+        }

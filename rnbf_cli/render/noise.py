@@ -50,8 +50,21 @@ class NoiseModel:
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise ConfigError(f"{where}: {key} '{getattr(self, key)}': expected one of {', '.join(allowed)}")
-        for key in ("a", "b", "z0", "c", "lateral_px", "flying_prob", "edge_jump", "dropout", "holes_per_mpx",
-                    "hole_radius_px", "disparity_step", "focal_baseline", "max_depth"):
+        for key in (
+            "a",
+            "b",
+            "z0",
+            "c",
+            "lateral_px",
+            "flying_prob",
+            "edge_jump",
+            "dropout",
+            "holes_per_mpx",
+            "hole_radius_px",
+            "disparity_step",
+            "focal_baseline",
+            "max_depth",
+        ):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ConfigError(f"{where}: {key} {v!r}: expected a finite number >= 0")
@@ -69,7 +82,7 @@ class NoiseModel:
         if self.axial == "quadratic_offset":
             return self.a + self.b * (z - self.z0) ** 2
         if self.axial == "quadratic":
-            return self.c * z ** 2
+            return self.c * z**2
         return np.zeros_like(z)
 
     def quant_step(self, z):
@@ -77,7 +90,7 @@ class NoiseModel:
         if self.quantisation == "mm":
             return np.full_like(z, 0.001)
         if self.quantisation == "disparity":
-            return z ** 2 * self.disparity_step / self.focal_baseline
+            return z**2 * self.disparity_step / self.focal_baseline
         return np.zeros_like(z)
 
     def expected_std(self, z):
@@ -141,8 +154,9 @@ class NoiseModel:
         if self.flying_prob > 0:  # a value between the pixel and its farthest neighbour
             fly = rng.random(len(ys)) < self.flying_prob
             y, x = ys[fly], xs[fly]
-            nb = np.maximum.reduce([d[np.clip(y + a, 0, H - 1), np.clip(x + b, 0, W - 1)]
-                                    for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0))])
+            nb = np.maximum.reduce(
+                [d[np.clip(y + a, 0, H - 1), np.clip(x + b, 0, W - 1)] for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0))]
+            )
             t = rng.random(len(y))
             out[y, x] = (1 - t) * d[y, x] + t * nb
         return out
@@ -150,13 +164,34 @@ class NoiseModel:
 
 PRESETS = {
     "none": NoiseModel(),
-    "kinect": NoiseModel(name="kinect", axial="quadratic_offset", a=0.0012, b=0.0019, z0=0.4,
-                         lateral_px=0.8, flying_prob=0.3, dropout=0.01, holes_per_mpx=20, hole_radius_px=6,
-                         quantisation="disparity",
-                         disparity_step=0.125, focal_baseline=580 * 0.075, max_depth=4.5),
-    "d435": NoiseModel(name="d435", axial="quadratic", c=0.08 / (430 * 0.050), lateral_px=1.0,
-                       flying_prob=0.5, dropout=0.02, holes_per_mpx=30, hole_radius_px=5, quantisation="mm",
-                       max_depth=10.0),
+    "kinect": NoiseModel(
+        name="kinect",
+        axial="quadratic_offset",
+        a=0.0012,
+        b=0.0019,
+        z0=0.4,
+        lateral_px=0.8,
+        flying_prob=0.3,
+        dropout=0.01,
+        holes_per_mpx=20,
+        hole_radius_px=6,
+        quantisation="disparity",
+        disparity_step=0.125,
+        focal_baseline=580 * 0.075,
+        max_depth=4.5,
+    ),
+    "d435": NoiseModel(
+        name="d435",
+        axial="quadratic",
+        c=0.08 / (430 * 0.050),
+        lateral_px=1.0,
+        flying_prob=0.5,
+        dropout=0.02,
+        holes_per_mpx=30,
+        hole_radius_px=5,
+        quantisation="mm",
+        max_depth=10.0,
+    ),
 }
 
 
@@ -168,6 +203,7 @@ def load_noise(spec: str) -> NoiseModel:
     if not p.exists():
         raise ConfigError(f"--noise '{spec}': not a preset ({', '.join(PRESETS)}) nor a file")
     import yaml
+
     try:
         d = yaml.safe_load(p.read_text()) or {}
         model = NoiseModel(**({"name": p.stem} | d))

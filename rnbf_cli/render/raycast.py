@@ -26,6 +26,7 @@ class Rendering:
 def load_mesh(path: Path):
     """An open3d legacy TriangleMesh, or an InputError naming the file."""
     from rnbf_cli.thirdparty import open3d
+
     o3d = open3d()
     path = Path(path)
     if not path.exists():
@@ -39,6 +40,7 @@ def load_mesh(path: Path):
 class MeshRenderer:
     def __init__(self, mesh):
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         if isinstance(mesh, (str, Path)):
             mesh = load_mesh(mesh)
@@ -47,11 +49,13 @@ class MeshRenderer:
         colors = np.asarray(mesh.vertex_colors, dtype=np.float64)
         self.colors = colors if len(colors) == len(self.vertices) else np.full_like(self.vertices, 0.7)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
-                                 o3d.core.Tensor(self.triangles.astype(np.uint32)))
+        self.scene.add_triangles(
+            o3d.core.Tensor(self.vertices.astype(np.float32)), o3d.core.Tensor(self.triangles.astype(np.uint32))
+        )
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict:
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         rays = np.concatenate([np.broadcast_to(origins, dirs.shape), dirs], -1).astype(np.float32)
         ans = self.scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6)))
@@ -69,11 +73,13 @@ class MeshRenderer:
         rgb = (self.colors[idx] * w).sum(-2)
         rgb = np.where(hit[..., None], rgb, 0.0)
         normals = np.where(hit[..., None], ans["primitive_normals"], 0.0).astype(np.float32)
-        return Rendering(np.where(hit, t, 0.0).astype(np.float32),
-                         np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8), normals, tri)
+        return Rendering(
+            np.where(hit, t, 0.0).astype(np.float32), np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8), normals, tri
+        )
 
     def unsigned_distance(self, points: np.ndarray) -> np.ndarray:
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
         d = self.scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32)))
         return d.numpy().astype(np.float64)

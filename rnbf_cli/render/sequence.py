@@ -36,6 +36,7 @@ def camera_for(mesh: Path, opts: RenderOptions) -> Intrinsics:
         intr, where, error = opts.intrinsics, "--intrinsics", ConfigError
     elif params.exists():
         from rnbf_cli.readers.replica import load_cam_params
+
         intr, where, error = load_cam_params(params)[0], str(params), InputError
     else:
         raise InputError(f"{mesh}: no cam_params.json beside it; pass --intrinsics 'fx fy cx cy w h'")
@@ -44,8 +45,9 @@ def camera_for(mesh: Path, opts: RenderOptions) -> Intrinsics:
     return intr.validate(where, error)
 
 
-def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,
-                   on_start: Callable[[int], Callable[[int], None]] | None = None) -> dict:
+def render_dataset(
+    mesh: Path, out: Path, poses_file: Path, opts: RenderOptions, on_start: Callable[[int], Callable[[int], None]] | None = None
+) -> dict:
     """Render, add noise, write the dataset; returns its manifest. `on_start(n)` may return a
     callable that is told of each frame written."""
     from rnbf_cli.dataset.store import write_dataset
@@ -53,6 +55,7 @@ def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,
     from rnbf_cli.readers.base import DropLog, Frame
     from rnbf_cli.render.noise import load_noise
     from rnbf_cli.render.raycast import MeshRenderer
+
     opts.validate()
     model = load_noise(opts.noise)
     intr = camera_for(mesh, opts)
@@ -70,8 +73,21 @@ def render_dataset(mesh: Path, out: Path, poses_file: Path, opts: RenderOptions,
             yield Frame(k, float(stamps[i]), model.apply(r.depth, rng), P[i], intr, r.rgb, name=f"pose {i}")
 
     noise_file = [Path(opts.noise)] if Path(opts.noise).is_file() else []  # an input too: never replaced
-    return write_dataset(frames(), out, source=str(mesh), source_format="render", drops=DropLog(),
-                         depth_scale=5000.0, force=opts.force, inputs=(mesh, poses_file, *noise_file),
-                         extra={"gt_mesh": str(Path(mesh).resolve()), "poses_file": str(Path(poses_file).resolve()),
-                                "pose_indices": idx.tolist(), "noise": model.to_dict(), "noise_seed": opts.seed},
-                         on_frame=on_start(len(idx)) if on_start else None)
+    return write_dataset(
+        frames(),
+        out,
+        source=str(mesh),
+        source_format="render",
+        drops=DropLog(),
+        depth_scale=5000.0,
+        force=opts.force,
+        inputs=(mesh, poses_file, *noise_file),
+        extra={
+            "gt_mesh": str(Path(mesh).resolve()),
+            "poses_file": str(Path(poses_file).resolve()),
+            "pose_indices": idx.tolist(),
+            "noise": model.to_dict(),
+            "noise_seed": opts.seed,
+        },
+        on_frame=on_start(len(idx)) if on_start else None,
+    )

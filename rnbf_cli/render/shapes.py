@@ -9,6 +9,7 @@ import numpy as np
 def box_mesh(lo, hi, rgb):
     """An axis-aligned box from corner `lo` to corner `hi`, painted `rgb` (0-1), as an open3d mesh."""
     from rnbf_cli.thirdparty import open3d
+
     o3d = open3d()
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     m = o3d.geometry.TriangleMesh.create_box(*(hi - lo))

@@ -27,8 +27,15 @@ class Architecture:
 
     @classmethod
     def from_config(cls, cfg: ModelConfig, embed_dim: int) -> "Architecture":
-        return cls(embed_dim, cfg.hidden_dim, cfg.hidden_layers, cfg.concat_layer if cfg.concat_layer > 0 else -1,
-                   cfg.activation, float(cfg.softplus_beta), float(cfg.scale_output))
+        return cls(
+            embed_dim,
+            cfg.hidden_dim,
+            cfg.hidden_layers,
+            cfg.concat_layer if cfg.concat_layer > 0 else -1,
+            cfg.activation,
+            float(cfg.softplus_beta),
+            float(cfg.scale_output),
+        )
 
     @property
     def relu(self) -> bool:

@@ -42,8 +42,7 @@ def compute_bounds(batch: RayBatch, method: str, cloud=None) -> tuple[torch.Tens
             cos = (unit * batch.normals).sum(-1).abs()
             has = batch.normals.abs().sum(-1) > 0
             ray = torch.where(has[:, None], ray * cos[:, None], ray)
-            direction = torch.where(has[:, None, None], batch.normals[:, None, :].expand_as(direction),
-                                    direction)
+            direction = torch.where(has[:, None, None], batch.normals[:, None, :].expand_as(direction), direction)
         bounds = ray.abs()
     bounds = torch.where(behind, -bounds, bounds)
     direction = torch.where(behind[..., None], -direction, direction)

@@ -19,14 +19,27 @@ def icosahedron_directions() -> torch.Tensor:
     """The 21 directions of an icosahedron subdivided once (vertices and edge midpoints),
     one of each antipodal pair, as in Mip-NeRF 360's basis. (21, 3) float64 unit rows."""
     p = (1 + math.sqrt(5)) / 2
-    verts = torch.tensor([[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-                          [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]],
-                         dtype=torch.float64)
+    verts = torch.tensor(
+        [
+            [-1, p, 0],
+            [1, p, 0],
+            [-1, -p, 0],
+            [1, -p, 0],
+            [0, -1, p],
+            [0, 1, p],
+            [0, -1, -p],
+            [0, 1, -p],
+            [p, 0, -1],
+            [p, 0, 1],
+            [-p, 0, -1],
+            [-p, 0, 1],
+        ],
+        dtype=torch.float64,
+    )
     verts = verts / verts.norm(dim=1, keepdim=True)
     d = torch.cdist(verts, verts)
     edge = d[d > 1e-6].min()
-    mids = [(verts[i] + verts[j]) / 2 for i in range(12) for j in range(i + 1, 12)
-            if abs(d[i, j] - edge) < 1e-6]
+    mids = [(verts[i] + verts[j]) / 2 for i in range(12) for j in range(i + 1, 12) if abs(d[i, j] - edge) < 1e-6]
     allv = torch.cat([verts, torch.stack(mids)])
     allv = allv / allv.norm(dim=1, keepdim=True)
     keep = []
@@ -87,24 +100,24 @@ class PEFused:
         xs = xr.mul_(self.scale)
         arg = ((xs @ self.dirs)[:, None, :] * self.freqs[None, :, None]).reshape(n, -1)
         emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
-        torch.sin(arg, out=emb[:, :self.FD])
-        torch.cos(arg, out=emb[:, self.FD:2 * self.FD])
-        emb[:, 2 * self.FD:] = xs
+        torch.sin(arg, out=emb[:, : self.FD])
+        torch.cos(arg, out=emb[:, self.FD : 2 * self.FD])
+        emb[:, 2 * self.FD :] = xs
         return emb, emb
 
     def input_grad(self, emb, g_emb: torch.Tensor) -> torch.Tensor:
         FD = self.FD
-        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
-        q = torch.mul(g_emb[:, :FD], cs).addcmul_(g_emb[:, FD:2 * FD], sn, value=-1.0)  # ds/d(arg)
-        return torch.addmm(g_emb[:, 2 * FD:], q, self.J_arg).mul_(self.scale)
+        sn, cs = emb[:, :FD], emb[:, FD : 2 * FD]
+        q = torch.mul(g_emb[:, :FD], cs).addcmul_(g_emb[:, FD : 2 * FD], sn, value=-1.0)  # ds/d(arg)
+        return torch.addmm(g_emb[:, 2 * FD :], q, self.J_arg).mul_(self.scale)
 
     def grad_adjoint(self, emb, grad_bar: torch.Tensor) -> torch.Tensor:
         """d(grad . grad_bar)/d(g_emb)."""
         FD = self.FD
-        sn, cs = emb[:, :FD], emb[:, FD:2 * FD]
+        sn, cs = emb[:, :FD], emb[:, FD : 2 * FD]
         q_bar = torch.mm(grad_bar, self.J_arg.T).mul_(self.scale)  # d/d(ds/d(arg))
         ge_bar = torch.empty(emb.shape[0], self.E, dtype=emb.dtype, device=emb.device)
         torch.mul(q_bar, cs, out=ge_bar[:, :FD])
-        torch.mul(q_bar, sn, out=ge_bar[:, FD:2 * FD]).neg_()
-        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD:])
+        torch.mul(q_bar, sn, out=ge_bar[:, FD : 2 * FD]).neg_()
+        torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD :])
         return ge_bar

@@ -41,9 +41,18 @@ class PixelRays:
         self.dirs = torch.from_numpy(pixel_directions(intr).reshape(-1, 3).astype(np.float32)).to(device)
 
 
-def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray | None, pose: np.ndarray,
-                     floor_mask: np.ndarray, min_depth: float, max_depth: float, device,
-                     keep_floor: bool = False) -> TrainFrame:
+def make_train_frame(
+    index,
+    timestamp,
+    depth: np.ndarray,
+    normals: np.ndarray | None,
+    pose: np.ndarray,
+    floor_mask: np.ndarray,
+    min_depth: float,
+    max_depth: float,
+    device,
+    keep_floor: bool = False,
+) -> TrainFrame:
     """`keep_floor`: also hold the floor pixels' rays, as free-space evidence (floor_free_rays).
     `normals` None: a frame that only feeds the frame cloud (OnlineSDF.observe_frame)."""
     in_range = (depth >= min_depth) & (depth <= max_depth)
@@ -55,6 +64,14 @@ def make_train_frame(index, timestamp, depth: np.ndarray, normals: np.ndarray | 
         flat = np.flatnonzero(in_range & floor_mask)
         floor_idx = torch.from_numpy(flat).to(device)
         floor_depth = torch.from_numpy(depth.reshape(-1)[flat].astype(np.float32)).to(device)
-    return TrainFrame(index, float(timestamp), dt, None if normals is None else torch.from_numpy(normals).to(device),
-                      torch.from_numpy(pose.astype(np.float32)).to(device), valid, int(floor_mask.sum()),
-                      floor_idx, floor_depth)
+    return TrainFrame(
+        index,
+        float(timestamp),
+        dt,
+        None if normals is None else torch.from_numpy(normals).to(device),
+        torch.from_numpy(pose.astype(np.float32)).to(device),
+        valid,
+        int(floor_mask.sum()),
+        floor_idx,
+        floor_depth,
+    )

@@ -59,8 +59,13 @@ def bf16_operands(device: torch.device, width: int) -> bool:
     product back to float32: the operands are rounded as medium rounds them, and the result
     once more (8 bits, like its inputs). Only for the paper's wide layers: at the grid's 64
     columns a product is too short to pay for its casts."""
-    return (device.type == "cpu" and width >= 128 and torch.get_float32_matmul_precision() == "medium"
-            and _cpu_has("_is_avx512_bf16_supported") and not _cpu_has("_is_amx_tile_supported"))
+    return (
+        device.type == "cpu"
+        and width >= 128
+        and torch.get_float32_matmul_precision() == "medium"
+        and _cpu_has("_is_avx512_bf16_supported")
+        and not _cpu_has("_is_amx_tile_supported")
+    )
 
 
 class Products:
@@ -158,17 +163,17 @@ class FusedNet:
 
     def w_in(self, l: int) -> torch.Tensor:
         """The block of W_l that multiplies the previous layer (all of it, except at layer c)."""
-        return self.Wp[l][:, :self.K] if l == self.c else self.Wp[l]
+        return self.Wp[l][:, : self.K] if l == self.c else self.Wp[l]
 
     def w_emb(self) -> torch.Tensor:
-        return self.Wp[self.c][:, self.K:]
+        return self.Wp[self.c][:, self.K :]
 
     def w_in_t(self, l: int) -> torch.Tensor:
         """w_in(l) transposed."""
-        return self.WpT[l][:self.K] if l == self.c else self.WpT[l]
+        return self.WpT[l][: self.K] if l == self.c else self.WpT[l]
 
     def w_emb_t(self) -> torch.Tensor:
-        return self.WpT[self.c][self.K:]
+        return self.WpT[self.c][self.K :]
 
     def _value(self, x: torch.Tensor, keep: bool):
         """(s (n,), emb, ctx, last hidden h, each layer's input, each layer's sp'), the lists
@@ -217,7 +222,7 @@ class FusedNet:
         chunk's activations in cache (render and mesh queries need no gradient)."""
         out = torch.empty(x.shape[0], dtype=x.dtype, device=x.device)
         for i in range(0, x.shape[0], chunk):
-            out[i:i + chunk] = self._value(x[i:i + chunk], keep=False)[0]
+            out[i : i + chunk] = self._value(x[i : i + chunk], keep=False)[0]
         return out
 
     def new_accumulators(self) -> list[torch.Tensor]:
@@ -227,8 +232,8 @@ class FusedNet:
         """Add d(s_bar . s + grad_bar . grad)/d(params) to `acc` (laid out as self.params)."""
         emb, ctx, g_emb, h_last, ins, d1s, us = saved  # emb, ins and us as the products take them
         K, L, c, beta, P = self.K, self.L, self.c, self.beta, self.P
-        dW = acc[0:2 * L:2]
-        db = acc[1:2 * L:2]
+        dW = acc[0 : 2 * L : 2]
+        db = acc[1 : 2 * L : 2]
         dw_out, db_out = acc[self.n_mlp - 2], acc[self.n_mlp - 1]
         trainable = bool(self.enc.params)  # a grid: its table needs d/d(emb) too
         # -- the gradient path, in forward order: adjoint of the input-gradient walk ----------
@@ -275,7 +280,7 @@ class FusedNet:
             elif trainable:  # the embedding's own gradient, only where it has parameters
                 emb_bar = P.mm(zb, self.Wp[0]) if emb_bar is None else P.addmm_(emb_bar, zb, self.Wp[0])
         if trainable:
-            self.enc.param_backward(ctx, emb_bar, g_emb, grad_bar, acc[self.n_mlp:])
+            self.enc.param_backward(ctx, emb_bar, g_emb, grad_bar, acc[self.n_mlp :])
 
 
 class _FusedSDF(torch.autograd.Function):
@@ -381,6 +386,7 @@ def _on_workers(workers: int, fn, parts):
         torch.set_num_threads(1)
         with torch.no_grad():  # grad mode is per thread: the fused passes build no graph
             return fn(part)
+
     try:
         return [f.result() for f in [pool.submit(run, p) for p in parts]]
     finally:
@@ -433,8 +439,7 @@ def fused_values(model, x: torch.Tensor) -> torch.Tensor:
     return FusedNet(model).values(x, chunk)
 
 
-def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None,
-               loss_grads=None):
+def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None, loss_grads=None):
     """(mean loss, per-sample loss, {term: mean}) with `loss_fn(s, grad, *inputs)` as in
     losses.total_loss; `loss.backward()` fills the weights' .grad as the reference would.
     `loss_grads(s, grad, *inputs)`, where given, is the same loss with its derivatives in closed
@@ -443,6 +448,5 @@ def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn
     if chunk is None:  # the encoding's CPU chunk (the grid's model takes larger ones); a GPU's batch is one
         chunk = net.enc.loss_chunk() if x.device.type == "cpu" else max(1, x.shape[0])
     info: dict = {}
-    loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), (loss_fn, loss_grads), int(chunk), info, net,
-                            *net.params)
+    loss = _FusedLoss.apply(x, tuple(t.contiguous() for t in inputs), (loss_fn, loss_grads), int(chunk), info, net, *net.params)
     return loss, info["per"], info["terms"]

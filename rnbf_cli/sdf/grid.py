@@ -47,8 +47,9 @@ class GridEncoding(torch.nn.Module):
 
     @classmethod
     def from_config(cls, cfg: ModelConfig) -> "GridEncoding":
-        return cls(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_coarse_cell, cfg.grid_fine_cell,
-                   cfg.scale_input)
+        return cls(
+            cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_coarse_cell, cfg.grid_fine_cell, cfg.scale_input
+        )
 
     def __init__(self, levels: int, features: int, log2_table: int, coarse: float, fine: float, scale_input: float):
         super().__init__()
@@ -194,8 +195,8 @@ class GridFused:
         for c in range(1, 8):
             feat.addcmul_(w[c], f[:, c])
         emb = torch.empty(n, self.E, dtype=xr.dtype, device=xr.device)
-        emb[:, :self.LF] = feat.permute(2, 1, 0).reshape(n, self.LF)
-        emb[:, self.LF:] = xr * self.scale
+        emb[:, : self.LF] = feat.permute(2, 1, 0).reshape(n, self.LF)
+        emb[:, self.LF :] = xr * self.scale
         return emb, _Pieces(idx, w, f, parts)
 
     def _jacobian(self, ctx: _Pieces) -> torch.Tensor:
@@ -212,23 +213,24 @@ class GridFused:
     def input_grad(self, ctx: _Pieces, g_emb: torch.Tensor) -> torch.Tensor:
         """d(sdf)/dx from d(sdf)/d(emb)."""
         J = self._jacobian(ctx)
-        return torch.bmm(g_emb[:, None, :self.LF], J)[:, 0].add_(g_emb[:, self.LF:], alpha=self.scale)
+        return torch.bmm(g_emb[:, None, : self.LF], J)[:, 0].add_(g_emb[:, self.LF :], alpha=self.scale)
 
     def grad_adjoint(self, ctx: _Pieces, grad_bar: torch.Tensor) -> torch.Tensor:
         """d(grad . grad_bar)/d(g_emb): (n, E)."""
         J = self._jacobian(ctx)
         out = torch.empty(grad_bar.shape[0], self.E, dtype=grad_bar.dtype, device=grad_bar.device)
-        out[:, :self.LF] = torch.bmm(J, grad_bar[:, :, None])[:, :, 0]
-        torch.mul(grad_bar, self.scale, out=out[:, self.LF:])
+        out[:, : self.LF] = torch.bmm(J, grad_bar[:, :, None])[:, :, 0]
+        torch.mul(grad_bar, self.scale, out=out[:, self.LF :])
         return out
 
-    def param_backward(self, ctx: _Pieces, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor,
-                       acc: list[torch.Tensor]) -> None:
+    def param_backward(
+        self, ctx: _Pieces, emb_bar: torch.Tensor, g_emb: torch.Tensor, grad_bar: torch.Tensor, acc: list[torch.Tensor]
+    ) -> None:
         """Add the table's gradient to acc[0]."""
         idx, w, dw = ctx.idx, ctx.w, self._dw(ctx)
         n, L, F = idx.shape[2], self.enc.levels, self.enc.features
-        eb = emb_bar[:, :self.LF].T.reshape(L, F, n)
-        ge = g_emb[:, :self.LF].T.reshape(L, F, n)
+        eb = emb_bar[:, : self.LF].T.reshape(L, F, n)
+        ge = g_emb[:, : self.LF].T.reshape(L, F, n)
         dwg = (dw * grad_bar.T[:, None, None, :]).sum(0)  # (8, L, n)
         flat = acc[0].view(-1)
         for k in range(F):
@@ -239,4 +241,3 @@ class GridFused:
 def grid_memory_mb(levels: int, features: int, log2_table: int) -> float:
     """The table's size in MiB: the memory bound of the grid encoding."""
     return levels * features * 2**log2_table * 4 / 2**20
-

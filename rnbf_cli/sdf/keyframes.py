@@ -21,8 +21,7 @@ from rnbf_cli.sdf.sampling import sample_pixels
 
 
 @torch.no_grad()
-def render_depth(model, frame: TrainFrame, rays: PixelRays, pix: torch.Tensor, n_samples: int,
-                 min_depth: float) -> torch.Tensor:
+def render_depth(model, frame: TrainFrame, rays: PixelRays, pix: torch.Tensor, n_samples: int, min_depth: float) -> torch.Tensor:
     """Depth of the first SDF zero crossing along each pixel's ray (inf where none)."""
     far = frame.depth.reshape(-1)[pix] * 1.5 + 0.5
     t = torch.linspace(0, 1, n_samples, device=far.device)
@@ -48,8 +47,9 @@ class KeyframeSet:
     last_keyframe_time: float = -1e18
     evicted: int = 0  # keyframes dropped to stay within cfg.max_memory_mb
 
-    def is_informative(self, model, frame: TrainFrame, rays: PixelRays, min_depth: float,
-                       gen: torch.Generator) -> tuple[bool, float]:
+    def is_informative(
+        self, model, frame: TrainFrame, rays: PixelRays, min_depth: float, gen: torch.Generator
+    ) -> tuple[bool, float]:
         """(keyframe?, fraction of test rays rendered well)."""
         if not self.frames:
             return True, 0.0
@@ -97,12 +97,17 @@ class KeyframeSet:
         return [cand[int(i)] for i in pick]
 
     def state(self) -> dict:
-        return {"indices": [f.index for f in self.frames], "losses": list(self.losses),
-                "last_keyframe_time": self.last_keyframe_time, "evicted": self.evicted}
+        return {
+            "indices": [f.index for f in self.frames],
+            "losses": list(self.losses),
+            "last_keyframe_time": self.last_keyframe_time,
+            "evicted": self.evicted,
+        }
 
 
-def window(latest: list[TrainFrame], keyframes: KeyframeSet, sampling: SamplingConfig,
-           cpu_gen: torch.Generator) -> tuple[list[TrainFrame], list[int]]:
+def window(
+    latest: list[TrainFrame], keyframes: KeyframeSet, sampling: SamplingConfig, cpu_gen: torch.Generator
+) -> tuple[list[TrainFrame], list[int]]:
     """The step's frames: the newest ones, the newest keyframe not among them (when asked), and
     keyframes drawn by loss from the rest; also the keyframe positions."""
     exclude = {f.index for f in latest}

@@ -40,16 +40,19 @@ def eikonal_loss(grad: torch.Tensor, b: torch.Tensor, apply_dist: float) -> torc
 
 
 def _near_surface_weight(cfg: LossConfig) -> float:
-    return cfg.trunc_weight / cfg.huber_delta if cfg.near_surface == "huber" and cfg.huber_per_delta \
-        else cfg.trunc_weight
+    return cfg.trunc_weight / cfg.huber_delta if cfg.near_surface == "huber" and cfg.huber_per_delta else cfg.trunc_weight
 
 
 def _per_and_terms(free, fs, ns, gl, el, cfg: LossConfig) -> tuple[torch.Tensor, dict]:
     """The per-sample loss and its logged terms, from the terms per sample."""
     per = torch.where(free, fs, ns) + cfg.grad_weight * gl + cfg.eik_weight * el
     n = per.numel()
-    terms = {"free_space": torch.where(free, fs, 0).sum() / n, "near_surface": torch.where(free, 0, ns).sum() / n,
-             "gradient": cfg.grad_weight * gl.mean(), "eikonal": cfg.eik_weight * el.mean()}
+    terms = {
+        "free_space": torch.where(free, fs, 0).sum() / n,
+        "near_surface": torch.where(free, 0, ns).sum() / n,
+        "gradient": cfg.grad_weight * gl.mean(),
+        "eikonal": cfg.eik_weight * el.mean(),
+    }
     return per, terms
 
 

@@ -40,8 +40,14 @@ def warm_up_math_kernels() -> None:
         return
     t = torch.linspace(-30.0, 30.0, 1 << 16)
     # the ones the embedding, both model paths and the losses use
-    for fn in (torch.sin, torch.cos, torch.exp, torch.sigmoid, lambda v: torch.log(v.abs() + 1.0),
-               lambda v: F.softplus(v, beta=100.0)):
+    for fn in (
+        torch.sin,
+        torch.cos,
+        torch.exp,
+        torch.sigmoid,
+        lambda v: torch.log(v.abs() + 1.0),
+        lambda v: F.softplus(v, beta=100.0),
+    ):
         fn(t)
     _warmed_up = True
 
@@ -108,6 +114,7 @@ class SDFModel(torch.nn.Module):
         """SDF values (N,) without a graph, through the fused value pass (sdf/fused.py): the same
         function as `forward`, ~1.8x faster on a CPU (the keyframe test's render, mesh queries)."""
         from rnbf_cli.sdf.fused import fused_values
+
         return fused_values(self, x)
 
     def sdf_and_grad_reference(self, x: torch.Tensor, create_graph: bool = True):
@@ -121,6 +128,7 @@ class SDFModel(torch.nn.Module):
     def sdf_and_grad_fast(self, x: torch.Tensor):
         """The fused pass with a hand-derived backward (sdf/fused.py): same function, faster."""
         from rnbf_cli.sdf.fused import fused_sdf_and_grad
+
         return fused_sdf_and_grad(self, x)
 
     def sdf_and_grad(self, x: torch.Tensor, fast: bool = True):

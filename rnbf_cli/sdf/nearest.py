@@ -15,6 +15,7 @@ def nearest_surface(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 2048) ->
     where two surface points are equally near."""
     if pts.device.type == "cpu":
         from rnbf_cli.geometry.nearest import NearestPoints
+
         _, idx = NearestPoints(surf.detach().numpy()).query(pts.detach().numpy())
         return torch.from_numpy(idx)
     return nearest_surface_brute(pts, surf, chunk)
@@ -32,5 +33,5 @@ def nearest_surface_brute(pts: torch.Tensor, surf: torch.Tensor, chunk: int = 20
     p_aug = torch.cat([pts, torch.ones_like(pts[:, :1])], dim=1)
     near = torch.empty(pts.shape[0], dtype=torch.long, device=pts.device)
     for i in range(0, pts.shape[0], chunk):
-        near[i:i + chunk] = (p_aug[i:i + chunk] @ s_aug.T).min(dim=1).indices
+        near[i : i + chunk] = (p_aug[i : i + chunk] @ s_aug.T).min(dim=1).indices
     return near

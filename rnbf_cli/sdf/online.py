@@ -1,10 +1,10 @@
 """`OnlineSDF`: the RNBF method as a small library object.
 
-    sdf = OnlineSDF(config, intrinsics)
-    sdf.add_frame(frame)        # floor-mask it, test it as a keyframe, put it in the window
-    losses = sdf.step()         # one optimiser step on the replay window
-    d, g = sdf.query(points)    # SDF and gradient anywhere, as the controller asks
-    sdf.save(path); OnlineSDF.load(path, intrinsics)
+sdf = OnlineSDF(config, intrinsics)
+sdf.add_frame(frame)        # floor-mask it, test it as a keyframe, put it in the window
+losses = sdf.step()         # one optimiser step on the replay window
+d, g = sdf.query(points)    # SDF and gradient anywhere, as the controller asks
+sdf.save(path); OnlineSDF.load(path, intrinsics)
 """
 
 from __future__ import annotations
@@ -97,8 +97,9 @@ class OnlineSDF:
         self.keyframes = KeyframeSet(config.keyframes)
         s = config.sampling
         self.cloud = SurfaceCloud(s.bound_keyframe_points, seed, self.rays, s.bound_margin)
-        self.frame_cloud = FrameCloud(s.bound_frame_points, seed, self.rays, s.bound_frame_voxel, s.bound_margin,
-                                      s.bound_range_margin)
+        self.frame_cloud = FrameCloud(
+            s.bound_frame_points, seed, self.rays, s.bound_frame_voxel, s.bound_margin, s.bound_range_margin
+        )
         self.frozen: SDFModel | None = None  # the keyframe test's model (iSDF), see _test_model
         self.freeze_next = False  # a keyframe came since the copy: take a new one when due
         self.since_keyframe = 0  # updates since the newest keyframe
@@ -126,13 +127,11 @@ class OnlineSDF:
             if tf.valid_idx.numel() == 0:
                 return False
             # without a normal map (no floor test read one), normals at the drawn pixels only
-            at = None if tf.normals is not None else \
-                (lambda pix: normals_at(frame.depth, self.intr, frame.pose, pix.cpu()))
+            at = None if tf.normals is not None else (lambda pix: normals_at(frame.depth, self.intr, frame.pose, pix.cpu()))
             self.frame_cloud.add(tf, at)
         return True
 
-    def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None,
-                     normal_map: bool = True) -> tuple[TrainFrame, np.ndarray]:
+    def _train_frame(self, frame: Frame, floor_mask: np.ndarray | None, normal_map: bool = True) -> tuple[TrainFrame, np.ndarray]:
         """The frame as training reads it (normals, the floor masked out, valid pixels), and its
         floor mask. `normal_map` False: the normals only where the floor test reads them."""
         s = self.cfg.sampling
@@ -141,8 +140,18 @@ class OnlineSDF:
             normals = depth_normals(frame.depth, self.intr, frame.pose)
         if floor_mask is None:
             floor_mask = self.floor.mask(frame.rgb, frame.depth, frame.pose, self.intr, normals)
-        tf = make_train_frame(frame.index, frame.timestamp, frame.depth, normals, frame.pose, floor_mask,
-                              s.min_depth, s.max_depth, self.device, keep_floor=s.floor_free_rays > 0)
+        tf = make_train_frame(
+            frame.index,
+            frame.timestamp,
+            frame.depth,
+            normals,
+            frame.pose,
+            floor_mask,
+            s.min_depth,
+            s.max_depth,
+            self.device,
+            keep_floor=s.floor_free_rays > 0,
+        )
         return tf, floor_mask
 
     def _add_frame(self, frame: Frame, floor_mask: np.ndarray | None) -> dict:
@@ -156,14 +165,13 @@ class OnlineSDF:
         evicted = self.keyframes.add(tf) if is_kf else []
         if is_kf:
             self.freeze_next, self.since_keyframe = True, 0
-        self.latest = (self.latest + [tf])[-s.window_latest:]
+        self.latest = (self.latest + [tf])[-s.window_latest :]
         if s.bound_frame_points > 0:
             self.frame_cloud.add(tf)
         self.floor_masks[tf.index] = np.packbits(floor_mask)
         held = {f.index for f in self.latest} | {f.index for f in self.keyframes.frames}
         self.floor_masks = {k: v for k, v in self.floor_masks.items() if k in held}
-        return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels,
-                "evicted": evicted}
+        return {"used": True, "keyframe": is_kf, "good_fraction": good, "floor_pixels": tf.floor_pixels, "evicted": evicted}
 
     def _test_model(self) -> SDFModel:
         """The model the keyframe test renders with. iSDF's: a copy taken when the frame after a
@@ -203,8 +211,9 @@ class OnlineSDF:
         cfg = self.cfg
         lap = Stopwatch(timings, self.device)
         frames, chosen = window(self.latest, self.keyframes, cfg.sampling, self.cpu_gen)  # pick the window
-        replay = self.frame_cloud.replay_rays(cfg.sampling.cloud_rays, self.gen, self.device) \
-            if cfg.sampling.cloud_rays > 0 else None  # the whole map seen so far, a few rays of it
+        replay = (
+            self.frame_cloud.replay_rays(cfg.sampling.cloud_rays, self.gen, self.device) if cfg.sampling.cloud_rays > 0 else None
+        )  # the whole map seen so far, a few rays of it
         batch = sample_rays(frames, self.rays, cfg.sampling, self.gen, replay)  # sample rays and points
         lap("sampling")
         cloud = None
@@ -233,7 +242,7 @@ class OnlineSDF:
                 for a, p in zip(self.average.parameters(), self.model.parameters()):
                     a.lerp_(p, 1.0 - keep)
         lap("optimiser")
-        self._update_keyframe_losses(per.detach()[:batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
+        self._update_keyframe_losses(per.detach()[: batch.z.numel()].reshape(batch.z.shape), batch.frame_ids, frames)
         self.steps += 1
         self.since_keyframe += 1
         terms["total"] = loss.detach()
@@ -264,18 +273,27 @@ class OnlineSDF:
     # -- persistence -------------------------------------------------------------------------
     def state(self) -> dict:
         return {
-            "model": self.model.state_dict(), "optim": self.optim.state_dict(),
-            "gen": self.gen.get_state(), "cpu_gen": self.cpu_gen.get_state(),
-            "keyframes": self.keyframes.state(), "latest": [f.index for f in self.latest],
-            "floor_masks": self.floor_masks, "floor": self.floor.state(), "steps": self.steps,
-            "origin_set": self.origin_set, "config": self.cfg.to_dict(),
-            "frozen": None if self.frozen is None else self.frozen.state_dict(), "freeze_next": self.freeze_next,
-            "since_keyframe": self.since_keyframe, "frame_cloud": self.frame_cloud.state(),
+            "model": self.model.state_dict(),
+            "optim": self.optim.state_dict(),
+            "gen": self.gen.get_state(),
+            "cpu_gen": self.cpu_gen.get_state(),
+            "keyframes": self.keyframes.state(),
+            "latest": [f.index for f in self.latest],
+            "floor_masks": self.floor_masks,
+            "floor": self.floor.state(),
+            "steps": self.steps,
+            "origin_set": self.origin_set,
+            "config": self.cfg.to_dict(),
+            "frozen": None if self.frozen is None else self.frozen.state_dict(),
+            "freeze_next": self.freeze_next,
+            "since_keyframe": self.since_keyframe,
+            "frame_cloud": self.frame_cloud.state(),
             "served": self.served.state_dict(),  # what a loaded field answers with (fields/neural.py)
         }
 
     def save(self, path: Path, extra: dict | None = None) -> None:
         from rnbf_cli.io import atomic_path
+
         with atomic_path(Path(path)) as tmp:
             torch.save(self.state() | (extra or {}), tmp)
 
@@ -311,8 +329,18 @@ class OnlineSDF:
                 f = frame_source(i)
                 mask = np.unpackbits(self.floor_masks[i], count=f.depth.size).reshape(f.depth.shape).astype(bool)
                 normals = depth_normals(f.depth, self.intr, f.pose)
-                cache[i] = make_train_frame(f.index, f.timestamp, f.depth, normals, f.pose, mask,
-                                            s.min_depth, s.max_depth, self.device, keep_floor=s.floor_free_rays > 0)
+                cache[i] = make_train_frame(
+                    f.index,
+                    f.timestamp,
+                    f.depth,
+                    normals,
+                    f.pose,
+                    mask,
+                    s.min_depth,
+                    s.max_depth,
+                    self.device,
+                    keep_floor=s.floor_free_rays > 0,
+                )
             return cache[i]
 
         kf = state["keyframes"]
@@ -361,6 +389,7 @@ class Stopwatch:
 
     def __init__(self, timings: dict[str, list[float]] | None, device: torch.device):
         import time
+
         self.timings, self.clock, self.device = timings, time.perf_counter, device
         self.last = self.clock() if timings is not None else 0.0
 
@@ -379,8 +408,7 @@ def batch_loss(model: SDFModel, points, bounds, g_target, g_valid, cfg: Config):
     loss.backward(): the fused chunked pass (sdf/fused.py) or the plain autograd reference."""
     loss_fn = partial(total_loss, cfg=cfg.loss)
     if cfg.train.fast:
-        return fused_loss(model, points, (bounds, g_target, g_valid), loss_fn,
-                          loss_grads=partial(total_loss_grads, cfg=cfg.loss))
+        return fused_loss(model, points, (bounds, g_target, g_valid), loss_fn, loss_grads=partial(total_loss_grads, cfg=cfg.loss))
     s, g = model.sdf_and_grad_reference(points)
     return loss_fn(s, g, bounds, g_target, g_valid)
 
@@ -393,7 +421,7 @@ def query_model(model: SDFModel, points, chunk: int = 65536) -> tuple[np.ndarray
     sdf = np.empty(pts.shape[0], np.float32)
     grad = np.empty((pts.shape[0], 3), np.float32)
     for i in range(0, pts.shape[0], chunk):
-        s, g = model.sdf_and_grad_fast(pts[i:i + chunk])
-        sdf[i:i + chunk] = s.cpu().numpy()
-        grad[i:i + chunk] = g.cpu().numpy()
+        s, g = model.sdf_and_grad_fast(pts[i : i + chunk])
+        sdf[i : i + chunk] = s.cpu().numpy()
+        grad[i : i + chunk] = g.cpu().numpy()
     return sdf, grad

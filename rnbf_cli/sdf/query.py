@@ -43,13 +43,20 @@ class SmallBatchQuery:
             F21 = len(self.freqs) * self.dirs.shape[1]
             K = self.Ws[0].shape[0]
             E = 2 * F21 + 3
-            b = {"arg": np.empty((n, len(self.freqs), self.dirs.shape[1]), np.float32),
-                 "emb": np.empty((n, E), np.float32), "cat": np.empty((n, K + E), np.float32),
-                 "z": [np.empty((n, K), np.float32) for _ in self.Ws],
-                 "e": np.empty((n, K), np.float32), "d1": [np.empty((n, K), np.float32) for _ in self.Ws],
-                 "h": np.empty((n, K), np.float32), "u": np.empty((n, K), np.float32),
-                 "gin": np.empty((n, K + E), np.float32), "sn": np.empty((n, F21), np.float32),
-                 "cs": np.empty((n, F21), np.float32), "q": np.empty((n, F21), np.float32)}
+            b = {
+                "arg": np.empty((n, len(self.freqs), self.dirs.shape[1]), np.float32),
+                "emb": np.empty((n, E), np.float32),
+                "cat": np.empty((n, K + E), np.float32),
+                "z": [np.empty((n, K), np.float32) for _ in self.Ws],
+                "e": np.empty((n, K), np.float32),
+                "d1": [np.empty((n, K), np.float32) for _ in self.Ws],
+                "h": np.empty((n, K), np.float32),
+                "u": np.empty((n, K), np.float32),
+                "gin": np.empty((n, K + E), np.float32),
+                "sn": np.empty((n, F21), np.float32),
+                "cs": np.empty((n, F21), np.float32),
+                "q": np.empty((n, F21), np.float32),
+            }
             self._buffers[n] = b
         return b
 
@@ -57,7 +64,7 @@ class SmallBatchQuery:
         p = np.asarray(points, np.float32).reshape(-1, 3)
         n = p.shape[0]
         if n > self.max_batch:
-            out = [self(p[i:i + self.max_batch]) for i in range(0, n, self.max_batch)]
+            out = [self(p[i : i + self.max_batch]) for i in range(0, n, self.max_batch)]
             return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
         b = self._buf(n)
         xs = (p - self.origin) * self.scale
@@ -73,7 +80,7 @@ class SmallBatchQuery:
         np.sin(arg, out=b["sn"])
         np.cos(arg, out=b["cs"])
         emb = b["emb"]
-        emb[:, :F21], emb[:, F21:2 * F21], emb[:, 2 * F21:] = b["sn"], b["cs"], xs
+        emb[:, :F21], emb[:, F21 : 2 * F21], emb[:, 2 * F21 :] = b["sn"], b["cs"], xs
         h = emb
         for layer, (WT, bias) in enumerate(zip(self.WsT, self.bs)):
             if self.arch.takes_embedding(layer):
@@ -121,6 +128,6 @@ class SmallBatchQuery:
         g_emb = g if g_emb is None else g_emb + g
         q = b["q"]
         np.multiply(g_emb[:, :F21], b["cs"], out=q)
-        q -= g_emb[:, F21:2 * F21] * b["sn"]
+        q -= g_emb[:, F21 : 2 * F21] * b["sn"]
         qf = (q.reshape(n, len(self.freqs), -1) * self.freqs[None, :, None]).sum(1)
-        return self.scale * (qf @ self.dirs.T + g_emb[:, 2 * F21:])
+        return self.scale * (qf @ self.dirs.T + g_emb[:, 2 * F21 :])

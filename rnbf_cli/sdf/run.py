@@ -34,8 +34,16 @@ from rnbf_cli.version import __version__
 __all__ = ["Interrupted", "RunProgress", "RunState", "StopFlag", "TrainingJob", "resume_target", "train_run"]
 
 LOSS_TERMS = ("total", "free_space", "near_surface", "gradient", "eikonal")
-SUMMARY_ROWS = ("updates", "frames_used", "frames_skipped", "keyframes", SNAPSHOTS, "wall_s",
-                "updates_per_s", "real_time_factor")  # what `rnbf train` prints, in order
+SUMMARY_ROWS = (
+    "updates",
+    "frames_used",
+    "frames_skipped",
+    "keyframes",
+    SNAPSHOTS,
+    "wall_s",
+    "updates_per_s",
+    "real_time_factor",
+)  # what `rnbf train` prints, in order
 
 
 class Diverged(InputError):
@@ -104,8 +112,15 @@ def make_clock(cfg: Config, stamps: np.ndarray, decisions: dict[int, bool]):
 class TrainingJob:
     """One run: the dataset, the trainer, its clock, its state and the folder it writes."""
 
-    def __init__(self, ds: Dataset, writer: RunWriter, cfg: Config, resume: bool,
-                 observer: TrainingObserver | None = None, preset: str | None = None):
+    def __init__(
+        self,
+        ds: Dataset,
+        writer: RunWriter,
+        cfg: Config,
+        resume: bool,
+        observer: TrainingObserver | None = None,
+        preset: str | None = None,
+    ):
         self.ds, self.writer, self.cfg = ds, writer, cfg
         self.observer = observer or TrainingObserver()
         self.up = writer.read().up_axis(ds.poses) if resume else resolve_up(cfg.floor.up, ds.poses)
@@ -117,21 +132,31 @@ class TrainingJob:
             writer.write_config(cfg)
         self.clock = make_clock(cfg, ds.timestamps, self.state.keyframe_decisions)
         self.offset = np.asarray(cfg.train.probe_offset, np.float32)
-        self.meta = {"rnbf": __version__, "method": "neural", "torch": torch.__version__,
-                     "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
-                     "dataset": str(ds.root.resolve()), "frames_in_dataset": len(ds), "device": str(self.sdf.device),
-                     "seed": cfg.train.seed, "clock": cfg.train.clock, "rate_hz": cfg.train.rate,
-                     "up": [float(v) for v in self.up],
-                     # the preset the config was built on (None: a config given whole, e.g. by a test)
-                     "preset": writer.read().meta.get("preset") if resume else preset}
+        self.meta = {
+            "rnbf": __version__,
+            "method": "neural",
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+            "machine": platform.processor() or platform.machine(),
+            "dataset": str(ds.root.resolve()),
+            "frames_in_dataset": len(ds),
+            "device": str(self.sdf.device),
+            "seed": cfg.train.seed,
+            "clock": cfg.train.clock,
+            "rate_hz": cfg.train.rate,
+            "up": [float(v) for v in self.up],
+            # the preset the config was built on (None: a config given whole, e.g. by a test)
+            "preset": writer.read().meta.get("preset") if resume else preset,
+        }
 
     def _restore(self) -> None:
         saved = self.writer.load_checkpoint()
         try:
             self.sdf.restore(saved, self.ds.__getitem__)
         except (KeyError, ValueError) as err:  # e.g. an optimiser of another layout: another rnbf wrote it
-            raise InputError(f"{self.writer.target}: its checkpoint does not fit this rnbf's trainer ({err}); "
-                             f"train the run again with --force") from None
+            raise InputError(
+                f"{self.writer.target}: its checkpoint does not fit this rnbf's trainer ({err}); train the run again with --force"
+            ) from None
         self.state = RunState(**saved["run"])
         self.writer.truncate_logs(self.state.update)
 
@@ -221,23 +246,39 @@ class TrainingJob:
         newest = self.sdf.latest[-1]
         line = None
         if tick.update % self.cfg.train.log_every == 0:
-            line = {"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "new_frame": tick.frame,
-                    "keyframe": bool(added and added["keyframe"]), "n_keyframes": len(self.sdf.keyframes.frames),
-                    "step_ms": round(step_ms, 3)}
+            line = {
+                "update": tick.update,
+                "t": round(tick.time, 6),
+                "frame": newest.index,
+                "new_frame": tick.frame,
+                "keyframe": bool(added and added["keyframe"]),
+                "n_keyframes": len(self.sdf.keyframes.frames),
+                "step_ms": round(step_ms, 3),
+            }
             if added and added.get("evicted"):
                 line["evicted"] = added["evicted"]  # keyframes dropped to stay within the memory budget
             line.update({k: float(v) for k, v in terms.items()})
             if not math.isfinite(line["total"]):
-                raise Diverged(f"{self.ds.root}: training diverged at update {tick.update} (loss {line['total']}); "
-                                 f"check the dataset's poses, intrinsics and depth scale")
+                raise Diverged(
+                    f"{self.ds.root}: training diverged at update {tick.update} (loss {line['total']}); "
+                    f"check the dataset's poses, intrinsics and depth scale"
+                )
             logs.update(line)
             self.state.last_log = line
         cam = newest.position.cpu().numpy()
         pts = np.stack([cam, cam + self.offset])
         d, g = self.sdf.query(pts)
-        probe = {"update": tick.update, "t": round(tick.time, 6), "frame": newest.index, "camera": cam.tolist(),
-                 "camera_sdf": float(d[0]), "camera_grad": g[0].tolist(), "robot": pts[1].tolist(),
-                 "robot_sdf": float(d[1]), "robot_grad": g[1].tolist()}
+        probe = {
+            "update": tick.update,
+            "t": round(tick.time, 6),
+            "frame": newest.index,
+            "camera": cam.tolist(),
+            "camera_sdf": float(d[0]),
+            "camera_grad": g[0].tolist(),
+            "robot": pts[1].tolist(),
+            "robot_sdf": float(d[1]),
+            "robot_grad": g[1].tolist(),
+        }
         logs.probe(probe)
         self.observer.update(tick.update, tick.time, line, probe, self.sdf)
 
@@ -252,10 +293,10 @@ class TrainingJob:
             return
         if next_time is not None and next_time <= st.time + 1e-9:
             return
-        state = {"model": self.sdf.served.state_dict(), "config": self.cfg.to_dict(), "time": st.time,
-                 "update": st.update - 1}
-        st.snapshots = self.writer.save_snapshot(st.snapshots, state, {"time": round(st.time, 6),
-                                                 "update": st.update - 1, "frames_seen": st.last_frame + 1})
+        state = {"model": self.sdf.served.state_dict(), "config": self.cfg.to_dict(), "time": st.time, "update": st.update - 1}
+        st.snapshots = self.writer.save_snapshot(
+            st.snapshots, state, {"time": round(st.time, 6), "update": st.update - 1, "frames_seen": st.last_frame + 1}
+        )
         st.next_snapshot += every * (1 + np.floor((st.time - st.next_snapshot) / every))
 
     def _checkpoint(self) -> None:
@@ -276,34 +317,55 @@ class TrainingJob:
         self._checkpoint()
         self.writer.write_meta(self.meta | {"status": "interrupted", "updates": self.state.update})
         kept = " (the run it replaces is kept until it completes)" if self.writer.path != self.writer.target else ""
-        raise Interrupted(f"{self.writer.target}: interrupted after update {self.state.update}; checkpoint written{kept}. "
-                          f"Continue with: rnbf train --resume {self.writer.target}")
+        raise Interrupted(
+            f"{self.writer.target}: interrupted after update {self.state.update}; checkpoint written{kept}. "
+            f"Continue with: rnbf train --resume {self.writer.target}"
+        )
 
     def _finish(self) -> dict:
         st, cfg = self.state, self.cfg
         if not self.sdf.has_frames:
-            raise InputError(f"{self.ds.root}: no frame has valid depth within "
-                             f"[{cfg.sampling.min_depth}, {cfg.sampling.max_depth}] m outside the floor mask")
+            raise InputError(
+                f"{self.ds.root}: no frame has valid depth within "
+                f"[{cfg.sampling.min_depth}, {cfg.sampling.max_depth}] m outside the floor mask"
+            )
         self.writer.save_model(self.sdf.state() | {"run": dataclasses.asdict(st)})
         self._checkpoint()
         self.writer.write_floor(self.sdf.floor)
         sequence_s = float(self.ds.timestamps[-1] - self.ds.timestamps[0])
-        summary = {"updates": st.update, "frames_used": st.frames_used, "frames_skipped": st.frames_skipped,
-                   "skipped_frames_in_cloud": st.frames_in_cloud,
-                   "keyframes": len(self.sdf.keyframes.frames), "keyframes_evicted": self.sdf.keyframes.evicted,
-                   "keyframe_mb": round(self.sdf.keyframes.nbytes / 2**20, 3), SNAPSHOTS: len(st.snapshots),
-                   "bound_cloud_points": self.sdf.frame_cloud.points,
-                   "bound_cloud_mb": round(self.sdf.frame_cloud.nbytes / 2**20, 3),
-                   "wall_s": round(st.wall_s, 3), "updates_per_s": round(st.update / max(st.wall_s, 1e-9), 3),
-                   "sequence_s": sequence_s, "final_losses": {k: v for k, v in st.last_log.items() if k in LOSS_TERMS},
-                   "real_time_factor": round(st.wall_s / max(sequence_s, 1e-9), 3)}
+        summary = {
+            "updates": st.update,
+            "frames_used": st.frames_used,
+            "frames_skipped": st.frames_skipped,
+            "skipped_frames_in_cloud": st.frames_in_cloud,
+            "keyframes": len(self.sdf.keyframes.frames),
+            "keyframes_evicted": self.sdf.keyframes.evicted,
+            "keyframe_mb": round(self.sdf.keyframes.nbytes / 2**20, 3),
+            SNAPSHOTS: len(st.snapshots),
+            "bound_cloud_points": self.sdf.frame_cloud.points,
+            "bound_cloud_mb": round(self.sdf.frame_cloud.nbytes / 2**20, 3),
+            "wall_s": round(st.wall_s, 3),
+            "updates_per_s": round(st.update / max(st.wall_s, 1e-9), 3),
+            "sequence_s": sequence_s,
+            "final_losses": {k: v for k, v in st.last_log.items() if k in LOSS_TERMS},
+            "real_time_factor": round(st.wall_s / max(sequence_s, 1e-9), 3),
+        }
         self.writer.write_meta(self.meta | {"status": "complete"} | summary)
         return summary
 
 
-def train_run(dataset_path: Path, out: Path, cfg: Config, *, resume: bool = False, force: bool = False,
-              stop: StopFlag | None = None, on_update: Callable[[RunProgress], None] | None = None,
-              observer: TrainingObserver | None = None, preset: str | None = None) -> dict:
+def train_run(
+    dataset_path: Path,
+    out: Path,
+    cfg: Config,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    stop: StopFlag | None = None,
+    on_update: Callable[[RunProgress], None] | None = None,
+    observer: TrainingObserver | None = None,
+    preset: str | None = None,
+) -> dict:
     """Train frame by frame in replay; returns the summary. Raises Interrupted when stopped.
     `preset` names the preset `cfg` was built on, for run.json."""
     ds = Dataset(dataset_path)

@@ -42,8 +42,13 @@ def stratified(near: float, far: torch.Tensor, n: int, gen: torch.Generator) -> 
     return near + (far - near)[:, None] * bins
 
 
-def sample_rays(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig,
-                gen: torch.Generator, replay: tuple[torch.Tensor, ...] | None = None) -> RayBatch:
+def sample_rays(
+    frames: list[TrainFrame],
+    rays: PixelRays,
+    cfg: SamplingConfig,
+    gen: torch.Generator,
+    replay: tuple[torch.Tensor, ...] | None = None,
+) -> RayBatch:
     """Rays of the window's frames, then the `replay` rays (origins, directions, depths, normals;
     FrameCloud.replay_rays), which count as one more frame, numbered len(frames)."""
     dev = rays.dirs.device
@@ -89,8 +94,9 @@ def surface_points(frames: list[TrainFrame], rays: PixelRays, n: int, gen: torch
 FLOOR_GUARD = 0.05  # metres short of the floor reading: a noisy reading may lie below the floor
 
 
-def floor_free_space(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig, gen: torch.Generator,
-                     surface: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+def floor_free_space(
+    frames: list[TrainFrame], rays: PixelRays, cfg: SamplingConfig, gen: torch.Generator, surface: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """Free-space samples along rays to segmented floor pixels: (points (P, 3), bounds (P,),
     target directions (P, 3)). The floor is no obstacle, so a point above it is as far from
     obstacles as the nearest non-floor surface point of the batch (`surface`) or farther: that
@@ -103,8 +109,7 @@ def floor_free_space(frames: list[TrainFrame], rays: PixelRays, cfg: SamplingCon
     for f in frames:
         if f.floor_idx is None or f.floor_idx.numel() == 0:
             continue
-        pick = torch.randint(0, f.floor_idx.numel(), (cfg.floor_free_rays,), generator=gen,
-                             device=gen.device).to(dev)
+        pick = torch.randint(0, f.floor_idx.numel(), (cfg.floor_free_rays,), generator=gen, device=gen.device).to(dev)
         pix, depth = f.floor_idx[pick], f.floor_depth[pick]
         z = stratified(cfg.min_depth, (depth - FLOOR_GUARD).clamp(min=cfg.min_depth), max(cfg.n_strat, 1), gen)
         dirs = rays.dirs[pix] @ f.pose[:3, :3].T

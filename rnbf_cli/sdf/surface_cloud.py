@@ -11,6 +11,7 @@ to observed surface points, so the bound stays an upper bound on the distance.
 A keyframe's points are drawn with a generator seeded by the run's seed and the frame's index,
 so a resumed run rebuilds the same cloud from its keyframes without storing it.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -78,8 +79,7 @@ class FrameCloud:
     then (geometry/nearest.py).
     """
 
-    def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0,
-                 range_margin: float = 0.0):
+    def __init__(self, per_frame: int, seed: int, rays: PixelRays, voxel: float, margin: float = 0.0, range_margin: float = 0.0):
         self.per_frame, self.seed, self.rays, self.voxel, self.margin = per_frame, seed, rays, voxel, margin
         self.range_margin = range_margin  # sampling.bound_range_margin: per voxel, c r^2 / sqrt(readings)
         self._clear()
@@ -96,10 +96,10 @@ class FrameCloud:
         self._order = torch.empty(0, dtype=torch.long)  # the row of each of them
         self._index = ChangingPoints()
 
-    keys = property(lambda self: self._keys[:self.points])
-    sums = property(lambda self: self._sums[:self.points])
-    counts = property(lambda self: self._counts[:self.points])
-    views = property(lambda self: self._views[:self.points])
+    keys = property(lambda self: self._keys[: self.points])
+    sums = property(lambda self: self._sums[: self.points])
+    counts = property(lambda self: self._counts[: self.points])
+    views = property(lambda self: self._views[: self.points])
 
     @property
     def nbytes(self) -> int:
@@ -118,7 +118,7 @@ class FrameCloud:
         self._counts.index_add_(0, row, torch.ones(len(keys), dtype=torch.long))
         self._views.index_add_(0, row, views)
         self._means[rows] = (self._sums[rows] / self._counts[rows, None]).float()
-        self._index.update(self._means[:self.points].numpy(), rows.numpy(), self._order.numpy())
+        self._index.update(self._means[: self.points].numpy(), rows.numpy(), self._order.numpy())
 
     def readings(self, frame: TrainFrame, normals=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The frame's draw: (voxel key (K,), world point (K, 3), view (K, 7)), float64."""
@@ -146,7 +146,7 @@ class FrameCloud:
         n_new = int(new.sum())
         rows[new] = torch.arange(n, n + n_new)
         self._reserve(n + n_new)
-        self._keys[n:n + n_new] = uniq[new]
+        self._keys[n : n + n_new] = uniq[new]
         # merge the new keys into the sorted index: old entry i moves up by the new keys before it
         ins = pos[new]
         before = torch.bincount(ins, minlength=n + 1).cumsum(0)[:n]
@@ -165,7 +165,7 @@ class FrameCloud:
         for name in ("_keys", "_sums", "_counts", "_views", "_means"):
             old = getattr(self, name)
             grown = torch.zeros((cap, *old.shape[1:]), dtype=old.dtype)
-            grown[:self.points] = old[:self.points]
+            grown[: self.points] = old[: self.points]
             setattr(self, name, grown)
 
     def replay_rays(self, n: int, gen: torch.Generator, device) -> tuple[torch.Tensor, ...] | None:
@@ -220,9 +220,14 @@ class FrameCloud:
     def state(self) -> dict:
         """The voxels in row order, and the points the search's base tree holds (a resumed run
         searches the same trees, so it names the same nearest points)."""
-        return {"keys": self.keys.clone(), "sums": self.sums.clone(), "counts": self.counts.clone(),
-                "views": self.views.clone(), "index_points": torch.from_numpy(self._index.base_points.copy()),
-                "index_order": torch.from_numpy(self._index.base_order.copy())}
+        return {
+            "keys": self.keys.clone(),
+            "sums": self.sums.clone(),
+            "counts": self.counts.clone(),
+            "views": self.views.clone(),
+            "index_points": torch.from_numpy(self._index.base_points.copy()),
+            "index_order": torch.from_numpy(self._index.base_order.copy()),
+        }
 
     def load_state(self, state: dict) -> None:
         """A saved cloud: this class's, or one written before rows kept their first-seen order

@@ -52,10 +52,34 @@ class Campaign:
 
 
 def trial_args(scenario: Path, method: str, seed: int, out: Path, o: TrialOptions) -> tuple[str, ...]:
-    args = ["simulate-trial", str(scenario), "--method", method, "--seed", str(seed), "--out", str(out),
-            "--barrier", o.barrier, "--noise", o.noise, "--sdf-rate", f"{o.sdf_rate:g}", "--clock", o.clock,
-            "--rate", f"{o.rate:g}", "--margin", f"{o.margin:g}", "--gamma", f"{o.gamma:g}",
-            "--w-weight", f"{o.w_weight:g}", "--device", o.device]
+    args = [
+        "simulate-trial",
+        str(scenario),
+        "--method",
+        method,
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--barrier",
+        o.barrier,
+        "--noise",
+        o.noise,
+        "--sdf-rate",
+        f"{o.sdf_rate:g}",
+        "--clock",
+        o.clock,
+        "--rate",
+        f"{o.rate:g}",
+        "--margin",
+        f"{o.margin:g}",
+        "--gamma",
+        f"{o.gamma:g}",
+        "--w-weight",
+        f"{o.w_weight:g}",
+        "--device",
+        o.device,
+    ]
     if o.preset != "bare":  # named only when not the default, so earlier folders' trials stay complete
         args += ["--preset", o.preset]
     for s in o.sets:
@@ -66,6 +90,7 @@ def trial_args(scenario: Path, method: str, seed: int, out: Path, o: TrialOption
 def plan(c: Campaign, names: dict[Path, str]):
     """The cells, in table order: scenario, then method, then seed."""
     from rnbf_cli.sweep.cell import Cell
+
     cells = []
     for sc in c.scenarios:
         for m in c.methods:
@@ -74,13 +99,21 @@ def plan(c: Campaign, names: dict[Path, str]):
                 folder = (c.out / "trials" / names[sc] / f"{m}-s{s}").resolve()
                 args = trial_args(sc.resolve(), m, s, folder / TRIAL_DIR, c.opts)
                 steps = (args + (("--rerun", str(folder / RECORDING)) if c.rerun else ()),)
-                cells.append(Cell(f"{names[sc]}/{m}-s{s}", folder, steps, f"{TRIAL_DIR}/trial.json",
-                                  {"scenario": names[sc], "method": m, "seed": s}))
+                cells.append(
+                    Cell(
+                        f"{names[sc]}/{m}-s{s}",
+                        folder,
+                        steps,
+                        f"{TRIAL_DIR}/trial.json",
+                        {"scenario": names[sc], "method": m, "seed": s},
+                    )
+                )
     return cells
 
 
 def simulate(c: Campaign, executor, on_progress=None) -> dict:
     from rnbf_cli.sim.scenario import load_scenario
+
     c.validate()
     scenarios = {p: load_scenario(p) for p in c.scenarios}
     names = {p: s.name for p, s in scenarios.items()}
@@ -89,11 +122,13 @@ def simulate(c: Campaign, executor, on_progress=None) -> dict:
     # SIM is rnbf's own work folder: resumed when it is one, cleared with --force, never a folder of
     # something else, and no scenario file or scene mesh may lie in it (--force would delete it)
     from rnbf_cli.output import check_not_an_input, work_dir
+
     inputs = [*c.scenarios, *(Path(s.scene) for s in scenarios.values() if Path(s.scene).is_absolute())]
     check_not_an_input(c.out, inputs)
     for p, sc in scenarios.items():  # refuse a bad start or goal before any trial runs
         from rnbf_cli.sim.scenes import load_scene
         from rnbf_cli.sim.world import World, check_scenario
+
         check_scenario(World(load_scene(sc.scene, sc.up, sc.floor_height, where=str(p)), sc))
     with work_dir(c.out, c.force, marker=MARKER, kind="simulation folder", inputs=inputs):
         return _run_campaign(c, executor, scenarios, names, on_progress)
@@ -102,16 +137,29 @@ def simulate(c: Campaign, executor, on_progress=None) -> dict:
 def _run_campaign(c: Campaign, executor, scenarios: dict, names: dict, on_progress) -> dict:
     from rnbf_cli.io import atomic_write_json
     from rnbf_cli.sweep.runner import raise_if_failed, run_sweep
+
     cells = plan(c, names)
     start = time.perf_counter()
     outcome = run_sweep(cells, executor, on_progress)
-    trials = [_rebased(r["result"], cell.folder / TRIAL_DIR) | {"cell": r["name"]}
-              for cell, r in zip(cells, outcome.records) if r.get("status") == "done"]
-    out = {"scenarios": {names[p]: str(p) for p in c.scenarios}, "methods": c.methods, "trials_per_learned": c.trials,
-           "seed": c.seed, "options": asdict(c.opts), "executor": executor.describe(), "run": outcome.summary(),
-           "seconds": round(time.perf_counter() - start, 2), "trials": trials,
-           "failed": [{k: r.get(k) for k in ("name", "exit_code", "error", "log")} for r in outcome.failed]}
+    trials = [
+        _rebased(r["result"], cell.folder / TRIAL_DIR) | {"cell": r["name"]}
+        for cell, r in zip(cells, outcome.records)
+        if r.get("status") == "done"
+    ]
+    out = {
+        "scenarios": {names[p]: str(p) for p in c.scenarios},
+        "methods": c.methods,
+        "trials_per_learned": c.trials,
+        "seed": c.seed,
+        "options": asdict(c.opts),
+        "executor": executor.describe(),
+        "run": outcome.summary(),
+        "seconds": round(time.perf_counter() - start, 2),
+        "trials": trials,
+        "failed": [{k: r.get(k) for k in ("name", "exit_code", "error", "log")} for r in outcome.failed],
+    }
     from rnbf_cli.sim.report import write_report
+
     out["table"] = write_report(c.out, out, scenarios)
     atomic_write_json(c.out / SIM_JSON, out)
     raise_if_failed(outcome)
@@ -125,8 +173,9 @@ def _rebased(result: dict, trial_dir: Path) -> dict:
     return result | ({"files": files} if files else {})
 
 
-def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None,
-            rerun: Path | None = None) -> dict:
+def run_one(
+    scenario_path: Path, out: Path, opts: TrialOptions, force: bool = False, progress=None, rerun: Path | None = None
+) -> dict:
     """One trial into its folder: what each cell's `rnbf simulate-trial` does. `rerun`: log the
     trial live to that Rerun recording (viz/sim_live.py)."""
     from rnbf_cli.sim.outputs import write_trial
@@ -134,6 +183,7 @@ def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = Fa
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.trial import run_trial
     from rnbf_cli.sim.world import World, check_scenario
+
     opts.validate()
     sc = load_scenario(scenario_path)
     scene = load_scene(sc.scene, sc.up, sc.floor_height, where=str(scenario_path))
@@ -141,10 +191,12 @@ def run_one(scenario_path: Path, out: Path, opts: TrialOptions, force: bool = Fa
     check_scenario(world)
     from rnbf_cli.output import check_replaceable
     from rnbf_cli.sim.outputs import TRIAL_JSON
+
     check_replaceable(out, force, TRIAL_JSON, "simulation trial", "pass --force to overwrite it")
     live = None
     if rerun is not None:
         from rnbf_cli.viz.sim_live import SimRecorder
+
         live = SimRecorder(rerun, f"sim-{sc.name}-{opts.method}-s{opts.seed}", scene.mesh)
     try:
         summary, ticks, frames, learned = run_trial(sc, world, opts, progress, live)

@@ -74,6 +74,7 @@ class LearnedField(OnlineMap):
 
     def __init__(self, cfg, intrinsics, up, wall: bool):
         from rnbf_cli.sdf.online import OnlineSDF
+
         super().__init__(wall)
         self.warmup = cfg.train.warmup_iters
         self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
@@ -83,6 +84,7 @@ class LearnedField(OnlineMap):
 
     def query(self, points):
         from rnbf_cli.sdf.online import query_model
+
         return query_model(self.published, points)  # the live weights: no cached small-batch copy
 
     def _add(self, frame) -> None:
@@ -95,8 +97,13 @@ class LearnedField(OnlineMap):
 
     def _after(self, t: float) -> None:
         if t + 1e-9 >= len(self.snapshots) * SNAPSHOT_EVERY_S:
-            self.snapshots.append({"time": t, "update": self.updates,
-                                   "model": {k: v.detach().clone() for k, v in self.sdf.served.state_dict().items()}})
+            self.snapshots.append(
+                {
+                    "time": t,
+                    "update": self.updates,
+                    "model": {k: v.detach().clone() for k, v in self.sdf.served.state_dict().items()},
+                }
+            )
 
 
 class FusedTsdf(OnlineMap):
@@ -108,6 +115,7 @@ class FusedTsdf(OnlineMap):
 
     def __init__(self, cfg, intrinsics, up, wall: bool):
         from rnbf_cli.baselines.tsdf import TsdfFusion
+
         super().__init__(wall)
         self.fusion = TsdfFusion(cfg, intrinsics, np.asarray(up, float), TSDF_VOXEL_M, block_count=TSDF_BLOCKS)
         self.published = self.latest = self.fusion.field()

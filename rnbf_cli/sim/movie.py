@@ -22,6 +22,7 @@ def write_trial_movie(trial_dir: Path, scenario, out: Path, resolution: float = 
     from rnbf_cli.fields.run import Run
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.world import World
+
     trial_dir = Path(trial_dir)
     run = Run(trial_dir / "run")
     if run.is_tsdf or not run.snapshots:
@@ -66,12 +67,19 @@ def _draw(png: Path, field, plane: dict, ticks, ds, t: float, name: str) -> None
     cam.imshow(ds[i].rgb)
     cam.set_title(f"camera, t = {t:.1f} s")
     cam.axis("off")
-    im = top.imshow(sdf, origin="lower", extent=plane["extent"], cmap="RdBu",
-                    norm=TwoSlopeNorm(vmin=-VMAX_M, vcenter=0.0, vmax=VMAX_M), interpolation="nearest")
+    im = top.imshow(
+        sdf,
+        origin="lower",
+        extent=plane["extent"],
+        cmap="RdBu",
+        norm=TwoSlopeNorm(vmin=-VMAX_M, vcenter=0.0, vmax=VMAX_M),
+        interpolation="nearest",
+    )
     if sdf.min() < 0 < sdf.max():
         top.contour(sdf, levels=[0.0], colors="k", linewidths=1.2, extent=plane["extent"], origin="lower")
-    top.contour(plane["truth"], levels=[0.0], colors="0.45", linewidths=0.9, linestyles="--",
-                extent=plane["extent"], origin="lower")  # the true surfaces at this height
+    top.contour(
+        plane["truth"], levels=[0.0], colors="0.45", linewidths=0.9, linestyles="--", extent=plane["extent"], origin="lower"
+    )  # the true surfaces at this height
     xy = plane["xy"][now]
     top.plot(xy[:, 0], xy[:, 1], "-", color="magenta", lw=1.5)
     if len(xy):

@@ -16,13 +16,13 @@ COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "tsdf": "tab:orange", "parame
 # what each barrier sees, said under the table (README, rnbf simulate, has the reasons)
 BARRIER_NOTES = {
     "point": "The `point` barrier reads the field at the camera, on the robot's axis: where every ray starts, "
-             "so a learned field is best known there, but an obstacle lower than the camera (a cart, a bed) counts "
-             "only by its distance at that height, and the floor never comes near.",
+    "so a learned field is best known there, but an obstacle lower than the camera (a cart, a bed) counts "
+    "only by its distance at that height, and the floor never comes near.",
     "body": "The `body` barrier takes the minimum over the robot's axis from just above the floor: low obstacles "
-            "and an unsegmented floor count, but its lower samples lie where a forward camera has not looked "
-            "(the robot's own footprint), so a learned field answers there by extrapolation.",
+    "and an unsegmented floor count, but its lower samples lie where a forward camera has not looked "
+    "(the robot's own footprint), so a learned field answers there by extrapolation.",
     "rnbf-code": "The `rnbf-code` barrier is the RNBF authors' controller: the SDF at the camera times the cosine "
-                 "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
+    "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
 }
 
 
@@ -35,19 +35,27 @@ def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[
                 continue
             dur = [t["duration_s"] for t in ts if t["duration_s"] is not None]
             err = [t["sdf_error_mean_m"] for t in ts if t.get("sdf_error_mean_m") is not None]
-            rows.append({"scenario": sc, "method": m, "trials": len(ts),
-                         "safe_pct": 100.0 * np.mean([t["safe"] for t in ts]),
-                         "reached_pct": 100.0 * np.mean([t["reached"] for t in ts]),
-                         "duration_mean_s": float(np.mean(dur)) if dur else None,
-                         "duration_std_s": float(np.std(dur)) if dur else None,
-                         "min_clearance_m": float(min(t["min_clearance_m"] for t in ts)),
-                         "interventions": float(np.mean([t["interventions"] for t in ts])),
-                         "infeasible_ticks": float(np.mean([t["infeasible_ticks"] for t in ts])),
-                         "outcomes": {o: sum(t["outcome"] == o for t in ts)
-                                      for o in ("reached", "collided", "timeout", "left the scene")},
-                         "sdf_error_mean_m": float(np.mean(err)) if err else None,
-                         "sdf_step_ms": float(np.median([t["sdf_step_ms_median"] for t in ts]))
-                         if "sdf_step_ms_median" in ts[0] else None})
+            rows.append(
+                {
+                    "scenario": sc,
+                    "method": m,
+                    "trials": len(ts),
+                    "safe_pct": 100.0 * np.mean([t["safe"] for t in ts]),
+                    "reached_pct": 100.0 * np.mean([t["reached"] for t in ts]),
+                    "duration_mean_s": float(np.mean(dur)) if dur else None,
+                    "duration_std_s": float(np.std(dur)) if dur else None,
+                    "min_clearance_m": float(min(t["min_clearance_m"] for t in ts)),
+                    "interventions": float(np.mean([t["interventions"] for t in ts])),
+                    "infeasible_ticks": float(np.mean([t["infeasible_ticks"] for t in ts])),
+                    "outcomes": {
+                        o: sum(t["outcome"] == o for t in ts) for o in ("reached", "collided", "timeout", "left the scene")
+                    },
+                    "sdf_error_mean_m": float(np.mean(err)) if err else None,
+                    "sdf_step_ms": float(np.median([t["sdf_step_ms_median"] for t in ts]))
+                    if "sdf_step_ms_median" in ts[0]
+                    else None,
+                }
+            )
     return rows
 
 
@@ -57,15 +65,23 @@ def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
     where the `point` barrier reads the field. Per scenario and method, over its collided trials."""
     out = []
     for r in rows:
-        hit = [t["closest"] for t in trials if t["scenario"] == r["scenario"] and t["method"] == r["method"]
-               and t["outcome"] == "collided" and t.get("closest", {}).get("contact_heights_m")]
+        hit = [
+            t["closest"]
+            for t in trials
+            if t["scenario"] == r["scenario"]
+            and t["method"] == r["method"]
+            and t["outcome"] == "collided"
+            and t.get("closest", {}).get("contact_heights_m")
+        ]
         if hit:
             lo, hi = min(c["contact_heights_m"][0] for c in hit), max(c["contact_heights_m"][1] for c in hit)
             cam = sorted(f"{c['true_at_camera_m']:.2f}" for c in hit)
             cam = cam[0] if cam[0] == cam[-1] else f"{cam[0]}-{cam[-1]}"
-            out.append(f"- {r['scenario']}, {r['method']} ({len(hit)} collided): the obstacle entered the robot "
-                       f"between {lo:.2f} and {hi:.2f} m above the floor; at the camera's height "
-                       f"({hit[0]['camera_height_m']:g} m) it was {cam} m from the axis.")
+            out.append(
+                f"- {r['scenario']}, {r['method']} ({len(hit)} collided): the obstacle entered the robot "
+                f"between {lo:.2f} and {hi:.2f} m above the floor; at the camera's height "
+                f"({hit[0]['camera_height_m']:g} m) it was {cam} m from the axis."
+            )
     return ["Where the collisions touched:", *out, ""] if out else []
 
 
@@ -75,36 +91,49 @@ def _fmt(v, spec="{:.1f}", none="–"):
 
 def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
     from rnbf_cli.io import atomic_write_text
+
     names = [s.name for s in scenarios.values()]
     rows = table(sim["trials"], names, sim["methods"])
     o = sim["options"]
-    clock = ("simulated: an update takes no time on the timeline" if o["clock"] == "sim"
-             else "wall: an update lands after its measured compute time")
+    clock = (
+        "simulated: an update takes no time on the timeline"
+        if o["clock"] == "sim"
+        else "wall: an update lands after its measured compute time"
+    )
     last_seed = sim["seed"] + sim["trials_per_learned"] - 1
-    lines = ["# Closed-loop simulation", "",
-             f"Barrier `{o['barrier']}`, noise `{o['noise']}`, learned methods from the "
-             f"`{o.get('preset', 'bare')}` preset, SDF updates at {o['sdf_rate']:g} Hz on the "
-             f"`{o['clock']}` clock ({clock}), CBF-QP at {o['rate']:g} Hz, margin {o['margin']:g} m beyond the "
-             f"robot's radius, {sim['trials_per_learned']} trials per learned method (seeds {sim['seed']}.."
-             f"{last_seed}); parametric and nominal do not depend on the seed and run once.", "",
-             "| scenario | method | trials | safe % | reached % | duration (s) | outcomes | min clearance (m) "
-             "| interventions | infeasible ticks | SDF error at robot (m) | paper (scenario 1): safe / reached / duration |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Closed-loop simulation",
+        "",
+        f"Barrier `{o['barrier']}`, noise `{o['noise']}`, learned methods from the "
+        f"`{o.get('preset', 'bare')}` preset, SDF updates at {o['sdf_rate']:g} Hz on the "
+        f"`{o['clock']}` clock ({clock}), CBF-QP at {o['rate']:g} Hz, margin {o['margin']:g} m beyond the "
+        f"robot's radius, {sim['trials_per_learned']} trials per learned method (seeds {sim['seed']}.."
+        f"{last_seed}); parametric and nominal do not depend on the seed and run once.",
+        "",
+        "| scenario | method | trials | safe % | reached % | duration (s) | outcomes | min clearance (m) "
+        "| interventions | infeasible ticks | SDF error at robot (m) | paper (scenario 1): safe / reached / duration |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         dur = "–" if r["duration_mean_s"] is None else f"{r['duration_mean_s']:.1f} ± {r['duration_std_s']:.1f}"
         p = PAPER.get(r["method"])
         paper = "–" if p is None else f"{p[0]} / {p[1]} / {_fmt(p[2])}"
         outcomes = ", ".join(f"{n} {o}" for o, n in r["outcomes"].items() if n)
-        lines.append(f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} "
-                     f"| {dur} | {outcomes} | {r['min_clearance_m']:.3f} | {100 * r['interventions']:.0f} % "
-                     f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |")
+        lines.append(
+            f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} "
+            f"| {dur} | {outcomes} | {r['min_clearance_m']:.3f} | {100 * r['interventions']:.0f} % "
+            f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |"
+        )
     lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
-    lines += ["Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
-              "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "
-              "the end of the start wait to the goal, over the trials that reached it. Interventions: the share "
-              "of moving ticks where the filter changed the nominal input. SDF error: mean |learned - true| "
-              "distance from the robot's axis along its path, where the true distance is under 2 m. A trial "
-              "that leaves the scene's bounds ends there (not reached).", ""]
+    lines += [
+        "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
+        "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "
+        "the end of the start wait to the goal, over the trials that reached it. Interventions: the share "
+        "of moving ticks where the filter changed the nominal input. SDF error: mean |learned - true| "
+        "distance from the robot's axis along its path, where the true distance is under 2 m. A trial "
+        "that leaves the scene's bounds ends there (not reached).",
+        "",
+    ]
     lines += contact_lines(sim["trials"], rows)
     for sc in scenarios.values():
         png = out / f"paths_{sc.name}.png"
@@ -121,10 +150,13 @@ def _movies(out: Path, trials: list[dict], scenarios: dict) -> list[str]:
     """Per scenario, the animation of its first neural trial (rnbf before isdf, lowest seed):
     camera, learnt SDF slice and path (sim/movie.py)."""
     from rnbf_cli.sim.movie import write_trial_movie
+
     lines = []
     for sc in scenarios.values():
-        ts = sorted((t for t in trials if t["scenario"] == sc.name and t["method"] in ("rnbf", "isdf")
-                     and "run" in t.get("files", {})), key=lambda t: (t["method"] != "rnbf", t["seed"]))
+        ts = sorted(
+            (t for t in trials if t["scenario"] == sc.name and t["method"] in ("rnbf", "isdf") and "run" in t.get("files", {})),
+            key=lambda t: (t["method"] != "rnbf", t["seed"]),
+        )
         if ts:
             gif = out / f"movie_{sc.name}.gif"
             write_trial_movie(Path(ts[0]["files"]["run"]).parent, sc, gif)
@@ -148,6 +180,7 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     from rnbf_cli.plots import save_png, subplots
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.world import AXIS_STEP, World
+
     world = World(load_scene(scenario.scene, scenario.up, scenario.floor_height), scenario)
     paths = {}
     for t in trials:
@@ -162,8 +195,15 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     step = (hi[0] - lo[0]) / n
     shade = np.where(d < max(step, AXIS_STEP / 2), 1.0, np.where(d < scenario.robot.radius, 0.45, 0.0))
     fig, ax = subplots(figsize=(8, 6))  # obstacles dark, where the robot's centre collides light
-    ax.imshow(shade.reshape(gx.shape), origin="lower", extent=(lo[0], hi[0], gy.min(), gy.max()), cmap="Greys",
-              vmin=0, vmax=1.6, interpolation="nearest")
+    ax.imshow(
+        shade.reshape(gx.shape),
+        origin="lower",
+        extent=(lo[0], hi[0], gy.min(), gy.max()),
+        cmap="Greys",
+        vmin=0,
+        vmax=1.6,
+        interpolation="nearest",
+    )
     for m, ps in paths.items():
         c = COLOURS.get(m, "k")
         for i, (p, outcome) in enumerate(ps):
@@ -185,6 +225,9 @@ def plot_paths(png: Path, scenario, trials: list[dict]) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{scenario.name}: paths (x: collision; tube: one standard deviation; light grey: where the "
-                 "robot's centre would collide)", fontsize=9)
+    ax.set_title(
+        f"{scenario.name}: paths (x: collision; tube: one standard deviation; light grey: where the "
+        "robot's centre would collide)",
+        fontsize=9,
+    )
     save_png(fig, png, dpi=110, bbox_inches="tight")

@@ -81,12 +81,25 @@ class Scenario:
     events: tuple = ()
 
 
-TOP_KEYS = {"name", "scene", "up", "floor_height", "start", "goal", "goal_tolerance", "timeout_s", "wait_s",
-            "robot", "camera", "events"}
+TOP_KEYS = {
+    "name",
+    "scene",
+    "up",
+    "floor_height",
+    "start",
+    "goal",
+    "goal_tolerance",
+    "timeout_s",
+    "wait_s",
+    "robot",
+    "camera",
+    "events",
+}
 
 
 def _read_yaml(path: Path):
     import yaml
+
     try:
         return yaml.safe_load(path.read_text())
     except OSError as err:
@@ -99,8 +112,9 @@ def _read_yaml(path: Path):
 
 def _check_robot_and_camera(path: Path, sc: Scenario) -> None:
     c = sc.camera
-    if not (8 <= c.width <= 1280 and 8 <= c.height_px <= 1024 and 10 <= c.hfov_deg < 170
-            and 10 <= c.vfov_deg < 170 and c.rate > 0):
+    if not (
+        8 <= c.width <= 1280 and 8 <= c.height_px <= 1024 and 10 <= c.hfov_deg < 170 and 10 <= c.vfov_deg < 170 and c.rate > 0
+    ):
         raise ConfigError(f"{path}: camera: sides 8-1280 px, fields of view 10-170 deg and a positive rate")
     if not 0 < c.height < 10:
         raise ConfigError(f"{path}: camera.height: {c.height} m; the camera must be above the floor (0-10 m)")
@@ -121,11 +135,13 @@ def load_scenario(path: Path) -> Scenario:
             raise ConfigError(f"{path}: the scenario needs '{key}'")
     scene = str(d["scene"])
     from rnbf_cli.sim.scenes import GENERATED
+
     if scene not in GENERATED:
         scene = str((path.parent / scene).resolve()) if not Path(scene).is_absolute() else scene
     start = _numbers(path, "start", d["start"], 3)
     goal = _numbers(path, "goal", d["goal"], 2)
     from rnbf_cli.geometry.up import parse_up
+
     try:
         up = tuple(float(v) for v in parse_up(str(d.get("up", "z"))))
     except (ConfigError, TypeError, ValueError):
@@ -134,17 +150,23 @@ def load_scenario(path: Path) -> Scenario:
     if not isinstance(events, list):
         raise ConfigError(f"{path}: events: expected a list of {{at_s: T, add_box: ...}} entries, got {events!r}")
     from rnbf_cli.output import safe_name
+
     name = safe_name(d["name"] if "name" in d else path.stem, "name", str(path))  # a folder of SIM/trials
-    sc = Scenario(name=name, path=path, scene=scene, up=up,
-                  floor_height=None if d.get("floor_height") is None else _number(path, "floor_height",
-                                                                                  d["floor_height"]),
-                  start=(start[0], start[1], math.radians(start[2])), goal=tuple(goal),
-                  goal_tolerance=_number(path, "goal_tolerance", d.get("goal_tolerance", 0.3), lo=0.01),
-                  timeout_s=_number(path, "timeout_s", d.get("timeout_s", 60.0), lo=0.1, hi=3600),
-                  wait_s=_number(path, "wait_s", d.get("wait_s", 2.0), lo=0.0, hi=600),
-                  robot=_section(path, "robot", d.get("robot"), Robot),
-                  camera=_section(path, "camera", d.get("camera"), CameraMount),
-                  events=tuple(_event(path, i, e) for i, e in enumerate(events)))
+    sc = Scenario(
+        name=name,
+        path=path,
+        scene=scene,
+        up=up,
+        floor_height=None if d.get("floor_height") is None else _number(path, "floor_height", d["floor_height"]),
+        start=(start[0], start[1], math.radians(start[2])),
+        goal=tuple(goal),
+        goal_tolerance=_number(path, "goal_tolerance", d.get("goal_tolerance", 0.3), lo=0.01),
+        timeout_s=_number(path, "timeout_s", d.get("timeout_s", 60.0), lo=0.1, hi=3600),
+        wait_s=_number(path, "wait_s", d.get("wait_s", 2.0), lo=0.0, hi=600),
+        robot=_section(path, "robot", d.get("robot"), Robot),
+        camera=_section(path, "camera", d.get("camera"), CameraMount),
+        events=tuple(_event(path, i, e) for i, e in enumerate(events)),
+    )
     _check_robot_and_camera(path, sc)
     return sc
 
@@ -187,8 +209,7 @@ def _section(path, key, value, cls):
 def _event(path, i, e) -> Event:
     where = f"events[{i}]"
     if not isinstance(e, dict) or "at_s" not in e or not ({"add_box", "remove_box"} & set(e)):
-        raise ConfigError(f"{path}: {where}: expected {{at_s: T, add_box: [[x0,y0,z0],[x1,y1,z1]]}} "
-                          "or remove_box")
+        raise ConfigError(f"{path}: {where}: expected {{at_s: T, add_box: [[x0,y0,z0],[x1,y1,z1]]}} or remove_box")
     boxes = {}
     for k in ("add_box", "remove_box"):
         if k in e:
@@ -205,4 +226,5 @@ def _event(path, i, e) -> Event:
 def plane_of(scene) -> "object":
     """The robot's plane: through the floor, normal to the scene's up axis."""
     from rnbf_cli.control.plane import PlanarFrame
+
     return PlanarFrame.from_up(scene.up, scene.floor * np.asarray(scene.up, float))

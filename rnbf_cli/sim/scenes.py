@@ -41,6 +41,7 @@ class Scene:
 def load_scene(spec: str, up=(0.0, 0.0, 1.0), floor: float | None = None, where: str = "scene") -> Scene:
     """A generated scene by name, or a mesh file (relative paths already resolved by the caller)."""
     from rnbf_cli.thirdparty import open3d
+
     o3d = open3d()
     up = np.asarray(up, float) / np.linalg.norm(up)
     if spec in GENERATED:
@@ -48,6 +49,7 @@ def load_scene(spec: str, up=(0.0, 0.0, 1.0), floor: float | None = None, where:
         mesh.compute_triangle_normals()
         return Scene(spec, mesh, np.array([0.0, 0.0, 1.0]), 0.0, without_floor(mesh, np.array([0, 0, 1.0]), 0.0))
     from rnbf_cli.render.raycast import load_mesh
+
     path = Path(spec)
     if not path.exists():
         raise ConfigError(f"{where}: '{spec}' is neither a generated scene ({', '.join(GENERATED)}) nor a mesh file")
@@ -77,6 +79,7 @@ def floor_height(mesh, up: np.ndarray, bin_m: float = 0.02) -> float:
 def without_floor(mesh, up: np.ndarray, floor: float, tol: float = 0.03):
     """The mesh less every triangle lying entirely at or below the floor (plus tol)."""
     import copy
+
     v, t = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     top = (v[t] @ up).max(1)
     out = copy.deepcopy(mesh)
@@ -90,11 +93,16 @@ def _box_scene():
     face dead across the line would hold a CBF-QP in the symmetric deadlock of every
     gradient-based filter: the gradient has no sideways part to steer by.)"""
     wall = (0.80, 0.78, 0.72)
-    return joined([box_mesh((-1.6, -2.1, -0.1), (6.6, 2.1, 0.0), FLOOR_RGB),
-                  box_mesh((-1.6, -2.1, 0.0), (6.6, -2.0, 2.0), wall), box_mesh((-1.6, 2.0, 0.0), (6.6, 2.1, 2.0), wall),
-                  box_mesh((-1.6, -2.0, 0.0), (-1.5, 2.0, 2.0), (0.75, 0.74, 0.80)),
-                  box_mesh((6.5, -2.0, 0.0), (6.6, 2.0, 2.0), (0.82, 0.76, 0.70)),
-                  box_mesh((1.7, 0.1, 0.0), (2.3, 0.9, 1.5), (0.80, 0.15, 0.12))])
+    return joined(
+        [
+            box_mesh((-1.6, -2.1, -0.1), (6.6, 2.1, 0.0), FLOOR_RGB),
+            box_mesh((-1.6, -2.1, 0.0), (6.6, -2.0, 2.0), wall),
+            box_mesh((-1.6, 2.0, 0.0), (6.6, 2.1, 2.0), wall),
+            box_mesh((-1.6, -2.0, 0.0), (-1.5, 2.0, 2.0), (0.75, 0.74, 0.80)),
+            box_mesh((6.5, -2.0, 0.0), (6.6, 2.0, 2.0), (0.82, 0.76, 0.70)),
+            box_mesh((1.7, 0.1, 0.0), (2.3, 0.9, 1.5), (0.80, 0.15, 0.12)),
+        ]
+    )
 
 
 def _hospital(o3d):
@@ -117,11 +125,12 @@ def _hospital(o3d):
     white, frame = (0.93, 0.93, 0.90), (0.45, 0.47, 0.52)
     for x in (3.2, 5.4, 7.6):  # beds along the north and south walls: a frame and a mattress
         for y0, y1 in ((2.4, 3.4), (-3.4, -2.4)):
-            parts += [box_mesh((x - 0.45, y0, 0.0), (x + 0.45, y1, 0.35), frame),
-                      box_mesh((x - 0.45, y0, 0.35), (x + 0.45, y1, 0.6), white)]
+            parts += [
+                box_mesh((x - 0.45, y0, 0.0), (x + 0.45, y1, 0.35), frame),
+                box_mesh((x - 0.45, y0, 0.35), (x + 0.45, y1, 0.6), white),
+            ]
     for lo, hi in (((4.3, 1.2), (4.9, 1.6)), ((6.4, -1.9), (6.8, -1.3))):  # carts: a low shelf and a top
-        parts += [box_mesh((*lo, 0.15), (*hi, 0.25), (0.55, 0.60, 0.70)),
-                  box_mesh((*lo, 0.8), (*hi, 0.9), (0.55, 0.60, 0.70))]
+        parts += [box_mesh((*lo, 0.15), (*hi, 0.25), (0.55, 0.60, 0.70)), box_mesh((*lo, 0.8), (*hi, 0.9), (0.55, 0.60, 0.70))]
         for cx in (lo[0] + 0.03, hi[0] - 0.03):
             for cy in (lo[1] + 0.03, hi[1] - 0.03):
                 parts.append(box_mesh((cx - 0.02, cy - 0.02, 0.0), (cx + 0.02, cy + 0.02, 0.8), frame))

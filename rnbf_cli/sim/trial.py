@@ -47,11 +47,13 @@ class TrialOptions:
 
     def validate(self) -> "TrialOptions":
         from rnbf_cli.control.barrier import BARRIERS
+
         if self.method not in METHODS:
             raise ConfigError(f"--method '{self.method}': unknown (known: {', '.join(METHODS)})")
         if self.barrier not in BARRIERS:
             raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
         from rnbf_cli.presets import preset_values
+
         preset_values(self.preset)  # an unknown one: one line naming the known
         if self.clock not in CLOCKS:
             raise ConfigError(f"--clock '{self.clock}': expected sim or wall")
@@ -69,32 +71,62 @@ def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
     from the paper preset: its every-frame cloud in the bound, tuned on office0's recorded pan,
     timed out or collided in hospital-1-column's closed loop (see D2)."""
     from rnbf_cli.config import build_config
+
     up = " ".join(f"{v:g}" for v in scenario.up)
-    base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}",
-            f"floor.up={up}"]
-    base += ["loss.near_surface=l1", "floor.method=none"] if method == "isdf" else \
-        ["loss.near_surface=huber", "floor.method=geometric"]
+    base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}", f"floor.up={up}"]
+    base += (
+        ["loss.near_surface=l1", "floor.method=none"]
+        if method == "isdf"
+        else ["loss.near_surface=huber", "floor.method=geometric"]
+    )
     return build_config(None, base + list(opts.sets), {}, opts.preset)
 
 
 def online_map(method: str, scenario: Scenario, opts: TrialOptions):
     """The map a learned method builds from the robot's frames (sim/maps.py)."""
     from rnbf_cli.sim.maps import FusedTsdf, LearnedField
+
     kind = FusedTsdf if method == "tsdf" else LearnedField
-    return kind(learned_config(method, scenario, opts), scenario.camera.intrinsics, scenario.up,
-                wall=opts.clock == "wall")
+    return kind(learned_config(method, scenario, opts), scenario.camera.intrinsics, scenario.up, wall=opts.clock == "wall")
 
 
-TICK_KEYS = ("t", "x", "y", "theta", "v_nom", "w_nom", "v", "w", "h", "active", "feasible", "clearance", "est",
-             "true", "true_camera", "updates", "filter_ms")
+TICK_KEYS = (
+    "t",
+    "x",
+    "y",
+    "theta",
+    "v_nom",
+    "w_nom",
+    "v",
+    "w",
+    "h",
+    "active",
+    "feasible",
+    "clearance",
+    "est",
+    "true",
+    "true_camera",
+    "updates",
+    "filter_ms",
+)
 # beside them in ticks.npz: "axis_true" (ticks, heights), the true distance at each height of the
 # robot's axis ("axis_heights", World.axis), from which the summary's `closest` is read
 
 
 def cbf_config(opts: TrialOptions, scenario: Scenario):
     from rnbf_cli.control.cbf import CBFConfig
-    cfg = CBFConfig(a=scenario.robot.a, margin=opts.margin, gamma=opts.gamma, rate=opts.rate, v_min=-0.5,
-                    v_max=1.0, w_min=-1.5, w_max=1.5, w_weight=opts.w_weight)
+
+    cfg = CBFConfig(
+        a=scenario.robot.a,
+        margin=opts.margin,
+        gamma=opts.gamma,
+        rate=opts.rate,
+        v_min=-0.5,
+        v_max=1.0,
+        w_min=-1.5,
+        w_max=1.5,
+        w_weight=opts.w_weight,
+    )
     if opts.barrier == "rnbf-code":  # the published controller's own constants
         cfg.gamma, cfg.alpha, cfg.w_weight, cfg.stop_infeasible = 15.0, "quintic", 1e-4, True
     return cfg.validate()
@@ -106,12 +138,16 @@ class Trial:
     def __init__(self, scenario: Scenario, world: World, opts: TrialOptions, observer=None):
         from rnbf_cli.control.cbf import SafetyFilter
         from rnbf_cli.render.noise import load_noise
+
         self.sc, self.world, self.opts = scenario, world, opts.validate()
         self.cfg = cbf_config(opts, scenario)
         self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
-        self.filt = None if opts.method == "nominal" else SafetyFilter(
-            self.learned or world.parametric, world.frame, self.cfg, make_barrier(opts, scenario, world))
+        self.filt = (
+            None
+            if opts.method == "nominal"
+            else SafetyFilter(self.learned or world.parametric, world.frame, self.cfg, make_barrier(opts, scenario, world))
+        )
         self.noise = load_noise(opts.noise)
         self.rng = np.random.default_rng(opts.seed)
         self.state = np.array(scenario.start, float)
@@ -124,6 +160,7 @@ class Trial:
 
     def run(self, progress=None) -> tuple[dict, dict]:
         from rnbf_cli.control.unicycle import step
+
         dt = 1.0 / self.opts.rate
         n = int(math.floor(self.sc.timeout_s * self.opts.rate + 1e-9)) + 1
         goal = np.asarray(self.sc.goal, float)
@@ -153,6 +190,7 @@ class Trial:
 
     def _camera(self, t: float) -> None:
         from rnbf_cli.readers.base import Frame
+
         if t + 1e-9 < self.next_cam:
             return
         cam = self.sc.camera
@@ -178,6 +216,7 @@ class Trial:
 
     def _control(self, t: float, dt: float, goal: np.ndarray) -> np.ndarray:
         from rnbf_cli.control.unicycle import goal_input
+
         moving = t + 1e-9 >= self.sc.wait_s
         u_nom = goal_input(self.state, goal, self.sc.robot.speed, dt) if moving else np.zeros(2)
         u_nom = np.clip(u_nom, self.cfg.lo, self.cfg.hi)
@@ -192,8 +231,21 @@ class Trial:
         true = float(profile.min())
         self.profiles.append(profile)
         est = _learned_distance(self.learned, self.world, self.state)
-        vals = (t, *self.state, *u_nom, *u, h, active, feasible, true - self.sc.robot.radius, est, true,
-                true_camera, self.learned.updates if self.learned else 0, fms)
+        vals = (
+            t,
+            *self.state,
+            *u_nom,
+            *u,
+            h,
+            active,
+            feasible,
+            true - self.sc.robot.radius,
+            est,
+            true,
+            true_camera,
+            self.learned.updates if self.learned else 0,
+            fms,
+        )
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
         if self.observer is not None:
@@ -202,8 +254,7 @@ class Trial:
 
     def _tell(self, t: float, u, u_nom, h: float, active: bool, feasible: bool) -> None:
         xyz = self.world.base(self.state) + 0.05 * self.world.frame.up
-        values = {"h": h, "v": u[0], "w": u[1], "v_nom": u_nom[0], "w_nom": u_nom[1],
-                  "clearance": self.rec["clearance"][-1]}
+        values = {"h": h, "v": u[0], "w": u[1], "v_nom": u_nom[0], "w_nom": u_nom[1], "clearance": self.rec["clearance"][-1]}
         self.observer.tick(t, xyz, self.world.forward(self.state), values, bool(active), bool(feasible))
 
 
@@ -216,6 +267,7 @@ def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=Non
 
 def make_barrier(opts: TrialOptions, scenario: Scenario, world: World):
     from rnbf_cli.control.barrier import BodyBarrier, ElevationBarrier, PointBarrier
+
     rob = scenario.robot
     if opts.barrier == "body":
         return BodyBarrier.cylinder(world.frame, rob.radius, rob.height, opts.margin)
@@ -242,11 +294,15 @@ def closest_approach(ticks: dict, scenario: Scenario) -> dict:
     k = int(np.argmin(ticks["clearance"]))
     prof, heights = ticks["axis_true"][k], ticks["axis_heights"]
     inside = heights[prof < scenario.robot.radius]
-    return {"t_s": float(ticks["t"][k]), "clearance_m": float(ticks["clearance"][k]),
-            # heights to the millimetre: the axis samples are multiples of 5 cm up to float error
-            "contact_heights_m": [round(float(inside.min()), 3), round(float(inside.max()), 3)] if inside.size else None,
-            "nearest_height_m": round(float(heights[int(np.argmin(prof))]), 3),
-            "camera_height_m": scenario.camera.height, "true_at_camera_m": float(ticks["true_camera"][k])}
+    return {
+        "t_s": float(ticks["t"][k]),
+        "clearance_m": float(ticks["clearance"][k]),
+        # heights to the millimetre: the axis samples are multiples of 5 cm up to float error
+        "contact_heights_m": [round(float(inside.min()), 3), round(float(inside.max()), 3)] if inside.size else None,
+        "nearest_height_m": round(float(heights[int(np.argmin(prof))]), 3),
+        "camera_height_m": scenario.camera.height,
+        "true_at_camera_m": float(ticks["true_camera"][k]),
+    }
 
 
 def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str, t_end, learned, cfg) -> dict:
@@ -254,22 +310,36 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
     moving = ticks["t"] + 1e-9 >= scenario.wait_s
     near = ticks["true"] < ERROR_RANGE_M  # where the barrier matters; far off, both are just "far"
     err = np.abs(ticks["est"] - ticks["true"])[near]
-    out = {"scenario": scenario.name, "method": opts.method, "seed": opts.seed, "barrier": opts.barrier,
-           "clock": opts.clock, "noise": opts.noise, "preset": opts.preset, "sdf_rate_hz": opts.sdf_rate,
-           "controller_hz": opts.rate,
-           "outcome": outcome, "safe": outcome != "collided", "reached": outcome == "reached",
-           "duration_s": None if outcome != "reached" else round(float(t_end) - scenario.wait_s, 3),
-           "min_clearance_m": float(ticks["clearance"].min()),
-           "path_length_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
-           "interventions": float(ticks["active"][moving].mean()) if moving.any() else 0.0,
-           "infeasible_ticks": int((ticks["feasible"] == 0).sum()),
-           "final_goal_distance_m": float(np.hypot(*(np.asarray(scenario.goal) - xy[-1]))),
-           "ticks": int(len(ticks["t"])), "closest": closest_approach(ticks, scenario),
-           "filter_ms_median": float(np.median(ticks["filter_ms"])),
-           "cbf": {"margin": cfg.margin, "gamma": cfg.gamma, "alpha": cfg.alpha, "a": cfg.a}}
+    out = {
+        "scenario": scenario.name,
+        "method": opts.method,
+        "seed": opts.seed,
+        "barrier": opts.barrier,
+        "clock": opts.clock,
+        "noise": opts.noise,
+        "preset": opts.preset,
+        "sdf_rate_hz": opts.sdf_rate,
+        "controller_hz": opts.rate,
+        "outcome": outcome,
+        "safe": outcome != "collided",
+        "reached": outcome == "reached",
+        "duration_s": None if outcome != "reached" else round(float(t_end) - scenario.wait_s, 3),
+        "min_clearance_m": float(ticks["clearance"].min()),
+        "path_length_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
+        "interventions": float(ticks["active"][moving].mean()) if moving.any() else 0.0,
+        "infeasible_ticks": int((ticks["feasible"] == 0).sum()),
+        "final_goal_distance_m": float(np.hypot(*(np.asarray(scenario.goal) - xy[-1]))),
+        "ticks": int(len(ticks["t"])),
+        "closest": closest_approach(ticks, scenario),
+        "filter_ms_median": float(np.median(ticks["filter_ms"])),
+        "cbf": {"margin": cfg.margin, "gamma": cfg.gamma, "alpha": cfg.alpha, "a": cfg.a},
+    }
     if learned is not None:
-        out |= {"sdf_updates": learned.updates, "sdf_step_ms_median": float(np.median(learned.step_ms or [0.0])),
-                "sdf_error_mean_m": float(np.mean(err)) if err.size else None,
-                "sdf_error_max_m": float(np.max(err)) if err.size else None,
-                "sdf_signed_error_mean_m": float(np.mean((ticks["est"] - ticks["true"])[near])) if err.size else None}
+        out |= {
+            "sdf_updates": learned.updates,
+            "sdf_step_ms_median": float(np.median(learned.step_ms or [0.0])),
+            "sdf_error_mean_m": float(np.mean(err)) if err.size else None,
+            "sdf_error_max_m": float(np.max(err)) if err.size else None,
+            "sdf_signed_error_mean_m": float(np.mean((ticks["est"] - ticks["true"])[near])) if err.size else None,
+        }
     return out

@@ -20,6 +20,7 @@ AXIS_STEP = 0.05  # metres between the robot-axis samples of the true clearance
 class World:
     def __init__(self, scene: Scene, scenario: Scenario):
         from rnbf_cli.sim.scenario import plane_of
+
         self.scene, self.scenario = scene, scenario
         self.frame = plane_of(scene)
         r = scenario.robot
@@ -29,12 +30,15 @@ class World:
 
     def _build(self) -> None:
         from rnbf_cli.thirdparty import open3d
+
         o3d = open3d()
 
         from rnbf_cli.fields.mesh_field import SignedMeshField
         from rnbf_cli.render.raycast import MeshRenderer
+
         mesh, obstacles = o3d.geometry.TriangleMesh(self.scene.mesh), o3d.geometry.TriangleMesh(self.scene.obstacles)
         from rnbf_cli.render.shapes import box_mesh
+
         for lo, hi in self._boxes:
             b = box_mesh(lo, hi, EVENT_RGB)
             b.compute_triangle_normals()
@@ -121,13 +125,16 @@ def check_scenario(world: World) -> None:
     """A start in collision, or a goal inside an obstacle or outside the scene, is the scenario
     file's mistake: one line naming it (exit 2)."""
     from rnbf_cli.errors import ConfigError
+
     sc = world.scenario
     world.at(0.0)
     if not world.inside_bounds(sc.start[:2]):
         raise ConfigError(f"{sc.path}: start {list(sc.start[:2])} is outside the scene's bounds")
     if world.clearance(sc.start) < 0:
-        raise ConfigError(f"{sc.path}: start {list(sc.start[:2])} is in collision: the robot's cylinder "
-                          f"(radius {sc.robot.radius} m) overlaps an obstacle")
+        raise ConfigError(
+            f"{sc.path}: start {list(sc.start[:2])} is in collision: the robot's cylinder "
+            f"(radius {sc.robot.radius} m) overlaps an obstacle"
+        )
     if not world.inside_bounds(sc.goal):
         raise ConfigError(f"{sc.path}: goal {list(sc.goal)} is outside the scene's bounds")
     if world.clearance(sc.goal) < 0:

@@ -50,8 +50,7 @@ class Cell:
     def _steps_in(self, root: str) -> list[list[str]]:
         """The steps with the cell's folder, wherever it starts an argument, replaced by `root`."""
         own = str(self.folder)
-        return [[root + a[len(own):] if a == own or a.startswith(own + os.sep) else a for a in s]
-                for s in self.steps]
+        return [[root + a[len(own) :] if a == own or a.startswith(own + os.sep) else a for a in s] for s in self.steps]
 
     def status(self) -> dict | None:
         """The recorded outcome, or None when the cell never finished (or its commands changed).
@@ -126,8 +125,7 @@ def run_cell(cell: Cell, threads: int, supervisor: Supervisor | None = None) -> 
 
 
 def _run_step(argv, log, threads: int, supervisor: Supervisor | None) -> int:
-    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            env=thread_env(threads))
+    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=thread_env(threads))
     if supervisor is not None:
         supervisor.children.add(proc)
     try:
@@ -148,7 +146,14 @@ def _last_line(log_path: Path) -> str:
 
 
 def _record(cell: Cell, status: str, start: float, **extra) -> dict:
-    rec = {"name": cell.name, "status": status, "fingerprint": cell.fingerprint, "params": cell.params,
-           "seconds": round(time.perf_counter() - start, 3), "log": str(cell.folder / CELL_LOG), **extra}
+    rec = {
+        "name": cell.name,
+        "status": status,
+        "fingerprint": cell.fingerprint,
+        "params": cell.params,
+        "seconds": round(time.perf_counter() - start, 3),
+        "log": str(cell.folder / CELL_LOG),
+        **extra,
+    }
     atomic_write_json(cell.folder / CELL_JSON, rec)
     return rec

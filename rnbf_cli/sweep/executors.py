@@ -74,15 +74,23 @@ class RayExecutor:
         self.cluster: dict = {}  # what ray.init connected to (set in run)
 
     def describe(self) -> dict:
-        return {"executor": "ray", "address": self.address or "local", "cpus_per_task": self.cpus_per_task,
-                "threads_per_cell": self.cpus_per_task, "gpus_per_task": self.gpus_per_task, **self.cluster}
+        return {
+            "executor": "ray",
+            "address": self.address or "local",
+            "cpus_per_task": self.cpus_per_task,
+            "threads_per_cell": self.cpus_per_task,
+            "gpus_per_task": self.gpus_per_task,
+            **self.cluster,
+        }
 
     def run(self, cells: list[Cell], running: Running) -> Iterator[dict]:
         ray = _import_ray()
         self._connect(ray)
-        self.cluster = {"cluster": "joined" if self.address else "started here",
-                        "gcs_address": ray.get_runtime_context().gcs_address,
-                        "cluster_cpus": int(ray.cluster_resources().get("CPU", 0))}
+        self.cluster = {
+            "cluster": "joined" if self.address else "started here",
+            "gcs_address": ray.get_runtime_context().gcs_address,
+            "cluster_cpus": int(ray.cluster_resources().get("CPU", 0)),
+        }
         refs = []
         try:
             task = ray.remote(num_cpus=self.cpus_per_task, num_gpus=self.gpus_per_task)(run_cell)
@@ -100,6 +108,7 @@ class RayExecutor:
     def _connect(self, ray) -> None:
         import logging
         import signal
+
         handler = signal.getsignal(signal.SIGTERM)  # ray.init installs its own; keep rnbf's clean stop
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         if self.address:
@@ -108,12 +117,20 @@ class RayExecutor:
             if self.address:
                 ray.init(address=self.address, logging_level=logging.WARNING, log_to_driver=False)
             else:
-                ray.init(address="local", num_cpus=self.local_cpus or os.cpu_count(), include_dashboard=False,
-                         logging_level=logging.WARNING, log_to_driver=False, _node_ip_address="127.0.0.1",
-                         object_store_memory=100 * 1024 * 1024)
+                ray.init(
+                    address="local",
+                    num_cpus=self.local_cpus or os.cpu_count(),
+                    include_dashboard=False,
+                    logging_level=logging.WARNING,
+                    log_to_driver=False,
+                    _node_ip_address="127.0.0.1",
+                    object_store_memory=100 * 1024 * 1024,
+                )
         except (ConnectionError, RuntimeError, ValueError) as e:
-            raise ConfigError(f"--executor ray: could not {'join ' + self.address if self.address else 'start Ray'}: "
-                              f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+            raise ConfigError(
+                f"--executor ray: could not {'join ' + self.address if self.address else 'start Ray'}: "
+                f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            ) from None
         finally:
             signal.signal(signal.SIGTERM, handler)
 
@@ -125,6 +142,7 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     """A Ray address (host:port, ray://host:port) must answer a TCP connection within `timeout`:
     ray.init would otherwise retry a closed port for minutes. `auto` is Ray's own lookup."""
     import socket
+
     if address == "auto" or address.startswith("local"):
         return
     hostport = address.split("://", 1)[-1].rstrip("/")
@@ -134,8 +152,10 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as err:
-        raise ConfigError(f"--ray-address {address}: no Ray answers there within {timeout:g} s "
-                          f"({err.strerror or type(err).__name__}); is the cluster up?") from None
+        raise ConfigError(
+            f"--ray-address {address}: no Ray answers there within {timeout:g} s "
+            f"({err.strerror or type(err).__name__}); is the cluster up?"
+        ) from None
 
 
 def _import_ray():
@@ -146,13 +166,13 @@ def _import_ray():
     return ray
 
 
-def make_executor(name: str, jobs: int = 1, cpus_per_task: int = 1, ray_address: str | None = None,
-                  device: str = "cpu") -> LocalExecutor | RayExecutor:
+def make_executor(
+    name: str, jobs: int = 1, cpus_per_task: int = 1, ray_address: str | None = None, device: str = "cpu"
+) -> LocalExecutor | RayExecutor:
     if cpus_per_task < 1:
         raise ConfigError(f"--cpus-per-task must be >= 1 (got {cpus_per_task})")
     if name == "local":
         return LocalExecutor(jobs=jobs)
     if name == "ray":
-        return RayExecutor(cpus_per_task=cpus_per_task, gpus_per_task=1.0 if device == "cuda" else 0.0,
-                           address=ray_address)
+        return RayExecutor(cpus_per_task=cpus_per_task, gpus_per_task=1.0 if device == "cuda" else 0.0, address=ray_address)
     raise ConfigError(f"--executor must be one of {', '.join(EXECUTORS)} (got '{name}')")

@@ -11,13 +11,20 @@ from rnbf_cli.sweep.script import write_script
 from rnbf_cli.sweep.spec import SweepSpec
 
 
-def run_spec(spec_path: Path, work: Path, executor, on_progress: Progress | None = None,
-             device: str | None = None, script_only: bool = False) -> dict:
+def run_spec(
+    spec_path: Path,
+    work: Path,
+    executor,
+    on_progress: Progress | None = None,
+    device: str | None = None,
+    script_only: bool = False,
+) -> dict:
     spec = SweepSpec.load(spec_path)
     if device:
         spec.train_args += ["--device", device]
-    with work_dir(work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(spec_path, *spec.datasets, spec.gt),
-                  adopt=is_earlier_sweep):
+    with work_dir(
+        work, False, marker=WORK_MARKER, kind="sweep folder", inputs=(spec_path, *spec.datasets, spec.gt), adopt=is_earlier_sweep
+    ):
         return _run(spec, work, executor, on_progress, script_only)
 
 
@@ -28,7 +35,10 @@ def _run(spec: SweepSpec, work: Path, executor, on_progress: Progress | None, sc
     if script_only:
         return out
     outcome = run_sweep(cells, executor, on_progress)
-    out |= {"results": str(write_results(work, outcome, executor)),
-            "report": str(write_report(work, outcome, executor.describe())), "run": outcome.summary()}
+    out |= {
+        "results": str(write_results(work, outcome, executor)),
+        "report": str(write_report(work, outcome, executor.describe())),
+        "run": outcome.summary(),
+    }
     raise_if_failed(outcome)
     return out

@@ -40,8 +40,11 @@ def row_values(result: dict) -> dict:
 
 def describe_executor(d: dict) -> str:
     """Where the cells ran and with how many threads each: CPU results depend on the thread count."""
-    where = (f"Ray, {d.get('cluster', '')} at {d.get('gcs_address', d.get('address'))}, {d.get('cluster_cpus', '?')} CPUs"
-             if d.get("executor") == "ray" else f"the local pool, {d.get('jobs')} at a time")
+    where = (
+        f"Ray, {d.get('cluster', '')} at {d.get('gcs_address', d.get('address'))}, {d.get('cluster_cpus', '?')} CPUs"
+        if d.get("executor") == "ray"
+        else f"the local pool, {d.get('jobs')} at a time"
+    )
     return f"Ran on {where}; {d.get('threads_per_cell')} torch thread(s) per cell."
 
 
@@ -51,10 +54,16 @@ def write_report(work: Path, outcome: SweepOutcome, executor: dict | None = None
     done = [r for r in recs if r.get("status") == "done"]
     columns = EVAL_COLUMNS if done and "runs" in done[0]["result"] else RUN_COLUMNS
     head = ["cell", *params, "status", *(c[0] for c in columns)]
-    lines = ["# Sweep", "", f"{outcome.total} cells: {len(done)} done, {len(outcome.failed)} failed in this run, "
-             f"{outcome.skipped} were complete before it. Every cell's record: results.json."
-             + (f" {describe_executor(executor)}" if executor else ""), "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = [
+        "# Sweep",
+        "",
+        f"{outcome.total} cells: {len(done)} done, {len(outcome.failed)} failed in this run, "
+        f"{outcome.skipped} were complete before it. Every cell's record: results.json."
+        + (f" {describe_executor(executor)}" if executor else ""),
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for r in recs:
         vals = row_values(r["result"]) if r.get("status") == "done" else {}
         cells = [r["name"], *(str(r.get("params", {}).get(p, "")) for p in params), r.get("status", "?")]

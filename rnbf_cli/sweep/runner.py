@@ -23,7 +23,10 @@ WORK_MARKER = ".rnbf-sweep"  # a work folder a sweep made: rerunning into it res
 def is_earlier_sweep(work: Path) -> bool:
     """A work folder of an rnbf before the marker: its cells hold the runner's own records."""
     from rnbf_cli.sweep.cell import CELL_JSON
+
     return any(Path(work).glob(f"cells/*/{CELL_JSON}"))
+
+
 Progress = Callable[[int, int, int, int], None]  # (finished, running, failed, total)
 
 
@@ -37,8 +40,13 @@ class SweepOutcome:
     records: list[dict] = field(default_factory=list)  # every cell's record, in plan order
 
     def summary(self) -> dict:
-        return {"cells": self.total, "skipped": self.skipped, "ran": self.ran, "failed": len(self.failed),
-                "seconds": round(self.seconds, 2)}
+        return {
+            "cells": self.total,
+            "skipped": self.skipped,
+            "ran": self.ran,
+            "failed": len(self.failed),
+            "seconds": round(self.seconds, 2),
+        }
 
 
 def check_plan(cells: list[Cell]) -> None:
@@ -88,5 +96,6 @@ def raise_if_failed(outcome: SweepOutcome) -> None:
         return
     first = outcome.failed[0]
     where = f"exit {first.get('exit_code')}: {first.get('error', first.get('status'))}; log {first.get('log', '-')}"
-    raise CellsFailed(f"{len(outcome.failed)} of {outcome.total} sweep cells failed, the others completed; "
-                      f"first: {first['name']} ({where})")
+    raise CellsFailed(
+        f"{len(outcome.failed)} of {outcome.total} sweep cells failed, the others completed; first: {first['name']} ({where})"
+    )

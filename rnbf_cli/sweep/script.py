@@ -22,9 +22,13 @@ SCRIPT = "sweep.sh"
 def cell_script(cell: Cell, threads: int) -> str:
     """The cell's commands as a bash script: its folder, then each step, its output in the cell's log."""
     log = shlex.quote(str(cell.folder / CELL_LOG))
-    lines = ["#!/usr/bin/env bash", f"# sweep cell {cell.name}", "set -euo pipefail",
-             f"export OMP_NUM_THREADS={int(threads)} MKL_NUM_THREADS={int(threads)}",
-             f"mkdir -p {shlex.quote(str(cell.folder))}"]
+    lines = [
+        "#!/usr/bin/env bash",
+        f"# sweep cell {cell.name}",
+        "set -euo pipefail",
+        f"export OMP_NUM_THREADS={int(threads)} MKL_NUM_THREADS={int(threads)}",
+        f"mkdir -p {shlex.quote(str(cell.folder))}",
+    ]
     lines += [f"{shlex.join(rnbf_command(step))} >> {log} 2>&1" for step in cell.steps]
     return "\n".join(lines) + "\n"
 
@@ -41,9 +45,14 @@ def write_script(work: Path, cells: list[Cell], threads: int, report: list[str] 
         paths.append(path)
     atomic_write_text(work / CELL_SCRIPTS, "".join(f"{p}\n" for p in paths))
     script = work / SCRIPT
-    body = ["#!/usr/bin/env bash", "# The sweep's cells, JOBS at a time: each cell's script run as a file by bash.",
-            "set -euo pipefail", 'cd "$(dirname "$0")"', "JOBS=${JOBS:-2}",
-            f'tr "\\n" "\\0" < {CELL_SCRIPTS} | xargs -0 -n 1 -P "$JOBS" bash']
+    body = [
+        "#!/usr/bin/env bash",
+        "# The sweep's cells, JOBS at a time: each cell's script run as a file by bash.",
+        "set -euo pipefail",
+        'cd "$(dirname "$0")"',
+        "JOBS=${JOBS:-2}",
+        f'tr "\\n" "\\0" < {CELL_SCRIPTS} | xargs -0 -n 1 -P "$JOBS" bash',
+    ]
     if report:
         body.append(shlex.join(rnbf_command(report)))
     atomic_write_text(script, "\n".join(body) + "\n")

@@ -44,6 +44,7 @@ class SweepSpec:
     @classmethod
     def load(cls, path: Path) -> "SweepSpec":
         import yaml
+
         path = Path(path)
         try:
             raw = yaml.safe_load(path.read_text())
@@ -57,18 +58,22 @@ class SweepSpec:
         if unknown:
             raise ConfigError(f"{path}: unknown key '{unknown[0]}' (known: {', '.join(SPEC_KEYS)})")
         base = path.resolve().parent
-        spec = cls(datasets=[_under(base, d) for d in _list(raw, "datasets", path)],
-                   gt=_under(base, raw["gt"]) if raw.get("gt") else None,
-                   seeds=[_int(s, path) for s in _list(raw, "seeds", path, default=[0])],
-                   sets=_mapping(raw, "set", path), grid=_mapping(raw, "grid", path),
-                   train_args=[str(a) for a in _list(raw, "train", path, default=[])],
-                   eval_args=[str(a) for a in _list(raw, "eval", path, default=[])])
+        spec = cls(
+            datasets=[_under(base, d) for d in _list(raw, "datasets", path)],
+            gt=_under(base, raw["gt"]) if raw.get("gt") else None,
+            seeds=[_int(s, path) for s in _list(raw, "seeds", path, default=[0])],
+            sets=_mapping(raw, "set", path),
+            grid=_mapping(raw, "grid", path),
+            train_args=[str(a) for a in _list(raw, "train", path, default=[])],
+            eval_args=[str(a) for a in _list(raw, "eval", path, default=[])],
+        )
         spec.validate(path)
         return spec
 
     def validate(self, where: Path) -> None:
         from rnbf_cli.config import Config
         from rnbf_cli.dataset.store import MANIFEST
+
         if not self.datasets:
             raise ConfigError(f"{where}: 'datasets' names no dataset")
         for ds in self.datasets:
@@ -99,15 +104,31 @@ class SweepSpec:
             varied = {k: over[k] for k in self.grid}
             name = cell_name([ds.name, *(f"{k.split('.')[-1]}-{v}" for k, v in varied.items()), f"s{seed}"])
             folder = work / "cells" / name
-            train = ["train", str(ds), "--out", str(folder / name), "--force", "--seed", str(seed),
-                     *(a for k, v in over.items() for a in ("--set", f"{k}={v}")), *self.train_args]
+            train = [
+                "train",
+                str(ds),
+                "--out",
+                str(folder / name),
+                "--force",
+                "--seed",
+                str(seed),
+                *(a for k, v in over.items() for a in ("--set", f"{k}={v}")),
+                *self.train_args,
+            ]
             steps = [tuple(train)]
             if self.gt is not None:
-                steps.append(("eval", str(folder / name), "--gt", str(self.gt), "--out", str(folder / EVAL), "--force",
-                              *self.eval_args))
-            cells.append(Cell(name=name, folder=folder, steps=tuple(steps),
-                              result=f"{EVAL}/metrics.json" if self.gt else f"{name}/{RUN_JSON}",
-                              params={"dataset": ds.name, **varied, "seed": seed}))
+                steps.append(
+                    ("eval", str(folder / name), "--gt", str(self.gt), "--out", str(folder / EVAL), "--force", *self.eval_args)
+                )
+            cells.append(
+                Cell(
+                    name=name,
+                    folder=folder,
+                    steps=tuple(steps),
+                    result=f"{EVAL}/metrics.json" if self.gt else f"{name}/{RUN_JSON}",
+                    params={"dataset": ds.name, **varied, "seed": seed},
+                )
+            )
         return cells
 
 
@@ -115,6 +136,7 @@ def cell_name(parts) -> str:
     """A cell's folder name from its parameters: only letters, digits and . _ -, never starting
     with a dot (output.safe_name), so it can never leave WORK/cells."""
     from rnbf_cli.output import safe_name
+
     name = re.sub(r"[^A-Za-z0-9._-]+", "_", "__".join(map(str, parts)))
     return safe_name(re.sub(r"^\.+", "_", name)[:128], "cell name", "the sweep")
 

@@ -22,8 +22,7 @@ from rnbf_cli.viz.scene import slice_plane, slice_values
 class LiveRecorder(TrainingObserver):
     wants_color = True  # it logs the colour images
 
-    def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0,
-                 flush_every: int = 50):
+    def __init__(self, path: Path, dataset, up, image_every_s: float = 1.0, slice_every_s: float = 2.0, flush_every: int = 50):
         self.rec = R.Recorder(path, name=f"train-{Path(path).stem}", live=True)
         self.t0 = float(dataset.timestamps[0])
         self.up = np.asarray(up, float)
@@ -52,15 +51,18 @@ class LiveRecorder(TrainingObserver):
             self.rec.keyframe(frame.index, frame.pose[:3, 3])
         if rel >= self.next_image:
             h, w = frame.depth.shape
-            mask = None if floor_mask_bits is None else np.unpackbits(floor_mask_bits)[:h * w].reshape(h, w)
+            mask = None if floor_mask_bits is None else np.unpackbits(floor_mask_bits)[: h * w].reshape(h, w)
             self.rec.images(frame.rgb, frame.depth, mask)
             self.images += 1
             self.next_image = rel + self.image_every_s
 
     def _update(self, update: int, rel: float, line: dict | None, probe: dict, sdf) -> None:
         self.rec.at(rel, update)
-        values = {"probe/robot_sdf": probe["robot_sdf"], "probe/camera_sdf": probe["camera_sdf"],
-                  "probe/robot_grad_norm": float(np.linalg.norm(probe["robot_grad"]))}
+        values = {
+            "probe/robot_sdf": probe["robot_sdf"],
+            "probe/camera_sdf": probe["camera_sdf"],
+            "probe/robot_grad_norm": float(np.linalg.norm(probe["robot_grad"])),
+        }
         if line is not None:
             values |= {f"losses/{k}": line[k] for k in LOSS_TERMS if k in line}
             values |= {"timing/step_ms": line["step_ms"], "keyframes/count": line["n_keyframes"]}
@@ -80,8 +82,13 @@ class LiveRecorder(TrainingObserver):
         self.pending.flush(self.rec)
         path = self.rec.close()
         self.seconds += time.perf_counter() - start
-        return {"recording": str(path), "updates": self.updates, "images": self.images, "slices": self.slices,
-                "seconds_in_recorder": round(self.seconds, 3)}
+        return {
+            "recording": str(path),
+            "updates": self.updates,
+            "images": self.images,
+            "slices": self.slices,
+            "seconds_in_recorder": round(self.seconds, 3),
+        }
 
     def abandon(self) -> None:
         self.rec.abandon()

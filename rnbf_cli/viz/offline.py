@@ -51,13 +51,13 @@ def read_jsonl(path: Path) -> list[dict]:
 
 def record_run(run_path: Path, opts: ViewOptions, on_step: Callable[[str, int], Callable[[], None]] | None = None) -> dict:
     from rnbf_cli.fields.run import Run
+
     opts.validate()
     run = Run(run_path)  # a non-run folder is the usual one-line error
     if run.is_tsdf:
         raise InputError(f"{run.path}: a TSDF baseline run has no training to view")
     out = Path(opts.out or run.path / RECORDING)
-    check_file_output(out, opts.force, kind="Rerun recording", inputs=(run.path / LOG, run.model_file),
-                      accept=R.is_recording)
+    check_file_output(out, opts.force, kind="Rerun recording", inputs=(run.path / LOG, run.model_file), accept=R.is_recording)
     R.import_rerun()
     ds = run.dataset()
     logs, probes = read_jsonl(run.path / LOG), read_jsonl(run.path / PROBE)
@@ -68,8 +68,9 @@ def record_run(run_path: Path, opts: ViewOptions, on_step: Callable[[str, int], 
         counts["updates"] = _log_scalars(rec, logs, probes, t0)
         counts[SNAPSHOTS] = _log_snapshots(rec, run, probes, opts, t0, on_step)
         counts["meshes"] = _log_final_meshes(rec, run, ds, probes)
-        counts["check_ticks"] = _log_check(rec, Path(opts.check) if opts.check else run.path / CHECK_DIR,
-                                           explicit=opts.check is not None)
+        counts["check_ticks"] = _log_check(
+            rec, Path(opts.check) if opts.check else run.path / CHECK_DIR, explicit=opts.check is not None
+        )
     except BaseException:
         rec.abandon()
         raise
@@ -81,6 +82,7 @@ def _log_frames(rec, run, ds, logs, probes, opts, t0, on_step) -> dict:
     """Pose of every frame that arrived; images, depth and floor mask of every N-th."""
     from rnbf_cli.geometry.normals import depth_normals
     from rnbf_cli.perception.floor import make_floor
+
     cfg = run.config()
     last_t = max([r["t"] for r in probes] or [t0])
     n = run.frames_until(last_t)
@@ -104,6 +106,7 @@ def _log_frames(rec, run, ds, logs, probes, opts, t0, on_step) -> dict:
 
 def _log_scalars(rec, logs, probes, t0) -> int:
     from rnbf_cli.sdf.run import LOSS_TERMS
+
     if logs:
         t = np.array([r["t"] - t0 for r in logs])
         u = np.array([r["update"] for r in logs])
@@ -125,6 +128,7 @@ def _log_snapshots(rec, run, probes, opts, t0, on_step) -> int:
     if not run.snapshots:
         return 0
     from rnbf_cli.export.run_export import Region
+
     lo, hi, _ = Region().resolve(run)
     robot = np.array([r["robot"] for r in probes]).reshape(-1, 3)
     spec = slice_plane(run.up_axis(run.dataset().poses), run.floor_plane(), opts.above_floor, robot, lo, hi)
@@ -145,6 +149,7 @@ def _log_snapshots(rec, run, probes, opts, t0, on_step) -> int:
 def _log_final_meshes(rec, run, ds, probes) -> list[str]:
     """The final model's coarse mesh (a complete run) and the dataset's ground-truth mesh."""
     from rnbf_cli.export.run_export import Region
+
     logged = []
     if run.model_file.exists():
         lo, hi, _ = Region().resolve(run)
@@ -155,6 +160,7 @@ def _log_final_meshes(rec, run, ds, probes) -> list[str]:
     gt = ds.gt_mesh
     if gt and gt.exists():
         import trimesh
+
         m = trimesh.load(gt, force="mesh", process=False)
         rec.mesh(R.GT_MESH, m.vertices, m.faces, color=(200, 200, 200), static=True)
         logged.append("gt")
@@ -164,6 +170,7 @@ def _log_final_meshes(rec, run, ds, probes) -> list[str]:
 def _log_check(rec, folder: Path, explicit: bool) -> int:
     """A cbf-check report: the robot's path and heading, inputs, h, clearance, markers."""
     from rnbf_cli.control.check import REPORT_JSON, TICKS
+
     ticks_file, summary_file = folder / TICKS, folder / REPORT_JSON
     if not (ticks_file.exists() and summary_file.exists()):
         if explicit:
@@ -176,8 +183,14 @@ def _log_check(rec, folder: Path, explicit: bool) -> int:
     xyz = o + rec_["x"][:, None] * e1 + rec_["y"][:, None] * e2
     heading = np.cos(rec_["theta"])[:, None] * e1 + np.sin(rec_["theta"])[:, None] * e2
     t = rec_["t"]
-    for name, key in (("h", "h"), ("v_nominal", "v_nom"), ("v_filtered", "v"), ("omega_nominal", "w_nom"),
-                      ("omega_filtered", "w"), ("true_clearance", "true")):
+    for name, key in (
+        ("h", "h"),
+        ("v_nominal", "v_nom"),
+        ("v_filtered", "v"),
+        ("omega_nominal", "w_nom"),
+        ("omega_filtered", "w"),
+        ("true_clearance", "true"),
+    ):
         rec.scalar_columns(f"check/{name}", t, rec_[key])
     rec.scalar_columns("check/intervention", t, rec_["active"].astype(float))
     rec.scalar_columns("check/infeasible", t, (~rec_["feasible"].astype(bool)).astype(float))
@@ -189,7 +202,7 @@ def _open(out: Path, spawn: bool) -> str:
     viewer = shutil.which("rerun")
     if spawn and viewer:
         import subprocess
-        subprocess.Popen([viewer, str(out)], start_new_session=True, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+
+        subprocess.Popen([viewer, str(out)], start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         return f"opened in the Rerun viewer ({viewer})"
     return f"open it with: rerun {out}" + ("" if viewer or not spawn else " (no viewer on PATH: pip install rerun-sdk)")

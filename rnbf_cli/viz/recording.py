@@ -37,8 +37,7 @@ def import_rerun():
     try:
         import rerun as rr
     except ImportError:
-        raise ConfigError("a Rerun recording needs rerun-sdk: pip install 'rnbf[view]' "
-                          "(or make setup EXTRAS=view)") from None
+        raise ConfigError("a Rerun recording needs rerun-sdk: pip install 'rnbf[view]' (or make setup EXTRAS=view)") from None
     return rr
 
 
@@ -55,8 +54,7 @@ class Recorder:
         self.rec = rr.RecordingStream("rnbf", recording_id=name)
         self.rec.save(str(self.tmp))
         self.keyframe_positions: list[np.ndarray] = []
-        self.rec.log(FLOOR, rr.AnnotationContext([(0, "other", (0, 0, 0, 0)), (1, "floor", (40, 200, 80, 140))]),
-                     static=True)
+        self.rec.log(FLOOR, rr.AnnotationContext([(0, "other", (0, 0, 0, 0)), (1, "floor", (40, 200, 80, 140))]), static=True)
 
     def at(self, t: float, update: int | None = None) -> None:
         self.rec.reset_time()
@@ -67,8 +65,14 @@ class Recorder:
     def camera(self, intrinsics, pose: np.ndarray) -> None:
         rr, K = self.rr, intrinsics
         self.rec.log(CAMERA, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
-        self.rec.log(IMAGE, rr.Pinhole(image_from_camera=[[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1]],
-                                       resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF))
+        self.rec.log(
+            IMAGE,
+            rr.Pinhole(
+                image_from_camera=[[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1]],
+                resolution=[K.width, K.height],
+                camera_xyz=rr.ViewCoordinates.RDF,
+            ),
+        )
 
     def images(self, rgb: np.ndarray | None, depth: np.ndarray, floor: np.ndarray | None) -> None:
         rr = self.rr
@@ -80,8 +84,7 @@ class Recorder:
 
     def keyframe(self, frame: int, position: np.ndarray) -> None:
         self.keyframe_positions.append(np.asarray(position, np.float32))
-        self.rec.log(KEYFRAMES, self.rr.Points3D(np.stack(self.keyframe_positions), radii=0.03,
-                                                 colors=(255, 160, 0)))
+        self.rec.log(KEYFRAMES, self.rr.Points3D(np.stack(self.keyframe_positions), radii=0.03, colors=(255, 160, 0)))
         self.rec.log(EVENTS, self.rr.TextLog(f"frame {frame} became a keyframe", level="INFO"))
 
     def scalar_columns(self, path: str, t, values, updates=None) -> None:
@@ -99,9 +102,15 @@ class Recorder:
         self.rec.log(SLICE, self.rr.Image(rgb))
 
     def mesh(self, path: str, vertices, faces, color=(180, 180, 200), static: bool = False) -> None:
-        self.rec.log(path, self.rr.Mesh3D(vertex_positions=np.asarray(vertices, np.float32),
-                                          triangle_indices=np.asarray(faces, np.uint32), albedo_factor=color),
-                     static=static)
+        self.rec.log(
+            path,
+            self.rr.Mesh3D(
+                vertex_positions=np.asarray(vertices, np.float32),
+                triangle_indices=np.asarray(faces, np.uint32),
+                albedo_factor=color,
+            ),
+            static=static,
+        )
 
     def log_robot(self, xyz, heading, active: bool) -> None:
         """The robot at the current time: its position and a 0.4 m heading arrow, red while the
@@ -169,6 +178,7 @@ class ScalarColumns:
 def slice_rgb(sdf: np.ndarray, vmax: float = 1.0) -> np.ndarray:
     """The slice as a diverging heat map (blue free, red inside), the zero level in black."""
     from matplotlib import colormaps
+
     img = colormaps["RdBu"](0.5 + 0.5 * np.clip(sdf / vmax, -1, 1))[..., :3]
     zero = np.zeros_like(sdf, bool)
     zero[:-1] |= np.signbit(sdf[:-1]) != np.signbit(sdf[1:])

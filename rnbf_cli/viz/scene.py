@@ -17,6 +17,7 @@ def slice_plane(up: np.ndarray, floor_plane, above_floor: float | None, robot_po
     """The slice: parallel to the fitted floor at `above_floor`, else across the up axis at the
     robot's median height (the probe's positions)."""
     from rnbf_cli.export.slice import SliceSpec
+
     if above_floor is not None:
         if floor_plane is None:
             raise InputError("--above-floor: this run has no fitted floor (trained with floor.method none?)")
@@ -28,7 +29,7 @@ def slice_plane(up: np.ndarray, floor_plane, above_floor: float | None, robot_po
 def slice_values(query, spec) -> np.ndarray:
     """The SDF over the slice's cells; `query(points) -> (sdf, grad)`."""
     pts = spec.points()
-    sdf = np.concatenate([query(pts[i:i + 65536])[0] for i in range(0, len(pts), 65536)])
+    sdf = np.concatenate([query(pts[i : i + 65536])[0] for i in range(0, len(pts), 65536)])
     return sdf.reshape(spec.shape)
 
 
@@ -40,6 +41,7 @@ def coarse_mesh(field, lo, hi, cache: Path | None = None) -> tuple[np.ndarray, n
             return (z["vertices"], z["faces"]) if len(z["faces"]) else None
     from rnbf_cli.export.grid import Grid, sample_field
     from rnbf_cli.export.mesh import extract_mesh
+
     grid = Grid.from_bounds(lo, hi, None, MESH_CELLS)
     try:
         mesh = extract_mesh(sample_field(field, grid), grid, 0.0)
@@ -48,6 +50,7 @@ def coarse_mesh(field, lo, hi, cache: Path | None = None) -> tuple[np.ndarray, n
         out = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32))
     if cache is not None:
         from rnbf_cli.io import atomic_path
+
         with atomic_path(cache, suffix=".npz") as tmp:
             np.savez(tmp, vertices=out[0], faces=out[1])
     return out if len(out[1]) else None

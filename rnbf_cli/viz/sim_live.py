@@ -59,8 +59,13 @@ class SimRecorder:
         if self.path_xyz:
             self.rec.robot_path(np.stack(self.path_xyz))
         path = self.rec.close()
-        return {"recording": str(path), "frames": self.frames, "images": self.images, "ticks": self.ticks,
-                "seconds_in_recorder": round(self.seconds, 3)}
+        return {
+            "recording": str(path),
+            "frames": self.frames,
+            "images": self.images,
+            "ticks": self.ticks,
+            "seconds_in_recorder": round(self.seconds, 3),
+        }
 
     def abandon(self) -> None:
         self.rec.abandon()
