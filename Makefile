@@ -16,7 +16,7 @@ space := $(empty) $(empty)
 comma := ,
 extras = $(subst $(space),$(comma),$(strip $(1)))
 
-.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun bench-floor results eval accuracy sim fixtures clean
+.PHONY: setup demo test lint format bench bench-memory bench-sweep bench-rerun bench-floor results eval accuracy accuracy-full sim fixtures clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -104,14 +104,17 @@ eval: setup
 	  --jobs 1 --set train.snapshot_every_s=2 --over-time
 	$(PY) benchmarks/results_page.py --record eval --command "make eval"
 
-# The presets on Replica office0 (full resolution, D435 noise): each at 100, 300 and 1000
-# updates with --floor none and at 300 with the default floor; the
-# TSDF beside them; the 7-Scenes surface residual on held-out frames. Two trainings at a time on
-# one thread each (benchmarks/accuracy.py --jobs): 50 min on a 2-core AMD EPYC, 40.7 of it the
-# trainings. Complete runs of the same recipe are kept (a rerun re-scores). Writes docs/accuracy
-# and its section of BENCHMARKS.md.
+# The presets on three Replica office0 camera paths (full resolution, D435 noise: poses 0-299, 0-999
+# at every 3rd, and the `tour` loop) at the simulated 30 Hz (about 300 updates), beside the TSDF, and
+# the 7-Scenes surface residual on held-out frames; two trainings at a time on one thread each.
+# accuracy-full adds 10 and 100 Hz (100 and 1000 updates), over an hour on 2 cores. Complete runs
+# of the same recipe are kept (a rerun re-scores). Writes docs/accuracy and its section of
+# BENCHMARKS.md.
 accuracy: setup
 	$(PY) benchmarks/accuracy.py
+
+accuracy-full: setup
+	$(PY) benchmarks/accuracy.py --rates "10 30 100" --floor-presets "paper fast"
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
 # parametric and nominal once, two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core

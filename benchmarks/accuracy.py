@@ -1,26 +1,23 @@
-"""`make accuracy`: each preset's accuracy and speed beside the TSDF baseline, as a user runs them.
+"""`make accuracy`: each preset's accuracy and speed beside the TSDF baseline, as a user runs them,
+on sequences where the camera travels.
 
 Repository tooling, not part of the installed package. Everything goes through the `rnbf` CLI:
-1. Replica office0, poses 0-299 of its trajectory, rendered at full resolution (1200 x 680)
-   with D435-like noise.
-2. The paper preset trained at --rate 10, 30 and 100 (100, 300 and 1000 updates over the 10 s
-   clip) with --floor none, and at --rate 30 with the default floor segmentation; the fast
-   preset the same. The TSDF baseline (all frames) with --floor none. The trainings (these
-   and step 4's) run two at a time on one thread each (`--jobs`, longest first): on 2 cores that
-   does ~1.2-1.35x the work of one run on both threads. The whole command took 52 min on a
-   2-core AMD EPYC without AMX: render and ingest 2 min, the trainings 41.5 (80 min of the two
-   workers' time, 62 of it the paper preset's), scoring 8.5. One at a time, the set took 32.7
-   min on the 2-core Xeon without fast's 1000-update run. (The fast preset's floor row, 1.5 min
-   of one worker, was added after the 52-minute run.)
-3. `rnbf eval` on the observed surfaces (visible-region L1, signed error, the share of points
-   0.2-1 m out that are overestimated by more than 5 cm, gradient cosine distance, F-score).
+1. Replica office0 rendered at full resolution (1200 x 680) with D435-like noise along three
+   camera paths at 30 fps (SEQUENCES): poses 0-299; poses 0-999 at every 3rd; and `tour`, a
+   loop round the room with the camera looking ahead.
+2. Each preset trained on each with --floor none at the simulated `--rates` (30: about 300
+   updates over the 10-11 s clips, the default column; `make accuracy-full` adds 10 and 100),
+   and the TSDF baseline. The trainings run two at a time on one thread each (`--jobs`, longest
+   first): on 2 cores that does ~1.2-1.35x the work of one run on both threads.
+3. `rnbf eval` on the observed surfaces: visible-region L1, signed error, the share of points
+   0.2-1 m out that are overestimated by more than 5 cm, the same per sixth of the sequence (by
+   the frame that saw each point: what a field forgets shows there), keyframes and memory.
 4. 7-Scenes redkitchen: train on frames 0, 2, 4, ..., score the surface residual on frames
-   1, 3, 5, ... (`rnbf eval --holdout`), for each preset, for today's default of the previous
-   release (PREVIOUS_DEFAULT) and the TSDF.
+   1, 3, 5, ... (`rnbf eval --holdout`), also by thirds in time, for each preset, for iSDF's
+   schedule without this project's additions (PREVIOUS_DEFAULT) and the TSDF.
 
-A run folder that is already complete is kept, so a second `make accuracy` only re-scores.
-Writes docs/accuracy/accuracy.json and its section of BENCHMARKS.md (results_page.py).
-`--fast-rates` and `--floor-presets` choose the set (the table says which rows exist).
+A run folder that is already complete with the same recipe is kept, so a second run only
+re-scores. Writes docs/accuracy/accuracy.json and its section of BENCHMARKS.md (results_page.py).
 """
 
 from __future__ import annotations
@@ -135,19 +132,13 @@ def train(dataset: Path, run: Path, *args: str, threads: int | None = None) -> P
     return run
 
 
-# The order the pool takes the runs in: the longest first, so that two workers finish together
-# (the paper preset's 1000-update run alone is a third of the work).
-COST = {
-    "paper_r100_none": 0,
-    "paper_r30_none": 1,
-    "paper_r30_default": 2,
-    "kitchen_paper": 3,
-    "paper_r10_none": 4,
-    "kitchen_previous_default": 5,
-    "fast_r100_none": 6,
-    "fast_r30_default": 7,
-    "fast_r30_none": 8,
-}
+def cost(run: Path) -> float:
+    """A run's rough share of the work, for the pool's order: the longest first, so that two
+    workers finish together (a paper-preset run takes about five times a fast one's update)."""
+    name = run.name
+    rate = next((int(p[1:]) for p in name.split("_") if p.startswith("r") and p[1:].isdigit()), 30)
+    per_update = 5.0 if "paper" in name or "previous" in name else 0.3 if "tsdf" in name else 1.0
+    return per_update * rate
 
 
 def train_all(jobs: list[tuple], workers: int) -> None:
@@ -160,75 +151,82 @@ def train_all(jobs: list[tuple], workers: int) -> None:
             train(dataset, run, *args)
         return
     threads = max(1, (os.cpu_count() or 2) // workers)
-    ordered = sorted(jobs, key=lambda j: COST.get(j[1].name, len(COST)))
+    ordered = sorted(jobs, key=lambda j: -cost(j[1]))
     with ThreadPoolExecutor(workers) as pool:
         for f in [pool.submit(train, dataset, run, *args, threads=threads) for dataset, run, *args in ordered]:
             f.result()
 
 
-def office_runs(work: Path, presets=PRESETS, rates=RATES, floors=True) -> dict[str, tuple]:
-    """What to train on office0, by table row: (dataset, run folder, *train args)."""
-    data = work / "office0_d435"
+# The office0 sequences, each rendered at 30 fps: (poses file, first N poses, every k-th, frame
+# rate given to the poses). Today's benchmark, where the camera stays within a 0.9 m box; the first
+# 1000 poses at every 3rd, which pan further; and `tour`, a 4.6 m loop round the room with the
+# camera looking ahead as a robot's does, where each surface is in view for part of the loop only.
+SEQUENCES = {
+    "office0": ("traj.txt", 300, 1, 30.0),
+    "office0-long": ("traj.txt", 1000, 3, 90.0),
+    "tour": ("tour.traj.txt", 300, 1, 30.0),
+}
+
+
+def render_sequence(work: Path, name: str) -> Path:
+    poses, first, every, fps = SEQUENCES[name]
+    data = work / f"{name}_d435"
     if not (data / "manifest.json").exists():
-        rnbf(
-            "render",
-            REPLICA / "mesh.ply",
-            data,
-            "--poses",
-            REPLICA / "traj.txt",
-            "--first",
-            "300",
-            "--noise",
-            "d435",
-            "--seed",
-            "0",
-            "--force",
-        )
+        rnbf("render", REPLICA / "mesh.ply", data, "--poses", REPLICA / poses, "--first", str(first), "--every",
+             str(every), "--fps", str(fps), "--noise", "d435", "--seed", "0", "--force")  # fmt: skip
+    return data
+
+
+def office_runs(work: Path, sequences, presets=PRESETS, rates=(30,), floors=()) -> dict[str, tuple]:
+    """What to train on the office0 sequences, by table row: (dataset, run folder, *train args)."""
     runs = {}
-    for preset in presets:
-        for rate in rates.get(preset, RATES):
-            runs[f"{preset} r{rate} floor-none"] = (
-                data,
-                work / f"{preset}_r{rate}_none",
-                "--preset",
-                preset,
-                "--rate",
-                str(rate),
-                "--floor",
-                "none",
-            )
-        if preset in floors:
-            runs[f"{preset} r30 floor-default"] = (data, work / f"{preset}_r30_default", "--preset", preset, "--rate", "30")
-    runs["tsdf floor-none"] = (data, work / "tsdf_none", "--method", "tsdf", "--floor", "none")
+    for seq in sequences:
+        data = render_sequence(work, seq)
+        for preset in presets:
+            for rate in rates:
+                runs[f"{seq} {preset} r{rate} floor-none"] = (data, work / f"{seq}_{preset}_r{rate}_none", "--preset",
+                                                             preset, "--rate", str(rate), "--floor", "none")  # fmt: skip
+            if preset in floors and seq == "office0":
+                runs[f"{seq} {preset} r30 floor-default"] = (data, work / f"{seq}_{preset}_r30_default", "--preset",
+                                                            preset, "--rate", "30")  # fmt: skip
+        runs[f"{seq} tsdf floor-none"] = (data, work / f"{seq}_tsdf_none", "--method", "tsdf", "--floor", "none")
     return runs
 
 
 def score_office(work: Path, jobs: dict[str, tuple]) -> list[dict]:
-    out = work / "office_eval"
-    runs = {name: job[1] for name, job in jobs.items()}
-    report = json.loads(
-        rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force", "--json", capture=True)
-    )
+    """Each sequence's runs scored together against the mesh; a row per run."""
     rows = []
-    for (name, run), r in zip(runs.items(), report["runs"]):
-        obs = r["visible"]["observed"]
-        meta = json.loads((run / "run.json").read_text())
-        rows.append(
-            {
-                "name": name,
-                "updates": r["updates"],
-                "l1": obs["l1"],
-                "signed": obs["signed"],
-                "overestimated_5cm": obs["overestimated_5cm"],
-                "grad_cosine_distance": r["visible"]["grad_cosine_distance"],
-                "f_score": r.get("mesh", {}).get("f_score"),
-                "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
-                "wall_s": meta["wall_s"],
-                "memory_mb": (r["memory_bytes"] or 0) / 2**20,
-                "cloud_mb": meta.get("bound_cloud_mb"),
-            }
-        )
+    for data in dict.fromkeys(job[0] for job in jobs.values()):
+        runs = {name: job[1] for name, job in jobs.items() if job[0] == data}
+        out = work / f"{data.name}_eval"
+        report = json.loads(rnbf("eval", *runs.values(), "--gt", REPLICA / "mesh.ply", "--out", out, "--force", "--json",
+                                 capture=True))  # fmt: skip
+        rows += [office_row(name, run, r) for (name, run), r in zip(runs.items(), report["runs"])]
     return rows
+
+
+def office_row(name: str, run: Path, r: dict) -> dict:
+    obs = r["visible"]["observed"]
+    meta = json.loads((run / "run.json").read_text())
+    sixths = r["visible"]["observed_by_sixth"]
+    return {
+        "name": name,
+        "sequence": name.split()[0],
+        "updates": r["updates"],
+        "l1": obs["l1"],
+        "signed": obs["signed"],
+        "overestimated_5cm": obs["overestimated_5cm"],
+        "l1_by_sixth": [p["l1"] for p in sixths],
+        "overestimated_5cm_by_sixth": [p["overestimated_5cm"] for p in sixths],
+        "grad_cosine_distance": r["visible"]["grad_cosine_distance"],
+        "f_score": r.get("mesh", {}).get("f_score"),
+        "keyframes": meta.get("keyframes"),
+        "keyframe_mb": meta.get("keyframe_mb"),
+        "s_per_update": meta["wall_s"] / max(meta.get("updates") or meta.get("frames_used", 1), 1),
+        "wall_s": meta["wall_s"],
+        "memory_mb": (r["memory_bytes"] or 0) / 2**20,
+        "cloud_mb": meta.get("bound_cloud_mb"),
+    }
 
 
 def kitchen_jobs(work: Path) -> list[tuple]:
@@ -264,14 +262,15 @@ def score_kitchen(work: Path, jobs: list[tuple]) -> list[dict]:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "eval-work" / "accuracy")
-    ap.add_argument("--fast-rates", default="10 30 100", help="the fast preset's rates")
-    ap.add_argument("--floor-presets", default="paper fast", help="presets also run with the default floor ('paper fast')")
+    ap.add_argument("--sequences", default=" ".join(SEQUENCES), help="the office0 sequences to score")
+    ap.add_argument("--rates", default="30", help="the simulated rates: 30 is the 300-update column; '10 30 100' the full matrix")
+    ap.add_argument("--floor-presets", default="", help="presets also run with the default floor on office0 ('paper fast')")
     ap.add_argument("--jobs", type=int, default=2, help="trainings at a time, cores / jobs threads each (1: in turn)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     args.work.mkdir(parents=True, exist_ok=True)
-    rates = {"paper": RATES, "fast": tuple(int(r) for r in args.fast_rates.split())}
-    office = office_runs(args.work, PRESETS, rates, args.floor_presets.split())
+    rates = tuple(int(r) for r in args.rates.split())
+    office = office_runs(args.work, args.sequences.split(), PRESETS, rates, args.floor_presets.split())
     kitchen = kitchen_jobs(args.work)
     train_all(list(office.values()) + kitchen, args.jobs)
     office, kitchen = score_office(args.work, office), score_kitchen(args.work, kitchen)

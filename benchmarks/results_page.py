@@ -117,37 +117,40 @@ def memory(res: dict) -> list[str]:
     return lines
 
 
+def _sixths(r: dict) -> tuple[str, str]:
+    """L1 of the worst and best sixth with their ratio, and the worst sixth's share over by 5 cm."""
+    l1 = [x for x in r.get("l1_by_sixth") or [] if x is not None]
+    over = [x for x in r.get("overestimated_5cm_by_sixth") or [] if x is not None]
+    if not l1:
+        return "", ""
+    return (f"{100 * max(l1):.2f} / {100 * min(l1):.2f} ({max(l1) / max(min(l1), 1e-9):.1f}x)",
+            f"{100 * max(over):.1f}" if over else "")  # fmt: skip
+
+
 def accuracy(acc: dict) -> list[str]:
-    """`make accuracy`: the presets against the TSDF on office0, and the 7-Scenes residual."""
-    lines = [
-        f"{acc['wall_s'] / 60:.1f} min, two trainings at a time (so s / update is of a run beside another). "
-        "Replica office0 poses 0-299, 1200 x 680, D435 noise, scored on the observed surfaces; "
-        '"over 5 cm": the share of points 0.2-1 m out that the field overestimates by more than 5 cm.',
-        "",
-        "| run | updates | L1 (cm) | signed (cm) | over 5 cm (%) | grad cos dist | F-score | s / update | "
-        "memory (MB) | frame cloud (MB) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    """`make accuracy`: the presets against the TSDF on office0's camera paths, and the 7-Scenes residual."""
+    lines = [f"{acc['wall_s'] / 60:.1f} min, two trainings at a time (so s / update is of a run beside another). "
+             "Replica office0 at 1200 x 680 with D435 noise along each camera path, scored on the observed surfaces; "
+             "\"over 5 cm\": the share of points 0.2-1 m out that the field overestimates by more than 5 cm; "
+             "\"sixths\": the same points split by the sixth of the sequence whose frame saw them.", "",
+             "| sequence | run | updates | L1 (cm) | signed (cm) | over 5 cm (%) | sixths' L1, worst / best (cm) | "
+             "worst sixth over 5 cm (%) | keyframes | s / update | memory (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in acc["office0"]:
-        f = "" if r["f_score"] is None else f"{r['f_score']:.3f}"
-        cloud = "" if r.get("cloud_mb") is None else f"{r['cloud_mb']:.1f}"
-        lines.append(
-            f"| {r['name']} | {r['updates'] or ''} | {100 * r['l1']:.2f} | {100 * r['signed']:+.2f} | "
-            f"{100 * r['overestimated_5cm']:.1f} | {r['grad_cosine_distance']:.3f} | {f} | "
-            f"{r['s_per_update']:.3f} | {r['memory_mb']:.1f} | {cloud} |"
-        )
-    lines += [
-        "",
-        "7-Scenes redkitchen: trained on the even frames, scored on the odd ones (`rnbf eval --holdout`).",
-        "",
-        "| run | updates | mean abs SDF at held-out depth (cm) | signed (cm) | real-time factor |",
-        "|---|---|---|---|---|",
-    ]
+        worst, over = _sixths(r)
+        name = r["name"].split(" ", 1)[1] if r.get("sequence") else r["name"]
+        lines.append(f"| {r.get('sequence', 'office0')} | {name} | {r['updates'] or ''} | {100 * r['l1']:.2f} | "
+                     f"{100 * r['signed']:+.2f} | {100 * r['overestimated_5cm']:.1f} | {worst} | {over} | "
+                     f"{r.get('keyframes') or ''} | {r['s_per_update']:.3f} | {r['memory_mb']:.1f} |")  # fmt: skip
+    lines += ["", "7-Scenes redkitchen: trained on the even frames, scored on the odd ones (`rnbf eval --holdout`); "
+              "thirds: the held-out frames' first, middle and last third in time.", "",
+              "| run | updates | mean abs SDF at held-out depth (cm) | thirds (cm) | signed (cm) | real-time factor |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
     for r in acc["kitchen"]:
         rtf = "" if r.get("real_time_factor") is None else f"{r['real_time_factor']:.2f}"
-        lines.append(
-            f"| {Path(r['run']).name} | {r['updates'] or ''} | {100 * r['mean_abs']:.2f} | {100 * r['signed']:+.2f} | {rtf} |"
-        )
+        thirds = " / ".join(f"{100 * t:.2f}" for t in r.get("by_third") or [] if t is not None)
+        lines.append(f"| {Path(r['run']).name} | {r['updates'] or ''} | {100 * r['mean_abs']:.2f} | {thirds} | "
+                     f"{100 * r['signed']:+.2f} | {rtf} |")  # fmt: skip
     return lines
 
 
@@ -244,7 +247,7 @@ def rerun(res: dict) -> list[str]:
 SECTIONS = [
     ("bench", "Speed (`make bench`)", BENCH / "bench.json", bench),
     ("memory", "Memory of a long run (`make bench-memory`)", BENCH / "memory.json", memory),
-    ("accuracy", "Accuracy: the presets against the TSDF (`make accuracy`)", DOCS / "accuracy" / "accuracy.json", accuracy),
+    ("accuracy", "Accuracy on travelling cameras (`make accuracy`)", DOCS / "accuracy" / "accuracy.json", accuracy),
     ("eval", "Huber against L1 on Replica office0 (`make eval`)", DOCS / "eval" / "sweep.json", evaluation),
     ("sim", "The closed loop: the paper's Table I (`make sim`)", DOCS / "sim" / "sim.json", simulation),
     ("floor", "Floor segmentation against ground truth (`make bench-floor`)", BENCH / "floor.json", floor),

@@ -152,3 +152,19 @@ def test_barrier_at_the_robot_against_the_observed_surfaces_and_the_whole_mesh(t
     assert b["observed"]["gradient_angle_deg"] < 1.0
     assert b["value_signed"] == pytest.approx(1.5, abs=1e-3) and b["value_l1"] == pytest.approx(1.5, abs=1e-3)
     assert b["gradient_angle_deg"] > 179.0
+
+
+def test_the_error_by_sixth_follows_the_frame_that_saw_each_point():
+    """A field exact on what the first half of the sequence saw and 10 cm high on the second
+    half: the first three sixths score 0, the last three 10 cm, all overestimated by 5 cm."""
+    from rnbf_cli.eval.evaluate import by_part
+
+    frames = np.arange(60)
+    source = np.repeat(frames[::5], 10)  # 10 points from every 5th frame, in frame order
+    true = np.random.default_rng(0).uniform(0.3, 0.9, len(source))
+    pred = true + np.where(source >= 30, 0.1, 0.0)
+    parts = by_part(pred, true, source, frames)
+    assert [p["n"] for p in parts] == [20] * 6
+    assert [round(p["l1"], 9) for p in parts] == [0.0, 0.0, 0.0, 0.1, 0.1, 0.1]
+    assert [p["overestimated_5cm"] for p in parts] == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+    assert by_part(pred[:0], true[:0], source[:0], frames)[0]["l1"] is None  # a part with no point

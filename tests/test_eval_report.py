@@ -20,6 +20,10 @@ def test_eval_report_on_a_trained_run(cli, trained_fixture_run, tmp_path):
     run = r["runs"][0]
     assert run["visible"]["observed"]["l1"] < 0.05 and run["visible"]["whole_mesh"]["l1"] < 0.06
     assert 0 <= run["visible"]["grad_cosine_distance"] < 0.3
+    # the same points split by the sixth of the sequence that saw them: all of them, in six parts
+    sixths = run["visible"]["observed_by_sixth"]
+    assert [p["part"] for p in sixths] == list(range(6)) and sum(p["n"] for p in sixths) == run["visible"]["observed"]["n"]
+    assert abs(sum(p["n"] * p["l1"] for p in sixths) / run["visible"]["observed"]["n"] - run["visible"]["observed"]["l1"]) < 1e-9
     assert run["mesh"]["f_score"] > 0.6
     barrier = run["barrier"]
     assert barrier["positions"] == 40 and barrier["value_l1"] < 0.1

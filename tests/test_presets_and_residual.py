@@ -229,6 +229,8 @@ def test_surface_residual_on_held_out_7scenes_frames(cli, tmp_path):
     )
     tsdf, nn = rep["runs"]
     assert tsdf["frames"] == nn["frames"] == 10  # the odd ones
+    for r in (tsdf, nn):  # the residual by thirds of the held-out frames, in time: the whole's mean lies among them
+        assert len(r["by_third"]) == 3 and min(r["by_third"]) <= r["mean_abs"] <= max(r["by_third"])
     assert tsdf["mean_abs"] < 0.03 and nn["mean_abs"] > tsdf["mean_abs"]
     assert (tmp_path / "rep" / "residual.png").stat().st_size > 0 and (tmp_path / "rep" / "residual.md").exists()
     r = cli("eval", tmp_path / "tsdf", "--holdout", even, "--out", tmp_path / "rep2", expect=3)

@@ -44,7 +44,7 @@ def breakdown(path: Path, gt_path: Path, sections: int) -> dict:
     run = Run(path)
     ds = run.dataset()
     frames = np.arange(len(ds))
-    pts, true, _, _ = visible_samples(run_ground_truth(run, gt_path), ds, frames, EVERY, PER_FRAME)
+    pts, true, _, _, _ = visible_samples(run_ground_truth(run, gt_path), ds, frames, EVERY, PER_FRAME)
     if len(pts) != len(frames[::EVERY]) * PER_FRAME:
         raise SystemExit(f"{path}: a scored frame has no valid depth; sections would be misaligned")
     source = np.repeat(frames[::EVERY], PER_FRAME)

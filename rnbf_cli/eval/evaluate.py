@@ -15,15 +15,32 @@ from rnbf_cli.eval.metrics import cosine_distance, mesh_metrics, sdf_errors
 def visible_samples(gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0):
     """The visible region's scored points, on the rays of every `every`-th of `frames`, in frame
     order: (points (N, 3), signed distance to the surfaces `frames` observed, to the whole mesh,
-    the observed surfaces)."""
+    the observed surfaces, the frame each point was seen from)."""
     obs = gt.observed(ds.poses[frames], ds.intrinsics)
-    pts, whole = signed_along_rays(gt, ds, frames[::every], per_frame=per_frame, seed=seed)
-    return pts, np.sign(whole) * obs.unsigned_distance(pts), whole, obs
+    pts, whole, source = signed_along_rays(gt, ds, frames[::every], per_frame=per_frame, seed=seed)
+    return pts, np.sign(whole) * obs.unsigned_distance(pts), whole, obs, source
+
+
+PARTS = 6  # the visible region's error is also given per sixth of the sequence
+
+
+def by_part(sdf: np.ndarray, true: np.ndarray, source: np.ndarray, frames, parts: int = PARTS) -> list[dict]:
+    """L1, signed error and the share over by 5 cm for the points seen in each 1/parts of the
+    sequence (by the frame that saw them): a field that forgets what the camera passed scores
+    its early parts worse than its late ones."""
+    position = np.searchsorted(np.asarray(frames), source)
+    part = np.minimum(position * parts // max(len(frames), 1), parts - 1)
+    out = []
+    for k in range(parts):
+        e = sdf_errors(sdf[part == k], true[part == k])
+        vals = {key: e[key] if np.isfinite(e[key]) else None for key in ("l1", "signed", "overestimated_5cm")}
+        out.append({"part": k, "n": e["n"]} | vals)  # None: no point of this part was scored
+    return out
 
 
 def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, seed: int = 0) -> dict:
     """SDF error on the visible region, against observed surfaces (main figure) and the whole mesh."""
-    pts, observed, whole, obs = visible_samples(gt, ds, frames, every, per_frame, seed)
+    pts, observed, whole, obs, source = visible_samples(gt, ds, frames, every, per_frame, seed)
     sign = np.sign(whole)
     sdf, grad = field.query(pts)
     far = np.abs(observed) > 0.02  # central differences need room on both sides
@@ -31,6 +48,7 @@ def visible_region(field, gt: MeshGT, ds, frames, every: int, per_frame: int, se
     return {
         "observed": sdf_errors(sdf, observed),
         "whole_mesh": sdf_errors(sdf, whole),
+        "observed_by_sixth": by_part(sdf, observed, source, frames),
         "grad_cosine_distance": cosine_distance(grad[far], g_true),
         "points": int(len(pts)),
     }

@@ -98,14 +98,15 @@ def signed_along_rays(
 ):
     """iSDF's visible region: points on the rays of `frames` from `near` to `band` behind the
     surface (the GT mesh's own depth), with GT signed distance (to `renderer`'s triangles, by
-    default the whole mesh). Returns (points (N, 3), signed distance (N,))."""
+    default the whole mesh). Returns (points (N, 3), signed distance (N,), the frame each point's
+    ray came from (N,))."""
     from rnbf_cli.eval.visible import sample_on_rays
     from rnbf_cli.geometry.camera import pixel_directions
 
     rng = np.random.default_rng(seed)
     intr = dataset.intrinsics
     dirs = pixel_directions(intr).reshape(-1, 3)
-    pts, sign = [], []
+    pts, sign, source = [], [], []
     for i in frames:
         T = dataset.poses[i]
         d = gt.render_depth(T, intr).depth.reshape(-1)
@@ -114,9 +115,10 @@ def signed_along_rays(
             continue
         pts.append(got[0])
         sign.append(np.where(got[1] <= got[2], 1.0, -1.0))
+        source.append(np.full(len(got[0]), i))
     pts, sign = np.concatenate(pts), np.concatenate(sign)
     dist = (renderer or gt.full).unsigned_distance(pts)
-    return pts, sign * dist
+    return pts, sign * dist, np.concatenate(source)
 
 
 def label_volume(gt: MeshGT, points: np.ndarray, poses, intr: Intrinsics, band: float = 0.1) -> np.ndarray:

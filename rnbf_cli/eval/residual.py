@@ -32,7 +32,7 @@ def surface_residual(field, holdout, frames: list[int], max_depth: float) -> dic
     from rnbf_cli.geometry.camera import backproject
 
     intr = holdout.intrinsics.scaled(1.0 / STRIDE)
-    per_frame, values = [], []
+    per_frame, values = [], []  # in the frames' order: time
     for i in frames:
         d = holdout.depth(i)[::STRIDE, ::STRIDE][: intr.height, : intr.width]
         d = np.where(d < max_depth, d, 0.0)
@@ -47,7 +47,14 @@ def surface_residual(field, holdout, frames: list[int], max_depth: float) -> dic
         "median_abs": float(np.median(np.abs(s))),
         "signed": float(s.mean()),
         "per_frame_mean_abs": per_frame,
+        "by_third": [float(np.abs(np.concatenate(v)).mean()) if v else None for v in _thirds(values)],
     }
+
+
+def _thirds(values: list) -> list[list]:
+    """The per-frame values split into the first, middle and last third of the held-out frames."""
+    n = len(values)
+    return [values[k * n // 3 : (k + 1) * n // 3] for k in range(3)]
 
 
 def residual_run(run_path: Path, holdout) -> dict:
