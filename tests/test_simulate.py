@@ -19,6 +19,11 @@ from conftest import ROOT, error_line
 pytestmark = pytest.mark.xdist_group("test_simulate")
 
 BOX = ROOT / "scenarios" / "box.yaml"
+# What a trial of the box scene learns (D435 noise at 128 x 80 px, the small network below), checked
+# against the scene itself: away from the surfaces its learnt slice has the scene's sign, and its
+# error and the online TSDF's on the observed surfaces stay within these (measured on a 2-core AMD
+# EPYC: 96.7 % of 58,891 cells, 12.7 cm and 8.2 cm).
+SLICE_SIGN_AGREEMENT, LEARNT_L1_M, TSDF_L1_M = 0.9, 0.2, 0.12
 # a small network and camera: the loop, not the accuracy, is under test
 SMALL = [
     "--set",
@@ -72,25 +77,49 @@ def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     assert gif.n_frames >= by["rnbf"]["duration_s"] + 2.0 - 1 and "movie_box.gif" in report
 
 
+def _slice_truth(out_json: dict, scenario) -> tuple[np.ndarray, np.ndarray]:
+    """An export-slice's values, and the scene's true SDF at the same cells (its sidecar's geometry)."""
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.world import World
+
+    sl = out_json["outputs"][0]
+    arr = np.load(sl["npy"])
+    side = json.loads(Path(sl["npy"]).with_suffix(".json").read_text())
+    i, j = np.meshgrid(np.arange(arr.shape[0]), np.arange(arr.shape[1]), indexing="ij")
+    o, u, v = (np.asarray(side[k]) for k in ("origin", "u", "v"))
+    pts = o + (i * side["voxel"])[..., None] * u + (j * side["voxel"])[..., None] * v
+    sc = load_scenario(scenario)
+    world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
+    world.at(0.0)
+    return arr, world.parametric.sdf(pts.reshape(-1, 3).astype(np.float32)).reshape(arr.shape)
+
+
 def test_a_learned_trial_keeps_a_dataset_and_run_the_other_commands_read(box_sim, cli):
+    """A learned trial's dataset and run folder serve the other commands, and what they report
+    agrees with the scene the robot drove in (its true SDF, its mesh)."""
     out, sim = box_sim
     rnbf = next(t for t in sim["trials"] if t["method"] == "rnbf")
     run = Path(rnbf["files"]["run"])
     ds = json.loads((Path(rnbf["files"]["dataset"]) / "manifest.json").read_text())
     assert ds["frame_count"] == (rnbf["ticks"] + 1) // 2  # the camera at 10 Hz, the controller at 20
     res = cli("export-slice", run, "--out", out / "slice", "--axis", "z", "--at", "0.5", "--json", expect=0)
-    assert "slice" in res.stdout
+    learnt, truth = _slice_truth(json.loads(res.stdout[res.stdout.index("{") :]), BOX)
+    clear = np.abs(truth) > 0.3  # away from the surfaces: the learnt field's sign is the scene's
+    assert clear.sum() > 100 and (np.sign(learnt[clear]) == np.sign(truth[clear])).mean() > SLICE_SIGN_AGREEMENT
     res = cli("eval", run, "--out", out / "eval", "--no-mesh", "--json", expect=0)
-    assert json.loads(res.stdout[res.stdout.index("{") :])
+    learnt_l1 = json.loads(res.stdout[res.stdout.index("{") :])["runs"][0]["visible"]["observed"]["l1"]
     res = cli("cbf-check", run, "--out", out / "cbf", "--json", expect=0)  # along the path the robot drove
-    assert (out / "cbf" / "cbf_check.json").exists() and json.loads(res.stdout[res.stdout.index("{") :])["field"] == "snapshots"
-    # the tsdf trial's run folder is a TSDF baseline run: eval scores it against the scene
+    check = json.loads(res.stdout[res.stdout.index("{") :])
+    assert (out / "cbf" / "cbf_check.json").exists() and check["field"] == "snapshots"
+    # the tsdf trial's run folder is a TSDF baseline run: eval scores it against the scene's mesh
     tsdf = next(t for t in sim["trials"] if t["method"] == "tsdf")
     res = cli("eval", tsdf["files"]["run"], "--out", out / "eval_tsdf", "--no-mesh", "--json", expect=0)
-    got = json.loads(res.stdout[res.stdout.index("{") :])
+    tsdf_l1 = json.loads(res.stdout[res.stdout.index("{") :])["runs"][0]["visible"]["observed"]["l1"]
     from rnbf_cli.fields.run import Run
 
-    assert Run(Path(tsdf["files"]["run"])).is_tsdf and got
+    assert Run(Path(tsdf["files"]["run"])).is_tsdf
+    assert tsdf_l1 < TSDF_L1_M and learnt_l1 < LEARNT_L1_M, (tsdf_l1, learnt_l1)
 
 
 def test_a_trial_records_where_it_came_nearest_and_where_a_collision_touched(box_sim):
