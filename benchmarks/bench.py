@@ -157,32 +157,34 @@ def bench_busy_neighbour(ds, cfg_over: dict, reps: int) -> dict:
 
 def bench_query(cfg_over: dict, name: str) -> list[dict]:
     from rnbf_cli.config import Config
-    from rnbf_cli.sdf.model import SDFModel
-    from rnbf_cli.sdf.online import query_model
+    from rnbf_cli.sdf.model import SDFModel, denormals_flushed
     from rnbf_cli.sdf.query import SmallBatchQuery
 
-    torch.manual_seed(0)
-    model = SDFModel(Config.from_dict(cfg_over).model)
+    model = SDFModel(Config.from_dict(cfg_over).model, seed=0)
     q = SmallBatchQuery(model)
     out = []
-    for n in (1, 1000):
-        p = np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
-        x = torch.from_numpy(p)
-        ref = timed(lambda x=x: model.sdf_and_grad_reference(x, create_graph=False), 60, warm=5)
-        small = timed(lambda p=p: q(p), 300, warm=10)
-        fused = timed(lambda p=p: query_model(model, p), 60, warm=5)
-        best = min(statistics.median(small), statistics.median(fused))
-        out.append(
-            {
-                "name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
-                "reference_ms": statistics.median(ref) * 1e3,
-                "numpy_small_batch_ms": statistics.median(small) * 1e3,
-                "torch_fused_ms": statistics.median(fused) * 1e3,
-                "fast_ms": best * 1e3,
-                "ratio": statistics.median(ref) / best,
-            }
-        )
+    with denormals_flushed():  # as a loaded field's queries run (fields/neural.py)
+        out += [_query_row(model, q, n, name) for n in (1, 1000)]
     return out
+
+
+def _query_row(model, q, n: int, name: str) -> dict:
+    from rnbf_cli.sdf.online import query_model
+
+    p = np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
+    x = torch.from_numpy(p)
+    ref = timed(lambda x=x: model.sdf_and_grad_reference(x, create_graph=False), 60, warm=5)
+    small = timed(lambda p=p: q(p), 300, warm=10)
+    fused = timed(lambda p=p: query_model(model, p), 60, warm=5)
+    best = min(statistics.median(small), statistics.median(fused))
+    return {
+        "name": f"query {n} point{'s' if n > 1 else ''} + gradient ({name})",
+        "reference_ms": statistics.median(ref) * 1e3,
+        "numpy_small_batch_ms": statistics.median(small) * 1e3,
+        "torch_fused_ms": statistics.median(fused) * 1e3,
+        "fast_ms": best * 1e3,
+        "ratio": statistics.median(ref) / best,
+    }
 
 
 def bench_cbf(cfg_over: dict) -> list[dict]:

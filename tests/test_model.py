@@ -348,3 +348,25 @@ def test_value_pass_equals_the_plain_forward_across_chunks(preset):
     got = model.values(x)
     assert not got.requires_grad and got.shape == ref.shape
     assert _rel(got, ref) < 1e-5 and float((got - ref).abs().max()) < 1e-5 * max(1.0, float(ref.abs().max()))
+
+
+def test_a_large_query_is_the_same_at_any_thread_count_and_matches_autograd():
+    """query_model sends a large batch's row chunks to single-threaded workers when torch has two
+    threads: the answers are the one-thread answers bit for bit, and autograd's to float rounding."""
+    from rnbf_cli.sdf.online import query_model
+
+    model = SDFModel(ModelConfig(), seed=5)
+    threads = torch.get_num_threads()
+    for n in (1000, 9000):  # one chunk a thread; chunks of 4096 rows
+        pts = np.random.default_rng(6).normal(size=(n, 3)).astype(np.float32)
+        try:
+            torch.set_num_threads(1)
+            one = query_model(model, pts)
+            torch.set_num_threads(2)
+            two = query_model(model, pts)
+        finally:
+            torch.set_num_threads(threads)
+        assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+    s_ref, g_ref = model.sdf_and_grad_reference(torch.from_numpy(pts), create_graph=False)
+    np.testing.assert_allclose(two[0], s_ref.detach().numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(two[1], g_ref.numpy(), rtol=1e-4, atol=1e-5)

@@ -435,8 +435,33 @@ class _FusedLoss(torch.autograd.Function):
 
 def fused_values(model, x: torch.Tensor) -> torch.Tensor:
     """SDF values (N,) through the fused value pass, in CPU-sized chunks (one chunk on a GPU)."""
-    chunk = CPU_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])
-    return FusedNet(model).values(x, chunk)
+    net = FusedNet(model)
+    if x.device.type != "cpu":
+        return net.values(x, max(1, x.shape[0]))
+    return torch.cat(_parts(lambda p: net.values(p, CPU_CHUNK), x))
+
+
+def fused_query(model, x: torch.Tensor, gpu_chunk: int = 65536) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sdf (N,), grad (N, 3)) of many points, without a graph (eval, slices, the simulator)."""
+    net = FusedNet(model)
+    if x.device.type != "cpu":
+        out = [net.forward(x[i : i + gpu_chunk], keep=False)[:2] for i in range(0, x.shape[0], gpu_chunk)]
+    else:
+        out = _parts(lambda p: net.forward(p, keep=False)[:2], x)
+    return torch.cat([o[0] for o in out]), torch.cat([o[1] for o in out])
+
+
+def _parts(fn, x: torch.Tensor) -> list:
+    """fn on row chunks of x (at most CPU_CHUNK rows, at least 256, one a thread at most), in
+    order: on rnbf's single-threaded workers when torch has two or more threads (a query's short
+    passes gain from them as the loss's do, D11), else in turn. A row's answer does not depend on
+    the chunk it is in, so the result is the same at any thread count (tests/test_model.py)."""
+    threads = torch.get_num_threads()
+    parts = list(torch.split(x, max(256, min(CPU_CHUNK, -(-x.shape[0] // threads)))))
+    if threads >= 2 and len(parts) >= 2:
+        return _on_workers(threads, fn, parts)
+    with torch.no_grad():
+        return [fn(p) for p in parts]
 
 
 def fused_loss(model, x: torch.Tensor, inputs: tuple[torch.Tensor, ...], loss_fn, chunk: int | None = None, loss_grads=None):

@@ -27,7 +27,7 @@ from rnbf_cli.perception.floor import make_floor
 from rnbf_cli.readers.base import Frame
 from rnbf_cli.sdf.bounds import compute_bounds
 from rnbf_cli.sdf.frames import PixelRays, TrainFrame, make_train_frame
-from rnbf_cli.sdf.fused import fused_loss
+from rnbf_cli.sdf.fused import fused_loss, fused_query
 from rnbf_cli.sdf.keyframes import KeyframeSet, window
 from rnbf_cli.sdf.losses import total_loss, total_loss_grads
 from rnbf_cli.sdf.model import SDFModel, denormals_flushed
@@ -415,13 +415,10 @@ def batch_loss(model: SDFModel, points, bounds, g_target, g_valid, cfg: Config):
 
 @torch.no_grad()
 def query_model(model: SDFModel, points, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-    """Chunked SDF and gradient through the fused path (sdf/fused.py), never building a graph."""
+    """SDF and gradient through the fused path (sdf/fused.py, on its workers), never building a
+    graph, with denormals flushed (model.denormals_flushed); `chunk` rows at a time on a GPU."""
     dev = next(model.parameters()).device
     pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
-    sdf = np.empty(pts.shape[0], np.float32)
-    grad = np.empty((pts.shape[0], 3), np.float32)
-    for i in range(0, pts.shape[0], chunk):
-        s, g = model.sdf_and_grad_fast(pts[i : i + chunk])
-        sdf[i : i + chunk] = s.cpu().numpy()
-        grad[i : i + chunk] = g.cpu().numpy()
-    return sdf, grad
+    with denormals_flushed():
+        s, g = fused_query(model, pts, chunk)
+    return s.cpu().numpy(), g.cpu().numpy()
