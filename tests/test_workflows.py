@@ -55,6 +55,21 @@ def test_a_batch_log_gets_a_progress_line_on_a_timer(monkeypatch, capsys):
     assert len(lines) >= 6 and lines[-1].startswith("work: 5/10") and "eta" in lines[-1]
 
 
+def test_a_slow_item_still_gets_a_rate_and_an_eta():
+    """A sweep's cells take minutes each: after the first one the line has a rate and a remaining
+    time (the mean so far), not '-/s' and '-:--:--'."""
+    from rnbf_cli.cli import common
+
+    with common.progress() as bar:
+        task = bar.add_task("cells", total=4, rate="")
+        time.sleep(0.3)
+        bar.advance(task)  # one item done: too few samples for rich's own estimate
+        line = common.log_line(bar.tasks[0])
+    assert line.startswith("cells: 1/4, ") and "-/s" not in line and "eta -:--:--" not in line, line
+    rate = float(line.split(", ")[1].removesuffix("/s"))
+    assert 1.0 < rate < 4.0  # one item in about 0.3 s
+
+
 def test_train_in_a_batch_log_shows_its_progress(fixture_dataset, tmp_path):
     r = subprocess.run(
         RNBF + ["train", str(fixture_dataset), "--out", str(tmp_path / "run"), *TINY, "--max-updates", "20"],

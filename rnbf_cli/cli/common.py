@@ -53,6 +53,7 @@ def handle_errors(fn: Callable) -> Callable:
     return wrapper
 
 
+SPEED_WINDOW_S = 600.0
 LOG_EVERY_S = 5.0  # a progress line in a batch log this often (a scheduler's log shows the job moving)
 
 
@@ -69,9 +70,11 @@ def progress(transient: bool = False) -> Progress:
         TextColumn("eta"),
         TimeRemainingColumn(),
     )
+    # rate and ETA from the last 10 minutes of progress (rich's default, 30 s, leaves a sweep's
+    # or a simulation's minutes-long items with none)
     if console.is_terminal:
-        return Progress(*columns, console=console, transient=transient)
-    return LogProgress(*columns, console=console, disable=True)
+        return Progress(*columns, console=console, transient=transient, speed_estimate_period=SPEED_WINDOW_S)
+    return LogProgress(*columns, console=console, disable=True, speed_estimate_period=SPEED_WINDOW_S)
 
 
 class LogProgress(Progress):
@@ -111,9 +114,13 @@ def log_line(task) -> str:
         return f"{x:,.0f}" if float(x).is_integer() else f"{x:,.1f}"
 
     done = count(task.completed) + ("" if task.total is None else f"/{count(task.total)}")
-    speed = f"{task.speed:.2f}/s" if task.speed else "-/s"
+    rate, remaining = task.speed, task.time_remaining
+    if not rate and task.completed and task.elapsed:  # items slower than rich's 30 s window: the mean so far
+        rate = task.completed / task.elapsed
+        remaining = None if task.total is None else max(task.total - task.completed, 0) / rate
+    speed = f"{rate:.2f}/s" if rate else "-/s"
     extra = str(task.fields.get("rate", "")).strip()
-    return f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(task.time_remaining)}" + (
+    return f"{task.description}: {done}, {speed}, elapsed {clock(task.elapsed)}, eta {clock(remaining)}" + (
         f", {extra}" if extra else ""
     )
 
