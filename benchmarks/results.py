@@ -25,31 +25,21 @@ def write_result(path: Path, out) -> None:
     print(json.dumps(out, indent=2))
 
 
+# the widest matrix instructions first (machine() says why they matter)
+_WIDEST_ISA = (("amx_tile", "AMX"), ("avx512_bf16", "AVX512-BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
 def _cpu_name() -> str:
-    name, family, flags = platform.processor() or "unknown CPU", "", set()
+    info: dict[str, str] = {}  # the first CPU's fields of /proc/cpuinfo
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             key, _, value = line.partition(":")
-            key = key.strip()
-            if key == "model name" and name == (platform.processor() or "unknown CPU"):
-                name = value.strip()
-            elif key == "cpu family" and not family:
-                family = value.strip()
-            elif key == "flags" and not flags:
-                flags = set(value.split())
+            info.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    isa = (
-        "AMX"
-        if "amx_tile" in flags
-        else "AVX512-BF16"
-        if "avx512_bf16" in flags
-        else "AVX-512"
-        if "avx512f" in flags
-        else "AVX2"
-        if "avx2" in flags
-        else ""
-    )
+    name = info.get("model name") or platform.processor() or "unknown CPU"
+    family, flags = info.get("cpu family"), set(info.get("flags", "").split())
+    isa = next((label for flag, label in _WIDEST_ISA if flag in flags), "")
     return ", ".join(x for x in (name, f"family {family}" if family else "", isa) if x)
 
 

@@ -9,6 +9,7 @@ TORCHINDUCTOR_CACHE_DIR. Each is made once, here, with the environment restored 
 from __future__ import annotations
 
 import os
+import sys
 from contextlib import contextmanager
 
 
@@ -27,7 +28,11 @@ def environment_kept():
 
 
 def open3d():
-    """The open3d module (imported on first use: it is heavy)."""
+    """The open3d module (imported on first use: it is heavy). Once loaded it is returned as it
+    is: a training step asks for it at every nearest-point search."""
+    loaded = sys.modules.get("open3d")
+    if loaded is not None:
+        return loaded
     with environment_kept():
         import open3d
     return open3d

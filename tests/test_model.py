@@ -370,3 +370,9 @@ def test_a_large_query_is_the_same_at_any_thread_count_and_matches_autograd():
     s_ref, g_ref = model.sdf_and_grad_reference(torch.from_numpy(pts), create_graph=False)
     np.testing.assert_allclose(two[0], s_ref.detach().numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(two[1], g_ref.numpy(), rtol=1e-4, atol=1e-5)
+    # no point at all: empty answers, as a crop that keeps nothing asks
+    s, g = query_model(model, np.zeros((0, 3), np.float32))
+    assert s.shape == (0,) and g.shape == (0, 3)
+    from rnbf_cli.fields.neural import NeuralField
+
+    assert NeuralField(model).sdf(np.zeros((0, 3), np.float32)).shape == (0,)

@@ -39,6 +39,8 @@ class NeuralField:
         """Values only (the fused value pass): what marching cubes needs, 4x cheaper than with gradients."""
         dev = next(self.model.parameters()).device
         pts = torch.as_tensor(np.asarray(points, np.float32), device=dev).reshape(-1, 3)
+        if not len(pts):
+            return np.zeros(0, np.float32)
         with denormals_flushed():
             return torch.cat([self.model.values(pts[i : i + chunk]) for i in range(0, len(pts), chunk)]).cpu().numpy()
 

@@ -436,6 +436,8 @@ class _FusedLoss(torch.autograd.Function):
 def fused_values(model, x: torch.Tensor) -> torch.Tensor:
     """SDF values (N,) through the fused value pass, in CPU-sized chunks (one chunk on a GPU)."""
     net = FusedNet(model)
+    if x.shape[0] == 0:
+        return x.new_zeros(0)
     if x.device.type != "cpu":
         return net.values(x, max(1, x.shape[0]))
     return torch.cat(_parts(lambda p: net.values(p, CPU_CHUNK), x))
@@ -444,6 +446,8 @@ def fused_values(model, x: torch.Tensor) -> torch.Tensor:
 def fused_query(model, x: torch.Tensor, gpu_chunk: int = 65536) -> tuple[torch.Tensor, torch.Tensor]:
     """(sdf (N,), grad (N, 3)) of many points, without a graph (eval, slices, the simulator)."""
     net = FusedNet(model)
+    if x.shape[0] == 0:
+        return x.new_zeros(0), x.new_zeros(0, 3)
     if x.device.type != "cpu":
         out = [net.forward(x[i : i + gpu_chunk], keep=False)[:2] for i in range(0, x.shape[0], gpu_chunk)]
     else:
