@@ -117,7 +117,7 @@ accuracy-full: setup
 	$(PY) benchmarks/accuracy.py --rates "10 30 100" --floor-presets "paper fast"
 
 # The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
-# parametric and nominal once, two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core
+# parametric and nominal once, on the paper's point barrier (D16), two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core
 # AMD EPYC). The learned methods run the tests' small preset (3 x 64 network, 100 rays, iSDF's
 # learning rate): the paper's 4 x 256 at 10 Hz would take hours here. tsdf is left out (an
 # update at 2 cm grows to 0.5 s here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
@@ -127,7 +127,7 @@ SIM_PRESET ?= --set model.hidden_layers=3 --set model.hidden_dim=64 --set model.
 sim: setup
 	$(VENV)/bin/rnbf simulate scenarios/hospital-1-column.yaml scenarios/hospital-2-cart.yaml \
 	  scenarios/hospital-3-door.yaml scenarios/hospital-4-bedside.yaml --out $(SIM_WORK) \
-	  --method rnbf,isdf,parametric,nominal --trials 5 --jobs 2 $(SIM_PRESET)
+	  --method rnbf,isdf,parametric,nominal --trials 5 --jobs 2 --barrier point $(SIM_PRESET)
 	$(PY) scripts/publish_sim.py $(SIM_WORK) docs/sim
 	$(PY) benchmarks/results_page.py --record sim --command "make sim"
 

@@ -59,6 +59,10 @@ def cbf_check(
     fail_below: float = 0.05,
     seed: int = 0,
     force: bool = False,
+    barrier: str = "point",
+    robot_radius: float = 0.0,
+    robot_height: float = 1.2,
+    camera_height: float | None = None,
     **controller,
 ) -> dict:
     """`rnbf cbf-check RUN`: the CBF-QP filter replayed along the recorded trajectory; `controller`
@@ -68,5 +72,15 @@ def cbf_check(
     from rnbf_cli.control.check import CheckOptions
     from rnbf_cli.control.check import cbf_check as check
 
-    opts = CheckOptions(field=field, fail_below=fail_below, seed=seed, out=Path(out) if out else None, force=force)
+    opts = CheckOptions(
+        field=field,
+        fail_below=fail_below,
+        seed=seed,
+        out=Path(out) if out else None,
+        force=force,
+        barrier=barrier,
+        robot_radius=robot_radius,
+        robot_height=robot_height,
+        camera_height=camera_height,
+    ).validate()
     return check(Path(run), CBFConfig(**controller), opts)

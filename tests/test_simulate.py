@@ -38,13 +38,16 @@ SMALL = [
     "optim.lr=0.0013",
 ]
 
+POINT_SMALL = ["--barrier", "point", *SMALL]
+
 
 @pytest.fixture(scope="module")
 def box_sim(tmp_path_factory, cli):
+    """The loop under test, on the paper's point barrier: with the default body barrier a learned
+    field from this forward camera holds the robot at its start (D16)."""
     out = tmp_path_factory.mktemp("sim") / "box"
-    res = cli(
-        "simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL, "--json", expect=0
-    )
+    methods = "parametric,rnbf,tsdf,nominal"
+    res = cli("simulate", BOX, "--out", out, "--method", methods, "--trials", "1", *POINT_SMALL, "--json")
     return out, json.loads(res.stdout[res.stdout.index("{") :])
 
 
@@ -173,7 +176,17 @@ def test_a_low_obstacle_touches_below_the_camera_and_shows_farther_at_its_height
 def test_rerun_skips_complete_trials(box_sim, cli):
     out, sim = box_sim
     res = cli(
-        "simulate", BOX, "--out", out, "--method", "parametric,rnbf,tsdf,nominal", "--trials", "1", *SMALL, "--json", expect=0
+        "simulate",
+        BOX,
+        "--out",
+        out,
+        "--method",
+        "parametric,rnbf,tsdf,nominal",
+        "--trials",
+        "1",
+        *POINT_SMALL,
+        "--json",
+        expect=0,
     )
     again = json.loads(res.stdout[res.stdout.index("{") :])
     assert again["run"]["ran"] == 0 and again["run"]["skipped"] == 4
@@ -196,7 +209,7 @@ def test_a_moved_simulation_folder_resumes_and_its_trials_still_read(box_sim, cl
             "parametric,rnbf,tsdf,nominal",
             "--trials",
             "1",
-            *SMALL,
+            *POINT_SMALL,
             "--json",
             expect=0,
         )

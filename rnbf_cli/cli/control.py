@@ -38,6 +38,18 @@ def cbf_check(
     fail_below: float = typer.Option(
         0.05, "--fail-below", help="Exit 5 when the closed-loop robot comes closer than this (m) to the true surface."
     ),
+    barrier: str = typer.Option(
+        "point",
+        "--barrier",
+        help="point: the SDF at the robot's point minus --robot-radius and --margin | body: the robot's cylinder on "
+        "the floor below it, min SDF over its axis minus radius, half the sample spacing and margin (sound with a "
+        "true distance) | rnbf-code: the RNBF authors' controller (margin 0.46, 15 h^5).",
+    ),
+    robot_radius: float = typer.Option(0.0, "--robot-radius", help="The robot's radius (m); the margin is kept beyond it."),
+    robot_height: float = typer.Option(1.2, "--robot-height", help="body: the cylinder's height above the floor (m)."),
+    camera_height: Optional[float] = typer.Option(
+        None, "--camera-height", help="body: the robot's point above the floor (default: from the run's floor, else 1.1 m)."
+    ),
     seed: int = typer.Option(0, help="Recorded in the report; the check draws no random numbers."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
@@ -51,7 +63,19 @@ def cbf_check(
     v_lo, v_hi = parse_floats(v_range, (2,), "--v-range")
     w_lo, w_hi = parse_floats(w_range, (2,), "--w-range")
     cbf = CBFConfig(a=lookahead, margin=margin, gamma=gamma, v_min=v_lo, v_max=v_hi, w_min=w_lo, w_max=w_hi, rate=rate, gain=gain)
-    opts = CheckOptions(field=field, gt=gt, up=up, fail_below=fail_below, seed=seed, out=out, force=force)
+    opts = CheckOptions(
+        field=field,
+        gt=gt,
+        up=up,
+        fail_below=fail_below,
+        seed=seed,
+        out=out,
+        force=force,
+        barrier=barrier,
+        robot_radius=robot_radius,
+        robot_height=robot_height,
+        camera_height=camera_height,
+    ).validate()
     with progress() as bar:
         summary = cbf_check(run, cbf, opts, progress=lambda n: _ticker(bar, n))
     emit_json(summary) if json_out else print_check(summary)
@@ -69,7 +93,7 @@ def print_check(s: dict) -> None:
     rl, cl, tm = s["recorded"], s["closed_loop"], s["timing"]
     stdout.print(
         f"cbf-check {s['run']}: {s['ticks']} ticks at {s['rate_hz']:g} Hz over {s['duration_s']:.1f} s, "
-        f"field: {s['field']}, truth: {s['truth']}"
+        f"field: {s['field']}, barrier: {s['barrier']}, truth: {s['truth']}"
     )
     stdout.print(
         f"  closed loop: min clearance {cl['min_clearance_m']:.3f} m, min h {cl['min_h']:.3f} m, filter "

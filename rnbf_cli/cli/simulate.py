@@ -16,10 +16,15 @@ METHOD_HELP = (
     "comma-separated."
 )
 BARRIER_HELP = (
-    "point (default): the SDF at the camera, on the robot's axis, minus its radius and --margin | "
-    "body: the min SDF over the robot's axis, minus radius and margin (sees low obstacles, but its low "
-    "samples lie in the camera's blind spot) | rnbf-code: the RNBF authors' controller (SDF x cos "
-    "elevation, margin 0.46, 15 h^5)."
+    "body (default): the min SDF over the robot's axis from the floor to its top, minus its radius, half "
+    "the sample spacing and --margin (sound with a true distance) | point: the SDF at the camera minus "
+    "radius and margin (the paper's; blind to obstacles lower than the camera) | rnbf-code: the RNBF "
+    "authors' controller (SDF x cos elevation, margin 0.46, 15 h^5, a 0.5 s loop reading the field at the "
+    "last trained frame's pose)."
+)
+LATENCY_HELP = (
+    "Under the sim clock: each SDF update reaches the controller this long after it began, and the next "
+    "waits for it (a simulated delay, deterministic; take it from the preset's measured update time)."
 )
 
 
@@ -29,10 +34,13 @@ PRESET_HELP = (
 )
 
 
-def _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method="rnbf", seed=0):
+def _options(
+    barrier, noise, sdf_rate, clock, latency_ms, rate, margin, gamma, w_weight, sets, device, preset, method="rnbf", seed=0
+):
     from rnbf_cli.sim.trial import TrialOptions
 
     return TrialOptions(
+        latency_ms=latency_ms,
         method=method,
         seed=seed,
         barrier=barrier,
@@ -57,7 +65,7 @@ def simulate(
     method: str = typer.Option("rnbf,isdf,parametric,nominal", "--method", help=METHOD_HELP),
     trials: int = typer.Option(5, "--trials", help="Trials (seeds) per learned method."),
     seed: int = typer.Option(0, "--seed", help="The first trial's seed (noise and training)."),
-    barrier: str = typer.Option("point", "--barrier", help=BARRIER_HELP),
+    barrier: str = typer.Option("body", "--barrier", help=BARRIER_HELP),
     noise: str = typer.Option("d435", "--noise", help="Depth noise: none, kinect, d435 or a YAML file."),
     sdf_rate: float = typer.Option(10.0, "--sdf-rate", help="SDF updates per simulated second."),
     clock: str = typer.Option(
@@ -65,6 +73,7 @@ def simulate(
         "--clock",
         help="sim: updates take no simulated time (deterministic) | wall: each update lands after its measured compute time.",
     ),
+    latency_ms: float = typer.Option(0.0, "--latency-ms", help=LATENCY_HELP),
     rate: float = typer.Option(20.0, "--rate", help="Controller rate (Hz)."),
     margin: float = typer.Option(0.1, "--margin", help="Metres kept beyond the robot's radius."),
     gamma: float = typer.Option(1.0, "--gamma", help="CBF gain: h' >= -gamma h."),
@@ -90,7 +99,7 @@ def simulate(
     from rnbf_cli.sim.campaign import Campaign
     from rnbf_cli.sim.campaign import simulate as run
 
-    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset)
+    opts = _options(barrier, noise, sdf_rate, clock, latency_ms, rate, margin, gamma, w_weight, sets, device, preset)
     c = Campaign(
         scenarios=[Path(s) for s in scenarios],
         out=out,
@@ -122,10 +131,11 @@ def simulate_trial(
     out: Path = typer.Option(..., "--out"),
     method: str = typer.Option("rnbf", "--method"),
     seed: int = typer.Option(0, "--seed"),
-    barrier: str = typer.Option("point", "--barrier"),
+    barrier: str = typer.Option("body", "--barrier"),
     noise: str = typer.Option("d435", "--noise"),
     sdf_rate: float = typer.Option(10.0, "--sdf-rate"),
     clock: str = typer.Option("sim", "--clock"),
+    latency_ms: float = typer.Option(0.0, "--latency-ms"),
     rate: float = typer.Option(20.0, "--rate"),
     margin: float = typer.Option(0.1, "--margin"),
     gamma: float = typer.Option(1.0, "--gamma"),
@@ -140,7 +150,9 @@ def simulate_trial(
     """One trial of `rnbf simulate` into its own folder (what each of its cells runs)."""
     from rnbf_cli.sim.campaign import run_one
 
-    opts = _options(barrier, noise, sdf_rate, clock, rate, margin, gamma, w_weight, sets, device, preset, method, seed)
+    opts = _options(
+        barrier, noise, sdf_rate, clock, latency_ms, rate, margin, gamma, w_weight, sets, device, preset, method, seed
+    )
     res = run_one(scenario, out, opts, force, rerun=rerun)
     if as_json:
         emit_json(res)

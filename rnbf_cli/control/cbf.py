@@ -37,7 +37,9 @@ class CBFConfig:
     gain: float = 1.0  # nominal tracking gain (1/s)
     alpha: str = "linear"  # alpha(h): linear (gamma h) or quintic (gamma h^5, the RNBF code with gamma 15)
     w_weight: float = 1.0  # cost weight of omega against v (the RNBF code: 1e-4)
+    w_weight_below: float | None = None  # the weight applies while h is below this, else 1; None: always (the RNBF code: 1 m)
     stop_infeasible: bool = False  # when no input satisfies the constraint: stop (the RNBF code)
+    pass_zero_gradient: bool = False  # a zero barrier gradient passes the nominal input (the RNBF code)
 
     def validate(self) -> "CBFConfig":
         """Refuse gains and bounds that make no controller (NaN included), naming the flag."""
@@ -57,6 +59,13 @@ class CBFConfig:
             raise ConfigError("the CBF's alpha must be linear or quintic and its omega weight positive")
         if not (self.v_min < self.v_max and self.w_min < self.w_max):
             raise ConfigError("--v-range and --w-range need min < max")
+        return self
+
+    def published_controller(self) -> "CBFConfig":
+        """The RNBF authors' controller constants (../shared/METHOD.md): alpha(h) = 15 h^5, turning
+        1e-4 as costly as braking while h < 1, stop when infeasible, a zero gradient passes."""
+        self.gamma, self.alpha, self.w_weight, self.w_weight_below = 15.0, "quintic", 1e-4, 1.0
+        self.stop_infeasible = self.pass_zero_gradient = True
         return self
 
     @property
@@ -94,9 +103,16 @@ class SafetyFilter:
         alpha = h if self.cfg.alpha == "linear" else h**5
         return input_matrix(float(state[2]), self.cfg.a).T @ grad, -self.cfg.gamma * alpha
 
-    def __call__(self, state, u_nom) -> FilterStep:
-        h, grad = self.barrier(state[:2])
+    def __call__(self, state, u_nom, at=None) -> FilterStep:
+        """The filtered input at `state`; `at`: the planar point to read the barrier at, when it
+        is not the robot's (the RNBF code reads it at the last trained frame's pose)."""
+        cfg = self.cfg
+        h, grad = self.barrier(state[:2] if at is None else at)
         c, d = self.constraint(state, h, grad)
-        sol = qp.solve(u_nom, c, d, self.cfg.lo, self.cfg.hi, w_weight=self.cfg.w_weight)
-        u = sol.u if sol.feasible or not self.cfg.stop_infeasible else np.zeros(2)
+        if cfg.pass_zero_gradient and not np.any(grad):
+            u = np.clip(np.asarray(u_nom, float), cfg.lo, cfg.hi)
+            return FilterStep(u, h, grad, (c, d), False, True)
+        w = cfg.w_weight if cfg.w_weight_below is None or h < cfg.w_weight_below else 1.0
+        sol = qp.solve(u_nom, c, d, cfg.lo, cfg.hi, w_weight=w)
+        u = sol.u if sol.feasible or not cfg.stop_infeasible else np.zeros(2)
         return FilterStep(u, h, grad, (c, d), sol.active, sol.feasible)

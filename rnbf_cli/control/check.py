@@ -10,7 +10,10 @@ Two questions, answered at the controller's rate along the recorded trajectory:
   input, would the filter have intervened, and was the recorded motion inside the CBF
   condition?
 The robot's point is the camera position plus the run's probe offset, moving in the plane
-through its mean height, perpendicular to the floor normal (or the guessed up axis).
+through its mean height, perpendicular to the floor normal (or the guessed up axis). The barrier
+is `rnbf simulate`'s (control/barrier.py): `point` reads the field at the robot's point; `body`
+stands the robot's cylinder on the floor below it (the run's fitted floor, else
+`camera_height` below the plane), and the true clearance is then judged over that cylinder.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from rnbf_cli.runfolder import CHECK_DIR, FIELD_SOURCES
 
 REPORT_JSON = "cbf_check.json"  # the report folder's marker: --force replaces only such folders
 TICKS = "ticks.npz"  # every tick of the closed loop and of the recorded replay
+CLEARANCE_STEP = 0.05  # metres between the heights a body's true clearance is read at
 
 
 @dataclass
@@ -43,6 +47,29 @@ class CheckOptions:
     seed: int = 0
     out: Path | None = None  # the report folder (default RUN/cbf-check)
     force: bool = False
+    barrier: str = "point"  # control/barrier.py's BARRIERS
+    robot_radius: float = 0.0  # the margin is kept beyond it
+    robot_height: float = 1.2  # the body barrier's cylinder, from the floor
+    camera_height: float | None = None  # above the floor; default: from the run's floor, else DEFAULT_CAMERA_HEIGHT
+
+    def validate(self) -> "CheckOptions":
+        """Refuse an unknown barrier or a robot of no size, naming the flag."""
+        import math
+
+        from rnbf_cli.control.barrier import BARRIERS
+        from rnbf_cli.errors import ConfigError
+
+        if self.barrier not in BARRIERS:
+            raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
+        sizes = [self.robot_radius, self.robot_height] + ([] if self.camera_height is None else [self.camera_height])
+        if not all(math.isfinite(v) for v in sizes) or self.robot_radius < 0 or self.robot_height <= 0:
+            raise ConfigError(
+                "--robot-radius must be finite and not negative, --robot-height and --camera-height finite, height positive"
+            )
+        return self
+
+
+DEFAULT_CAMERA_HEIGHT = 1.1  # metres: the simulated robot's (scenarios/), for a run without a fitted floor
 
 
 def cbf_check(
@@ -61,6 +88,7 @@ def cbf_check(
     run = Run(run_path)
     source = opts.field if opts.field != "auto" else (FIELD_SOURCES[0] if run.snapshots else FIELD_SOURCES[1])
     ref, field_at, final = _check_inputs(run, opts, source)
+    barrier, notes = check_barrier(run, opts, ref.frame, cbf)
     mesh = run_ground_truth(run, opts.gt, required=False)
     if mesh is not None:
         truth, truth_name = mesh.full.unsigned_distance, str(mesh.path)
@@ -69,10 +97,10 @@ def cbf_check(
     out = Path(opts.out) if opts.out else run.path / CHECK_DIR
     with output_dir(out, opts.force, marker=REPORT_JSON, kind="cbf-check report", inputs=(run.path, opts.gt)) as tmp:
         tick = progress(ref.ticks(cbf.rate)) if progress else None
-        rec = run_check(field_at, ref, cbf, truth, progress=tick)
+        rec = run_check(field_at, ref, cbf, truth, progress=tick, barrier=barrier)
         summary = summarise(rec, cbf, truth_name, opts.fail_below)
         plane = {"origin": ref.frame.origin.tolist(), "e1": ref.frame.e1.tolist(), "e2": ref.frame.e2.tolist()}
-        warnings = (
+        warnings = notes + (
             []
             if source == opts.field or source == FIELD_SOURCES[0]
             else [
@@ -81,6 +109,7 @@ def cbf_check(
             ]
         )
         summary |= {
+            "barrier": opts.barrier,
             "run": str(run_path),
             "field": source,
             "warnings": warnings,
@@ -95,7 +124,7 @@ def cbf_check(
             },
         }
         np.savez(tmp / TICKS, **rec)
-        plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png")
+        plot(rec, cbf, ref, final, tmp / "trajectory.png", tmp / "barrier.png", barrier)
         atomic_write_json(tmp / REPORT_JSON, summary)
     return summary
 
@@ -117,6 +146,28 @@ def _check_inputs(run, opts: CheckOptions, source: str):
         normal = plane.normal if plane is not None else run.up_axis(ds.poses)
     ref = recorded_reference(ds.poses, ds.timestamps, run.config().train.probe_offset, normal)
     return ref, field_at, final
+
+
+def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
+    """(the barrier of opts.barrier on the check's plane, warnings). `rnbf-code` also sets the
+    published controller's constants on `cbf`."""
+    from rnbf_cli.control.barrier import RobotShape, make_barrier
+
+    notes = []
+    camera = opts.camera_height
+    if camera is None and opts.barrier == "body":
+        plane = run.floor_plane()
+        if plane is not None:
+            camera = float(plane.height(frame.origin[None])[0])
+        else:
+            camera = DEFAULT_CAMERA_HEIGHT
+            notes.append(
+                f"the run has no fitted floor: the robot's cylinder stands {camera:g} m below its point (--camera-height)"
+            )
+    shape = RobotShape(opts.robot_radius, opts.robot_height, -(camera or 0.0), 0.0)
+    if opts.barrier == "rnbf-code":
+        cbf.published_controller()
+    return make_barrier(opts.barrier, frame, shape, cbf.margin), notes
 
 
 @dataclass
@@ -151,14 +202,16 @@ def recorded_reference(poses: np.ndarray, stamps: np.ndarray, offset, up) -> Ref
     return Reference(np.asarray(stamps, float) - float(stamps[0]), xi, np.unwrap(heading), frame)
 
 
-def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) -> dict:
+def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None, barrier=None) -> dict:
     """Closed loop and recorded decisions at cfg.rate; `field_at(t)` gives the field to use at
-    replay time t, `truth(points)` the true distance to judge by. Returns per-tick arrays."""
+    replay time t, `truth(points)` the true distance to judge by. Returns per-tick arrays.
+    `barrier`: control/barrier.py's (default: the field at the robot's point minus the margin);
+    with a body barrier the clearance is the truth over its cylinder minus its radius."""
     dt = 1.0 / cfg.rate
     n = ref.ticks(cfg.rate)
     x0, _, th0 = ref.at(0.0)
     state = np.array([x0[0], x0[1], th0])
-    filt = SafetyFilter(None, ref.frame, cfg)
+    filt = SafetyFilter(None, ref.frame, cfg, barrier)
     keys = (
         "t",
         "x",
@@ -193,9 +246,23 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None) ->
         state = step(state, st.u, dt, cfg.a)
         if progress:
             progress()
-    rec["true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["x"], rec["y"]], 1))), float)
-    rec["rec_true"] = np.asarray(truth(ref.frame.to_world(np.stack([rec["ref_x"], rec["ref_y"]], 1))), float)
+    rec["true"] = true_clearance(truth, ref.frame, np.stack([rec["x"], rec["y"]], 1), barrier)
+    rec["rec_true"] = true_clearance(truth, ref.frame, np.stack([rec["ref_x"], rec["ref_y"]], 1), barrier)
     return rec
+
+
+def true_clearance(truth, frame: PlanarFrame, xis: np.ndarray, barrier=None) -> np.ndarray:
+    """The true distance from the robot at each planar point: from its point, or for a body
+    barrier from its cylinder (the axis every CLEARANCE_STEP, less the radius)."""
+    from rnbf_cli.control.barrier import BodyBarrier
+
+    if not isinstance(barrier, BodyBarrier):
+        return np.asarray(truth(frame.to_world(xis)), float)
+    lo, hi = float(barrier.heights[0]), float(barrier.heights[-1])
+    fine = BodyBarrier.cylinder(frame, barrier.radius, hi - lo, 0.0, bottom=lo, spacing=CLEARANCE_STEP)
+    pts = fine.points(xis)
+    d = np.asarray(truth(pts.reshape(-1, 3)), float).reshape(pts.shape[:2])
+    return d.min(axis=1) - barrier.radius
 
 
 def _record_tick(rec: dict, k: int, t: float, state, r, u_nom, st, rst, u_rec, solve: float) -> None:
@@ -262,8 +329,9 @@ def summarise(rec: dict, cfg: CBFConfig, truth_name: str, fail_below: float) -> 
     }
 
 
-def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_time: Path) -> None:
+def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_time: Path, barrier=None) -> None:
     """The paths over the final field's barrier on the robot's plane; h and inputs over time."""
+    from rnbf_cli.control.barrier import PointBarrier
     from rnbf_cli.plots import save_png, subplots
 
     # drawn in the top-down frame of the slices and eval's error map: world points projected on
@@ -275,11 +343,11 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
     lo, hi = xy.min(0) - 1.0, xy.max(0) + 1.0
     n = 160
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
-    s, _ = field.query(f.to_world(np.stack([gx.ravel(), gy.ravel()], 1) - off).astype(np.float32))
-    h = s.reshape(n, n) - cfg.margin
+    barrier = barrier if barrier is not None else PointBarrier(f, 0.0, cfg.margin)
+    h = barrier.values(field, np.stack([gx.ravel(), gy.ravel()], 1) - off).reshape(n, n)
     fig, ax = subplots(figsize=(7, 6))
     m = ax.pcolormesh(gx, gy, h, cmap="RdBu", vmin=-1, vmax=1, shading="auto")
-    fig.colorbar(m, ax=ax, label="h = SDF - margin (m), final field")
+    fig.colorbar(m, ax=ax, label="barrier h (m), final field")
     ax.contour(gx, gy, h, levels=[0.0], colors="k", linewidths=1.2)
     ax.plot(path[:, 0], path[:, 1], "--", color="0.3", label="recorded")
     ax.plot(done[:, 0], done[:, 1], "-", color="tab:green", label="CBF-QP closed loop")

@@ -82,6 +82,8 @@ def trial_args(scenario: Path, method: str, seed: int, out: Path, o: TrialOption
     ]
     if o.preset != "bare":  # named only when not the default, so earlier folders' trials stay complete
         args += ["--preset", o.preset]
+    if o.latency_ms > 0:
+        args += ["--latency-ms", f"{o.latency_ms:g}"]
     for s in o.sets:
         args += ["--set", s]
     return tuple(args)

@@ -3,8 +3,10 @@ online SDF (rnbf, isdf) or a TSDF fused frame by frame (tsdf).
 
 Both share one timing rule. Each update takes the newest frame (added once), then does its work
 (one optimiser step; one integration and a mesh extraction). Under the simulated clock the result
-is published at once; under `clock="wall"` it reaches the controller only after the update's
-measured compute time, and the next update waits for it (sim/trial.py asks `busy`).
+is published at once, or `latency_s` after the update began (the latency model: a fixed, simulated
+delay, so a trial stays deterministic); under `clock="wall"` it reaches the controller only after
+the update's measured compute time. While a result is in flight the next update waits for it
+(sim/trial.py asks `busy`).
 """
 
 from __future__ import annotations
@@ -24,10 +26,12 @@ class OnlineMap:
 
     method = "neural"
 
-    def __init__(self, wall: bool):
-        self.wall = wall
+    def __init__(self, wall: bool, latency_s: float = 0.0):
+        self.wall, self.latency_s = wall, latency_s
         self.published = None  # what the controller queries
-        self.pending: tuple[float, object] | None = None  # (time it lands, field) under the wall clock
+        self.published_pose = None  # camera-to-world of the newest frame the published field trained on
+        self.pending: tuple[float, object, object] | None = None  # (time it lands, field, pose) when delayed
+        self.frame_pose = None
         self.last_frame = -1
         self.updates = 0
         self.step_ms: list[float] = []
@@ -35,7 +39,7 @@ class OnlineMap:
     def update(self, t: float, frame) -> None:
         if frame is not None and frame.index != self.last_frame:
             self._add(frame)
-            self.last_frame = frame.index
+            self.last_frame, self.frame_pose = frame.index, frame.pose
         if self.last_frame < 0:
             return
         t0 = time.perf_counter()
@@ -43,16 +47,22 @@ class OnlineMap:
         dt = time.perf_counter() - t0
         self.updates += 1
         self.step_ms.append(dt * 1e3)
-        if self.wall:
-            self.pending = (t + dt, result)
+        if self.wall or self.latency_s > 0:
+            self.pending = (t + (dt if self.wall else self.latency_s), result, self.frame_pose)
         else:
-            self.published = result
+            self.published, self.published_pose = result, self.frame_pose
         self._after(t)
 
+    @property
+    def delayed(self) -> bool:
+        """Whether a result reaches the controller after its update began (a copy is served until then)."""
+        return self.wall or self.latency_s > 0
+
     def busy(self, t: float) -> bool:
-        """Under the wall clock, an update in flight holds the next one back."""
+        """A delayed update in flight holds the next one back; one that has landed is published."""
         if self.pending is not None and t + 1e-9 >= self.pending[0]:
-            self.published, self.pending = self.pending[1], None
+            _, self.published, self.published_pose = self.pending
+            self.pending = None
         return self.pending is not None
 
     def query(self, points):
@@ -72,14 +82,14 @@ class LearnedField(OnlineMap):
     simulated clock does; under the wall clock they count in that update's compute time). Its
     snapshots every SNAPSHOT_EVERY_S become the trial's run folder."""
 
-    def __init__(self, cfg, intrinsics, up, wall: bool):
+    def __init__(self, cfg, intrinsics, up, wall: bool, latency_s: float = 0.0):
         from rnbf_cli.sdf.online import OnlineSDF
 
-        super().__init__(wall)
+        super().__init__(wall, latency_s)
         self.warmup = cfg.train.warmup_iters
         self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
-        # under the wall clock the controller holds a copy until an update lands; else the live model
-        self.published = copy.deepcopy(self.sdf.served).eval() if wall else self.sdf.served
+        # a delayed update: the controller holds a copy until it lands; else the live model
+        self.published = copy.deepcopy(self.sdf.served).eval() if self.delayed else self.sdf.served
         self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was
 
     def query(self, points):
@@ -93,7 +103,7 @@ class LearnedField(OnlineMap):
     def _step(self):
         for _ in range(1 + (self.warmup if self.updates == 0 else 0)):
             self.sdf.step()
-        return copy.deepcopy(self.sdf.served).eval() if self.wall else self.sdf.served
+        return copy.deepcopy(self.sdf.served).eval() if self.delayed else self.sdf.served
 
     def _after(self, t: float) -> None:
         if t + 1e-9 >= len(self.snapshots) * SNAPSHOT_EVERY_S:
@@ -113,10 +123,10 @@ class FusedTsdf(OnlineMap):
 
     method = "tsdf"
 
-    def __init__(self, cfg, intrinsics, up, wall: bool):
+    def __init__(self, cfg, intrinsics, up, wall: bool, latency_s: float = 0.0):
         from rnbf_cli.baselines.tsdf import TsdfFusion
 
-        super().__init__(wall)
+        super().__init__(wall, latency_s)
         self.fusion = TsdfFusion(cfg, intrinsics, np.asarray(up, float), TSDF_VOXEL_M, block_count=TSDF_BLOCKS)
         self.published = self.latest = self.fusion.field()
         self.frame = None

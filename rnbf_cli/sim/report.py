@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-# Table I of the paper, scenario 1 (10 trials each): safe %, reached %, duration (s)
+# Table I of the paper (10 trials each): safe %, reached %, duration (s); it reports its scenario 1
+# alone, which hospital-1-column follows (down the corridor, past the column, into the ward)
+PAPER_SCENARIO = "hospital-1-column"
 PAPER = {"rnbf": (100, 100, 36.7), "parametric": (100, 100, 29.0), "isdf": (0, 0, None)}
 COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "tsdf": "tab:orange", "parametric": "tab:blue", "nominal": "0.4"}
 
@@ -18,9 +20,10 @@ BARRIER_NOTES = {
     "point": "The `point` barrier reads the field at the camera, on the robot's axis: where every ray starts, "
     "so a learned field is best known there, but an obstacle lower than the camera (a cart, a bed) counts "
     "only by its distance at that height, and the floor never comes near.",
-    "body": "The `body` barrier takes the minimum over the robot's axis from just above the floor: low obstacles "
-    "and an unsegmented floor count, but its lower samples lie where a forward camera has not looked "
-    "(the robot's own footprint), so a learned field answers there by extrapolation.",
+    "body": "The `body` barrier takes the minimum over the robot's axis from the floor to its top, less the radius "
+    "and half the sample spacing: with a true distance, h >= 0 keeps every obstacle out of the robot's cylinder. "
+    "Its lower samples lie where a forward camera has not looked (the robot's own footprint), so a learned "
+    "field answers there by extrapolation.",
     "rnbf-code": "The `rnbf-code` barrier is the RNBF authors' controller: the SDF at the camera times the cosine "
     "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
 }
@@ -96,9 +99,11 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
     rows = table(sim["trials"], names, sim["methods"])
     o = sim["options"]
     clock = (
-        "simulated: an update takes no time on the timeline"
-        if o["clock"] == "sim"
-        else "wall: an update lands after its measured compute time"
+        "wall: an update lands after its measured compute time"
+        if o["clock"] != "sim"
+        else f"simulated: an update lands {o['latency_ms']:g} ms after it began"
+        if o.get("latency_ms")
+        else "simulated: an update takes no time on the timeline"
     )
     last_seed = sim["seed"] + sim["trials_per_learned"] - 1
     lines = [
@@ -111,12 +116,12 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         f"{last_seed}); parametric and nominal do not depend on the seed and run once.",
         "",
         "| scenario | method | trials | safe % | reached % | duration (s) | outcomes | min clearance (m) "
-        "| interventions | infeasible ticks | SDF error at robot (m) | paper (scenario 1): safe / reached / duration |",
+        "| interventions | infeasible ticks | SDF error at robot (m) | paper (Table I): safe / reached / duration |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         dur = "–" if r["duration_mean_s"] is None else f"{r['duration_mean_s']:.1f} ± {r['duration_std_s']:.1f}"
-        p = PAPER.get(r["method"])
+        p = PAPER.get(r["method"]) if r["scenario"] == PAPER_SCENARIO else None
         paper = "–" if p is None else f"{p[0]} / {p[1]} / {_fmt(p[2])}"
         outcomes = ", ".join(f"{n} {o}" for o, n in r["outcomes"].items() if n)
         lines.append(
@@ -125,6 +130,8 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
             f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |"
         )
     lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
+    if PAPER_SCENARIO in names:
+        lines += [f"The paper's Table I reports its scenario 1 alone: its figures stand on the {PAPER_SCENARIO} rows.", ""]
     lines += [
         "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
         "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "

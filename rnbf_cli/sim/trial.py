@@ -27,16 +27,18 @@ METHODS = ("rnbf", "isdf", "tsdf", "parametric", "nominal")
 LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
+RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an input every 0.5 s and holds it
 
 
 @dataclass
 class TrialOptions:
     method: str = "rnbf"
     seed: int = 0
-    barrier: str = "point"
+    barrier: str = "body"  # control/barrier.py's DEFAULT_BARRIER
     noise: str = "d435"
     sdf_rate: float = 10.0
     clock: str = "sim"
+    latency_ms: float = 0.0  # under the sim clock: each update reaches the controller this long after it began
     rate: float = 20.0  # controller
     margin: float = 0.1  # metres kept beyond the robot's radius (point, body)
     gamma: float = 1.0
@@ -57,28 +59,36 @@ class TrialOptions:
         preset_values(self.preset)  # an unknown one: one line naming the known
         if self.clock not in CLOCKS:
             raise ConfigError(f"--clock '{self.clock}': expected sim or wall")
-        ok = all(math.isfinite(v) for v in (self.sdf_rate, self.rate, self.margin, self.gamma))
-        if not (ok and self.sdf_rate > 0 and self.rate > 0 and self.margin >= 0 and self.gamma > 0):
-            raise ConfigError("--sdf-rate, --rate and --gamma must be positive and --margin not negative")
+        ok = all(math.isfinite(v) for v in (self.sdf_rate, self.rate, self.margin, self.gamma, self.latency_ms))
+        if not (ok and self.sdf_rate > 0 and self.rate > 0 and self.margin >= 0 and self.gamma > 0 and self.latency_ms >= 0):
+            raise ConfigError("--sdf-rate, --rate and --gamma must be positive, --margin and --latency-ms not negative")
+        if self.latency_ms > 0 and self.clock == "wall":
+            raise ConfigError("--latency-ms models the delay on the sim clock; the wall clock measures its own")
         return self
 
 
+# iSDF's published settings (../shared/METHOD.md): its embedding, learning rate, rays, loss, no floor
+ISDF_SETTINGS = (
+    "model.embed_freqs=5",
+    "model.scale_input=0.0594",
+    "optim.lr=0.0013",
+    "sampling.rays_per_frame=200",
+    "loss.near_surface=l1",
+    "floor.method=none",
+)
+
+
 def learned_config(method: str, scenario: Scenario, opts: TrialOptions):
-    """The paper's method (Huber, floor segmented), the iSDF baseline (L1, no floor) or the TSDF
-    baseline (the paper's floor segmentation, as make eval fuses it), with the user's overrides on top.
-    The learned methods start from the paper's own settings (the bare defaults, as compare-losses
-    and make eval; `opts.preset` names another): the trials replicate the paper's Table I. Not
-    from the paper preset: its every-frame cloud in the bound, tuned on office0's recorded pan,
-    timed out or collided in hospital-1-column's closed loop (see D2)."""
+    """The paper's method (Huber, floor segmented), the iSDF baseline (iSDF's published settings:
+    L1, no floor segmentation) or the TSDF baseline (the paper's floor segmentation, as make eval
+    fuses it), from `opts.preset` with the user's overrides on top. The default preset `bare` is
+    the paper's own settings (compare-losses and make eval train with them too): the trials
+    replicate the paper's Table I."""
     from rnbf_cli.config import build_config
 
     up = " ".join(f"{v:g}" for v in scenario.up)
     base = [f"train.seed={opts.seed}", f"train.device={opts.device}", f"train.rate={opts.sdf_rate:g}", f"floor.up={up}"]
-    base += (
-        ["loss.near_surface=l1", "floor.method=none"]
-        if method == "isdf"
-        else ["loss.near_surface=huber", "floor.method=geometric"]
-    )
+    base += list(ISDF_SETTINGS) if method == "isdf" else ["loss.near_surface=huber", "floor.method=geometric"]
     return build_config(None, base + list(opts.sets), {}, opts.preset)
 
 
@@ -87,7 +97,8 @@ def online_map(method: str, scenario: Scenario, opts: TrialOptions):
     from rnbf_cli.sim.maps import FusedTsdf, LearnedField
 
     kind = FusedTsdf if method == "tsdf" else LearnedField
-    return kind(learned_config(method, scenario, opts), scenario.camera.intrinsics, scenario.up, wall=opts.clock == "wall")
+    cfg = learned_config(method, scenario, opts)
+    return kind(cfg, scenario.camera.intrinsics, scenario.up, wall=opts.clock == "wall", latency_s=opts.latency_ms / 1e3)
 
 
 TICK_KEYS = (
@@ -121,14 +132,14 @@ def cbf_config(opts: TrialOptions, scenario: Scenario):
         margin=opts.margin,
         gamma=opts.gamma,
         rate=opts.rate,
-        v_min=-0.5,
+        v_min=-0.5 if opts.barrier == "rnbf-code" else 0.0,  # no reversing into what no frame has seen
         v_max=1.0,
         w_min=-1.5,
         w_max=1.5,
         w_weight=opts.w_weight,
     )
     if opts.barrier == "rnbf-code":  # the published controller's own constants
-        cfg.gamma, cfg.alpha, cfg.w_weight, cfg.stop_infeasible = 15.0, "quintic", 1e-4, True
+        cfg.published_controller()
     return cfg.validate()
 
 
@@ -146,7 +157,7 @@ class Trial:
         self.filt = (
             None
             if opts.method == "nominal"
-            else SafetyFilter(self.learned or world.parametric, world.frame, self.cfg, make_barrier(opts, scenario, world))
+            else SafetyFilter(self.learned or world.parametric, world.frame, self.cfg, trial_barrier(opts, scenario, world))
         )
         self.noise = load_noise(opts.noise)
         self.rng = np.random.default_rng(opts.seed)
@@ -156,6 +167,8 @@ class Trial:
         self.next_cam = self.next_sdf = 0.0
         self.rec = {k: [] for k in TICK_KEYS}
         self.profiles: list[np.ndarray] = []  # per tick, World.axis_profile's distances by height
+        self.held = None  # rnbf-code: the last step of its 0.5 s loop, and when the next is due
+        self.next_control = 0.0
         self.observer = observer  # e.g. viz/sim_live.SimRecorder: told of every frame and tick
 
     def run(self, progress=None) -> tuple[dict, dict]:
@@ -222,7 +235,7 @@ class Trial:
         u_nom = np.clip(u_nom, self.cfg.lo, self.cfg.hi)
         t0 = time.perf_counter()
         if self.filt is not None:
-            st = self.filt(self.state, u_nom)
+            st = self._filter_step(t, u_nom)
             u, h, active, feasible = (st.u if moving else np.zeros(2)), st.h, st.active and moving, st.feasible
         else:
             u, h, active, feasible = u_nom, math.nan, False, True
@@ -252,6 +265,20 @@ class Trial:
             self._tell(t, u, u_nom, h, active, feasible)
         return u
 
+    def _filter_step(self, t: float, u_nom: np.ndarray):
+        """The filter's step at this tick. `rnbf-code` runs the published loop: a new step every
+        RNBF_CODE_PERIOD_S, held in between, with the field read at the pose of the last frame
+        the map trained on (the parametric field: the newest frame)."""
+        if self.opts.barrier != "rnbf-code":
+            return self.filt(self.state, u_nom)
+        if self.held is not None and t + 1e-9 < self.next_control:
+            return self.held
+        pose = self.learned.published_pose if self.learned is not None else self.newest.pose
+        at = self.world.frame.to_plane(pose[:3, 3][None])[0] if pose is not None else None
+        self.held = self.filt(self.state, u_nom, at=at)
+        self.next_control = t + RNBF_CODE_PERIOD_S
+        return self.held
+
     def _tell(self, t: float, u, u_nom, h: float, active: bool, feasible: bool) -> None:
         xyz = self.world.base(self.state) + 0.05 * self.world.frame.up
         values = {"h": h, "v": u[0], "w": u[1], "v_nom": u_nom[0], "w_nom": u_nom[1], "clearance": self.rec["clearance"][-1]}
@@ -265,15 +292,11 @@ def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=Non
     return summary, ticks, trial.frames, trial.learned
 
 
-def make_barrier(opts: TrialOptions, scenario: Scenario, world: World):
-    from rnbf_cli.control.barrier import BodyBarrier, ElevationBarrier, PointBarrier
+def trial_barrier(opts: TrialOptions, scenario: Scenario, world: World):
+    from rnbf_cli.control.barrier import RobotShape, make_barrier
 
     rob = scenario.robot
-    if opts.barrier == "body":
-        return BodyBarrier.cylinder(world.frame, rob.radius, rob.height, opts.margin)
-    if opts.barrier == "point":
-        return PointBarrier(world.frame, scenario.camera.height, rob.radius + opts.margin)
-    return ElevationBarrier(world.frame, scenario.camera.height)
+    return make_barrier(opts.barrier, world.frame, RobotShape(rob.radius, rob.height, 0.0, scenario.camera.height), opts.margin)
 
 
 def _learned_distance(learned, world: World, state) -> float:
