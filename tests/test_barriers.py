@@ -143,7 +143,7 @@ def test_the_latency_model_publishes_each_update_its_latency_after_it_began():
     assert now.published == 1 and not now.busy(0.0)
 
 
-@pytest.mark.parametrize("barrier", ["point", "body", "rnbf-code"])
+@pytest.mark.parametrize("barrier", ["point", "body", "seen", "rnbf-code"])
 def test_cbf_check_runs_every_barrier_on_the_fixture(cli, trained_fixture_run, tmp_path, barrier):
     """The same --barrier choices as the simulator. With the body barrier the clearance is the
     mesh's distance from the robot's cylinder, below its point, less its radius."""
@@ -158,7 +158,7 @@ def test_cbf_check_runs_every_barrier_on_the_fixture(cli, trained_fixture_run, t
     ticks = np.load(tmp_path / "c" / "ticks.npz")
     plane = PlanarFrame(*(np.asarray(s["plane"][k]) for k in ("origin", "e1", "e2")))
     at_point = MeshRenderer(FIXTURES / "scene_mesh.ply").unsigned_distance(plane.to_world(np.stack([ticks["x"], ticks["y"]], 1)))
-    if barrier == "body":
+    if barrier in ("body", "seen"):
         assert np.all(ticks["true"] <= at_point - 0.1 + 1e-6)  # the cylinder's axis holds the point
     else:
         np.testing.assert_allclose(ticks["true"], at_point, atol=1e-5)
@@ -173,11 +173,11 @@ def test_cbf_check_runs_every_barrier_on_a_7scenes_run(cli, tmp_path):
     cli("ingest", src, tmp_path / "ds", "--max-frames", "12")
     small = ("--set", "model.hidden_layers=2", "--set", "model.hidden_dim=16", "--set", "model.concat_layer=1")
     cli("train", tmp_path / "ds", "--out", tmp_path / "run", "--floor", "none", "--max-updates", "4", "--preset", "bare", *small)
-    for barrier in ("point", "body", "rnbf-code"):
+    for barrier in ("point", "body", "seen", "rnbf-code"):
         r = cli("cbf-check", tmp_path / "run", "--barrier", barrier, "--out", tmp_path / barrier, "--json", expect=None)
         assert r.exit_code in (0, 5), r.output
         s = json.loads(r.stdout)
         assert s["barrier"] == barrier and s["truth"] == "final field" and s["ticks"] > 1
-        assert any("no fitted floor" in w for w in s["warnings"]) == (barrier == "body")
+        assert any("no fitted floor" in w for w in s["warnings"]) == (barrier in ("body", "seen"))
     r = cli("cbf-check", tmp_path / "run", "--barrier", "wall", "--out", tmp_path / "w", expect=2)
     assert "--barrier 'wall'" in error_line(r)

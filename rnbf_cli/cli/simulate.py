@@ -17,7 +17,9 @@ METHOD_HELP = (
 )
 BARRIER_HELP = (
     "body (default): the min SDF over the robot's axis from the floor to its top, minus its radius, half "
-    "the sample spacing and --margin (sound with a true distance) | point: the SDF at the camera minus "
+    "the sample spacing and --margin (sound with a true distance) | seen: the distance to space the frames "
+    "have not shown free over the robot's height band (control/seen.py), and the SDF at the camera, the "
+    "smaller | point: the SDF at the camera minus "
     "radius and margin (the paper's; blind to obstacles lower than the camera) | rnbf-code: the RNBF "
     "authors' controller (SDF x cos elevation, margin 0.46, 15 h^5, a 0.5 s loop reading the field at the "
     "last trained frame's pose)."

@@ -25,7 +25,8 @@ import numpy as np
 
 from rnbf_cli.control.plane import PlanarFrame
 
-BARRIERS = ("body", "point", "rnbf-code")
+BARRIERS = ("body", "seen", "point", "rnbf-code")
+FIELD_BARRIERS = ("body", "point", "rnbf-code")  # those that read a field alone (`seen` also reads the frames)
 DEFAULT_BARRIER = "body"
 AXIS_SPACING = 0.1  # metres between the body barrier's heights: 13 queries for a 1.2 m robot
 
@@ -132,8 +133,15 @@ class RobotShape:
     camera: float  # the camera's height above the plane: where `point` and `rnbf-code` read the field
 
 
-def make_barrier(name: str, frame: PlanarFrame, shape: RobotShape, margin: float):
-    """The barrier named by --barrier; `margin` is kept beyond the robot's radius."""
+def make_barrier(name: str, frame: PlanarFrame, shape: RobotShape, margin: float, memory=None):
+    """The barrier named by --barrier; `margin` is kept beyond the robot's radius. `seen` reads
+    `memory` (control/seen.SeenSpace, fed by the caller with the frames) and the field at the camera."""
+    if name == "seen":
+        from rnbf_cli.control.seen import SeenBarrier
+
+        seen = SeenBarrier(memory, PointBarrier(frame, shape.camera, shape.radius + margin), shape.radius, margin)
+        seen.body = BodyBarrier.cylinder(frame, shape.radius, shape.height, margin, bottom=shape.floor)  # its shape
+        return seen
     if name == "body":
         return BodyBarrier.cylinder(frame, shape.radius, shape.height, margin, bottom=shape.floor)
     if name == "point":

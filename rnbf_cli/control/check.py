@@ -150,12 +150,14 @@ def _check_inputs(run, opts: CheckOptions, source: str):
 
 def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
     """(the barrier of opts.barrier on the check's plane, warnings). `rnbf-code` also sets the
-    published controller's constants on `cbf`."""
+    published controller's constants on `cbf`. `seen` gets a memory that the replay feeds with
+    the run's frames as their time comes (RecordedFrames); the recording makes no promise about
+    the ground under its start, so there is no start pad."""
     from rnbf_cli.control.barrier import RobotShape, make_barrier
 
     notes = []
     camera = opts.camera_height
-    if camera is None and opts.barrier == "body":
+    if camera is None and opts.barrier in ("body", "seen"):
         plane = run.floor_plane()
         if plane is not None:
             camera = float(plane.height(frame.origin[None])[0])
@@ -167,7 +169,31 @@ def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
     shape = RobotShape(opts.robot_radius, opts.robot_height, -(camera or 0.0), 0.0)
     if opts.barrier == "rnbf-code":
         cbf.published_controller()
-    return make_barrier(opts.barrier, frame, shape, cbf.margin), notes
+    memory = None
+    if opts.barrier == "seen":
+        from rnbf_cli.control.seen import SeenSpace
+
+        floor = PlanarFrame(frame.origin - camera * frame.up, frame.e1, frame.e2)
+        memory = RecordedFrames(run.dataset(), SeenSpace(floor, opts.robot_height))
+    return make_barrier(opts.barrier, frame, shape, cbf.margin, memory), notes
+
+
+class RecordedFrames:
+    """The seen barrier's memory in a replay: `advance(t)` integrates the recorded frames up to
+    replay time t; reads go to the memory."""
+
+    def __init__(self, ds, memory):
+        self.ds, self.memory, self.next = ds, memory, 0
+        self.t = np.asarray(ds.timestamps, float) - float(ds.timestamps[0])
+
+    def advance(self, t: float) -> None:
+        while self.next < len(self.ds) and self.t[self.next] <= t + 1e-9:
+            f = self.ds.frame(self.next, color=False)
+            self.memory.integrate(f.depth, f.pose, f.intrinsics.K)
+            self.next += 1
+
+    def distance(self, xi):
+        return self.memory.distance(xi)
 
 
 @dataclass
@@ -232,9 +258,12 @@ def run_check(field_at, ref: Reference, cfg: CBFConfig, truth, progress=None, ba
         "solve_ms",
     )
     rec = {k: np.zeros(n) for k in keys}
+    memory = getattr(barrier, "memory", None)
     for k in range(n):
         t = k * dt
         filt.field = field_at(t)
+        if memory is not None:
+            memory.advance(t)
         r, rv, rh = ref.at(t)
         u_nom = tracking_input(state, r, rv, cfg.a, cfg.gain)
         t0 = time.perf_counter()
@@ -256,6 +285,7 @@ def true_clearance(truth, frame: PlanarFrame, xis: np.ndarray, barrier=None) -> 
     barrier from its cylinder (the axis every CLEARANCE_STEP, less the radius)."""
     from rnbf_cli.control.barrier import BodyBarrier
 
+    barrier = getattr(barrier, "body", barrier)  # the seen barrier's robot is a cylinder too
     if not isinstance(barrier, BodyBarrier):
         return np.asarray(truth(frame.to_world(xis)), float)
     lo, hi = float(barrier.heights[0]), float(barrier.heights[-1])
@@ -343,7 +373,7 @@ def plot(rec: dict, cfg: CBFConfig, ref: Reference, field, png_traj: Path, png_t
     lo, hi = xy.min(0) - 1.0, xy.max(0) + 1.0
     n = 160
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
-    barrier = barrier if barrier is not None else PointBarrier(f, 0.0, cfg.margin)
+    barrier = getattr(barrier, "point", barrier) if barrier is not None else PointBarrier(f, 0.0, cfg.margin)
     h = barrier.values(field, np.stack([gx.ravel(), gy.ravel()], 1) - off).reshape(n, n)
     fig, ax = subplots(figsize=(7, 6))
     m = ax.pcolormesh(gx, gy, h, cmap="RdBu", vmin=-1, vmax=1, shading="auto")

@@ -24,6 +24,9 @@ BARRIER_NOTES = {
     "and half the sample spacing: with a true distance, h >= 0 keeps every obstacle out of the robot's cylinder. "
     "Its lower samples lie where a forward camera has not looked (the robot's own footprint), so a learned "
     "field answers there by extrapolation.",
+    "seen": "The `seen` barrier keeps the robot's cylinder in columns its frames showed free over its whole "
+    "height (a voxel memory, control/seen.py; the strip ahead of the start, which the camera cannot see, taken "
+    "as clear), and the field at the camera beside it.",
     "rnbf-code": "The `rnbf-code` barrier is the RNBF authors' controller: the SDF at the camera times the cosine "
     "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
 }

@@ -51,6 +51,11 @@ class CameraMount:
     rate: float = 10.0  # frames per second
 
     @property
+    def blind_range(self) -> float:
+        """How far ahead of the robot's axis the camera first sees the floor."""
+        return self.height / math.tan(math.radians(min(self.pitch_deg + self.vfov_deg / 2, 89.0)))
+
+    @property
     def intrinsics(self) -> Intrinsics:
         fx = 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2)
         fy = 0.5 * self.height_px / math.tan(math.radians(self.vfov_deg) / 2)

@@ -52,13 +52,13 @@ def soundness(scenarios: list[Path], poses: int, seed: int = 0, barriers=None, m
     """Draw `poses` random poses over the scenarios' worlds (split evenly; a scenario whose events
     change the scene splits its share over each state of it) and count each barrier's
     counterexamples with the true SDF, at `margin` beyond the radius (0: the strictest)."""
-    from rnbf_cli.control.barrier import BARRIERS, RobotShape, make_barrier
+    from rnbf_cli.control.barrier import FIELD_BARRIERS, RobotShape, make_barrier
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.world import World
 
     rng = np.random.default_rng(seed)
-    names = list(barriers or BARRIERS)
+    names = list(barriers or FIELD_BARRIERS)
     per = -(-poses // len(scenarios))
     rows, total = [], {b: {"poses": 0, "collisions": 0, "counterexamples": 0} for b in names}
     for path in scenarios:

@@ -27,6 +27,8 @@ METHODS = ("rnbf", "isdf", "tsdf", "parametric", "nominal")
 LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
+PAD_CELL = 0.05  # the seen-space memory's voxel (control/seen.py)
+PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 0.11 m error
 RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an input every 0.5 s and holds it
 
 
@@ -119,6 +121,7 @@ TICK_KEYS = (
     "true_camera",
     "updates",
     "filter_ms",
+    "seen_clear",
 )
 # beside them in ticks.npz: "axis_true" (ticks, heights), the true distance at each height of the
 # robot's axis ("axis_heights", World.axis), from which the summary's `closest` is read
@@ -154,12 +157,15 @@ class Trial:
         self.cfg = cbf_config(opts, scenario)
         self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
+        self.noise = load_noise(opts.noise)
+        self.memory = start_memory(scenario, world, self.noise) if opts.barrier == "seen" else None
         self.filt = (
             None
             if opts.method == "nominal"
-            else SafetyFilter(self.learned or world.parametric, world.frame, self.cfg, trial_barrier(opts, scenario, world))
+            else SafetyFilter(
+                self.learned or world.parametric, world.frame, self.cfg, trial_barrier(opts, scenario, world, self.memory)
+            )
         )
-        self.noise = load_noise(opts.noise)
         self.rng = np.random.default_rng(opts.seed)
         self.state = np.array(scenario.start, float)
         self.frames: list = []  # what a learned method saw, for its dataset
@@ -213,6 +219,8 @@ class Trial:
         self.newest = Frame(len(self.frames), t, depth, pose, cam.intrinsics, r.rgb, name=f"sim@{t:.2f}s")
         if self.learned is not None:
             self.frames.append(self.newest)
+        if self.memory is not None:
+            self.memory.integrate(depth, pose, cam.intrinsics.K)
         if self.observer is not None:
             self.observer.frame(t, self.newest)
         self.next_cam += 1.0 / cam.rate
@@ -244,6 +252,8 @@ class Trial:
         true = float(profile.min())
         self.profiles.append(profile)
         est = _learned_distance(self.learned, self.world, self.state)
+        # the seen barrier's memory: how far the robot's body is from space not seen free (NaN without one)
+        seen = self.memory.distance(self.state[:2])[0] - self.sc.robot.radius if self.memory is not None else math.nan
         vals = (
             t,
             *self.state,
@@ -258,6 +268,7 @@ class Trial:
             true_camera,
             self.learned.updates if self.learned else 0,
             fms,
+            seen,
         )
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
@@ -292,11 +303,32 @@ def run_trial(scenario: Scenario, world: World, opts: TrialOptions, progress=Non
     return summary, ticks, trial.frames, trial.learned
 
 
-def trial_barrier(opts: TrialOptions, scenario: Scenario, world: World):
+def trial_barrier(opts: TrialOptions, scenario: Scenario, world: World, memory=None):
     from rnbf_cli.control.barrier import RobotShape, make_barrier
 
     rob = scenario.robot
-    return make_barrier(opts.barrier, world.frame, RobotShape(rob.radius, rob.height, 0.0, scenario.camera.height), opts.margin)
+    shape = RobotShape(rob.radius, rob.height, 0.0, scenario.camera.height)
+    return make_barrier(opts.barrier, world.frame, shape, opts.margin, memory)
+
+
+def start_pad(scenario: Scenario) -> tuple[float, float]:
+    """(half-width, length ahead of the axis) of the ground a `seen` robot takes as clear at its
+    start: the strip its body needs, with PAD_SLACK_M to spare (for the margin and the memory's
+    reading error), from behind its body to where its camera first sees the floor. The trial
+    holds the scenario to it (world.check_start_pad)."""
+    return scenario.robot.radius + PAD_SLACK_M, scenario.camera.blind_range
+
+
+def start_memory(scenario: Scenario, world: World, noise):
+    """The `seen` barrier's memory, with the start pad (start_pad) taken as seen free."""
+    from rnbf_cli.control.seen import SeenSpace
+
+    mem = SeenSpace(world.frame, scenario.robot.height, cell=PAD_CELL, noise=noise if noise.name != "none" else None)
+    world.check_start_pad(*start_pad(scenario))
+    half, ahead = start_pad(scenario)
+    x, y, th = (float(v) for v in scenario.start)
+    mem.clear_strip((x, y), (math.cos(th), math.sin(th)), half, ahead)
+    return mem
 
 
 def _learned_distance(learned, world: World, state) -> float:

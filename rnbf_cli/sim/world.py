@@ -115,6 +115,23 @@ class World:
         T[:3, 3] = self.base(state) + m.height * up
         return T
 
+    def check_start_pad(self, half_width: float, length: float) -> None:
+        """The `seen` barrier takes the strip ahead of the start as clear (sim/trial.start_pad):
+        a scenario whose strip holds an obstacle is the file's mistake (one line, exit 2)."""
+        from rnbf_cli.control.seen import in_strip
+        from rnbf_cli.errors import ConfigError
+
+        sc = self.scenario
+        x, y, th = (float(v) for v in sc.start)
+        g = np.arange(-half_width - length, half_width + length + 1e-9, 0.05)
+        pts = np.stack(np.meshgrid(x + g, y + g, indexing="ij"), -1).reshape(-1, 2)
+        pts = pts[in_strip(pts, (x, y), (math.cos(th), math.sin(th)), half_width, length)]
+        if self.axis_distances(self.frame.to_world(pts)).min() < 0.05:
+            raise ConfigError(
+                f"{sc.path}: the {length:.2f} m ahead of the start (a {2 * half_width:.2f} m strip, what "
+                "the camera cannot see from there) holds an obstacle; the seen barrier takes that ground as clear"
+            )
+
     def inside_bounds(self, xy) -> bool:
         lo, hi = self.scene.bounds
         p = self.base(xy)

@@ -1,0 +1,208 @@
+"""What the camera has seen of the robot's height band: a voxel memory, fed by the same depth
+frames and poses as the map, that a barrier can trust where a learned field extrapolates.
+
+A forward camera never sees the floor under and just ahead of the robot, and a map trained
+with the floor masked out has nothing there but the network's guess. The memory keeps, for
+every voxel of the band from just above the floor to the robot's top:
+- free: a depth ray passed through it (up to a guard before its surface, and at most
+  CARVE_RANGE_M from the camera);
+- occupied: returns of HITS_TO_OCCUPY frames landed in it above the floor band (sticky: nothing
+  clears it);
+- unknown: neither.
+A column of the plane is clear when every voxel of it is free. `distance(xi)` is the distance
+from a planar point to the nearest column that is not clear, bilinear over the exact Euclidean
+distance transform of the column grid, less the worst error of that reading (1.5 sqrt 2 cells:
+half a cell from a column's centre to its edge, a cell's diagonal of interpolation). So
+distance(xi) >= r means the disc of radius r holds only clear columns: nothing seen there, and
+nothing unseen, at any height of the band.
+Bounded: a square of the plane around the first frame, `half_size_m` each way; beyond it, all
+is unknown.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rnbf_cli.control.plane import PlanarFrame
+
+UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
+STEP_CELLS = 0.5  # carving samples per ray, in cells
+EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
+RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (a 128 x 80 camera: all)
+HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lands once, a surface every frame
+WINDOW_M = 10.0  # the square around the camera whose distances the controller reads
+
+
+class SeenSpace:
+    def __init__(
+        self,
+        frame: PlanarFrame,
+        height: float,
+        cell: float = 0.05,
+        layer: float = 0.1,
+        floor_band: float = 0.06,
+        half_size_m: float = 16.0,
+        stride: int | None = None,
+        noise=None,
+    ):
+        self.frame, self.cell, self.layer, self.height, self.floor_band = frame, cell, layer, height, floor_band
+        self.nz = max(1, int(math.ceil((height - floor_band) / layer)))
+        self.n = int(math.ceil(2 * half_size_m / cell))
+        self.half = half_size_m
+        self.stride, self.noise = stride, noise
+        self.corner = None  # planar coordinates of the grid's lower corner, set by the first frame
+        self.state = np.zeros((self.n, self.n, self.nz), np.uint8)
+        self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
+        self._dist = None  # metres from each column's centre in the window to the nearest blocked centre
+        self._offset = (0, 0)  # the window's first column
+
+    @staticmethod
+    def reading_error(cell: float) -> float:
+        """The most `distance` can exceed the true distance to a blocked column (see the module)."""
+        return 1.5 * math.sqrt(2.0) * cell
+
+    @property
+    def error(self) -> float:
+        return self.reading_error(self.cell)
+
+    def _place(self, xy) -> None:
+        if self.corner is None:
+            self.corner = np.asarray(xy, float) - self.half
+
+    # -- feeding -------------------------------------------------------------------------------
+    def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
+        """One depth frame (metres, 0 where none) from camera-to-world `pose` with intrinsics K."""
+        s = self.stride or max(1, int(round(math.sqrt(depth.size / RAYS_PER_FRAME))))
+        v, u = np.mgrid[0 : depth.shape[0] : s, 0 : depth.shape[1] : s]
+        d = depth[v, u].astype(np.float64).ravel()
+        ok = np.isfinite(d) & (d > 0) & ~edges(depth)[v, u].ravel()
+        rays = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(u.size)], 1)[ok]
+        d = d[ok]
+        R, C = pose[:3, :3], pose[:3, 3]
+        world = rays @ R.T  # per unit depth
+        pts = C + d[:, None] * world
+        self._place(self.frame.to_plane(C[None])[0])
+        length = d * np.linalg.norm(world, axis=1)
+        guard = 0.05 + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
+        self._carve(C, world / np.linalg.norm(world, axis=1)[:, None], np.minimum(length - guard, CARVE_RANGE_M))
+        self._hit(pts, d)
+        self._update(self.frame.to_plane(C[None])[0])
+
+    def _carve(self, C: np.ndarray, dirs: np.ndarray, reach: np.ndarray) -> None:
+        step = STEP_CELLS * self.cell
+        t = np.arange(0.0, max(float(reach.max(initial=0.0)), 0.0), step)
+        if not t.size:
+            return
+        keep = t[None, :] < reach[:, None]
+        p = C + t[None, :, None] * dirs[:, None, :]
+        idx = self._index(p[keep])
+        cur = self.state[idx]
+        self.state[idx] = np.where(cur == OCCUPIED, OCCUPIED, FREE)
+
+    def _hit(self, pts: np.ndarray, d: np.ndarray) -> None:
+        h = (pts - self.frame.origin) @ self.frame.up
+        floor = self.floor_band + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
+        obstacle = (h >= floor) & (h < self.height + self.cell)
+        flat = np.unique(np.ravel_multi_index(self._index(pts[obstacle], clip_top=True), self.state.shape))
+        hits = self.hits.reshape(-1)
+        hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame
+        state = self.state.reshape(-1)
+        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, state[flat])
+
+    def _index(self, p: np.ndarray, clip_top: bool = False):
+        """Voxel indices of world points inside the grid and the band (a tuple for fancy indexing)."""
+        xy = (self.frame.to_plane(p) - self.corner) / self.cell
+        z = ((p - self.frame.origin) @ self.frame.up - self.floor_band) / self.layer
+        i, j, k = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int), np.floor(z).astype(int)
+        if clip_top:
+            k = np.minimum(k, self.nz - 1)
+        m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n) & (k >= 0) & (k < self.nz)
+        return i[m], j[m], k[m]
+
+    def clear_strip(self, xy, forward, half_width: float, length: float) -> None:
+        """Take the columns of the rectangle from `half_width` behind the planar point xy to
+        `length` ahead of it along `forward`, `half_width` either side, as seen free (not the
+        occupied voxels): the ground the robot stands on and drives onto first, which its camera
+        cannot see from there."""
+        self._place(xy)
+        c = (np.arange(self.n) + 0.5) * self.cell
+        gx, gy = np.meshgrid(self.corner[0] + c, self.corner[1] + c, indexing="ij")
+        inside = in_strip(np.stack([gx, gy], -1), xy, forward, half_width, length)
+        col = self.state[inside]
+        self.state[inside] = np.where(col == OCCUPIED, OCCUPIED, FREE)
+        self._update(np.asarray(xy, float))
+
+    # -- reading -------------------------------------------------------------------------------
+    def columns_clear(self) -> np.ndarray:
+        return np.all(self.state == FREE, axis=2)
+
+    def _update(self, centre) -> None:
+        """The distance transform of the WINDOW_M square around `centre` (what the controller reads
+        until the next frame), its border taken as blocked: beyond it nothing is known."""
+        from rnbf_cli.opencv import cv2
+
+        w = int(round(WINDOW_M / 2 / self.cell))
+        ci, cj = (int(v) for v in np.floor((np.asarray(centre) - self.corner) / self.cell))
+        i0, i1, j0, j1 = max(ci - w, 0), min(ci + w, self.n), max(cj - w, 0), min(cj + w, self.n)
+        clear = np.all(self.state[i0:i1, j0:j1] == FREE, axis=2).astype(np.uint8)
+        clear[[0, -1], :] = 0
+        clear[:, [0, -1]] = 0
+        self._dist = cv2.distanceTransform(clear, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64) * self.cell
+        self._offset = (i0, j0)
+
+    def distance(self, xi) -> tuple[float, np.ndarray]:
+        """A lower bound on the planar distance from xi to anything not seen free in the band,
+        and its gradient (bilinear over the column grid; 0 and no gradient off the grid)."""
+        if self._dist is None:
+            return -self.error, np.zeros(2)
+        D = self._dist
+        g = (np.asarray(xi, float) - self.corner) / self.cell - 0.5 - np.asarray(self._offset)
+        i, j = int(math.floor(g[0])), int(math.floor(g[1]))
+        if not (0 <= i < D.shape[0] - 1 and 0 <= j < D.shape[1] - 1):
+            return -self.error, np.zeros(2)
+        fx, fy = g[0] - i, g[1] - j
+        d00, d10, d01, d11 = D[i, j], D[i + 1, j], D[i, j + 1], D[i + 1, j + 1]
+        val = d00 * (1 - fx) * (1 - fy) + d10 * fx * (1 - fy) + d01 * (1 - fx) * fy + d11 * fx * fy
+        gx = ((d10 - d00) * (1 - fy) + (d11 - d01) * fy) / self.cell
+        gy = ((d01 - d00) * (1 - fx) + (d11 - d10) * fx) / self.cell
+        return float(val) - self.error, np.array([gx, gy])
+
+
+def edges(depth: np.ndarray, jump: float = EDGE_JUMP) -> np.ndarray:
+    """Flying pixels: depths far from the median of their 3 x 3 neighbourhood (by more than 5 cm
+    plus `jump` of the depth). A sensor puts them at a depth step, between the near and the far
+    surface: as hits they are obstacles in free space, as rays they would carve the near one. A
+    slanted surface (the floor at a grazing angle) changes steadily and keeps its pixels."""
+    from rnbf_cli.opencv import cv2
+
+    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    med = cv2.medianBlur(d, 3)
+    return np.abs(d - med) > 0.05 + jump * d
+
+
+def in_strip(pts: np.ndarray, xy, forward, half_width: float, length: float) -> np.ndarray:
+    """Whether planar points (..., 2) lie in the rectangle from `half_width` behind xy to `length`
+    ahead of it along `forward`, `half_width` either side."""
+    f = np.asarray(forward, float) / np.linalg.norm(forward)
+    d = pts - np.asarray(xy, float)
+    along, side = d @ f, d @ np.array([-f[1], f[0]])
+    return (along >= -half_width) & (along <= length) & (np.abs(side) <= half_width)
+
+
+class SeenBarrier:
+    """The robot's body against the memory, and the field at the camera: h is the smaller of
+    (distance to space not seen free - radius - margin) and the point barrier's, with the
+    gradient of the smaller. Sound where the memory is right (a static scene, frames and poses
+    as recorded); the field adds the smooth gradient of what the camera faces."""
+
+    def __init__(self, memory: SeenSpace, point, radius: float, margin: float):
+        self.memory, self.point, self.radius, self.margin = memory, point, radius, margin
+
+    def __call__(self, field, xi) -> tuple[float, np.ndarray]:
+        dm, gm = self.memory.distance(xi)
+        hm = dm - self.radius - self.margin
+        hp, gp = self.point(field, xi)
+        return (hm, gm) if hm <= hp else (hp, gp)

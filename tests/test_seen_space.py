@@ -1,0 +1,99 @@
+"""The seen-space memory behind the `seen` barrier: what one rendered frame of a scene carves and
+marks, checked against the scene itself, and a closed loop that never takes the robot's body
+into space no frame has shown."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+BOX = ROOT / "scenarios" / "box.yaml"
+
+
+def _world(path):
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.world import World
+
+    sc = load_scenario(path)
+    world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
+    world.at(0.0)
+    return sc, world
+
+
+@pytest.mark.parametrize("noise", ["none", "d435"])
+def test_one_frame_clears_only_columns_the_scene_leaves_free(noise):
+    """The box scene's first frame, rendered (and with a D435's noise): every column the memory
+    calls clear is free of obstacles in the truth; the floor ahead of the camera's blind range is
+    cleared out to the box, the box's columns are not, nor what lies behind the robot."""
+    from rnbf_cli.control.seen import SeenSpace
+    from rnbf_cli.render.noise import load_noise
+
+    sc, world = _world(BOX)
+    model = load_noise(noise)
+    pose = world.camera_pose(sc.start)
+    r = world.renderer.render(pose, sc.camera.intrinsics)
+    depth = model.apply(r.depth, np.random.default_rng(0)) if noise != "none" else r.depth
+    mem = SeenSpace(world.frame, sc.robot.height, noise=model if noise != "none" else None)
+    mem.integrate(depth, pose, sc.camera.intrinsics.K)
+    clear = mem.columns_clear()
+    c = (np.arange(mem.n) + 0.5) * mem.cell
+    gx, gy = np.meshgrid(mem.corner[0] + c, mem.corner[1] + c, indexing="ij")
+    centres = np.stack([gx[clear], gy[clear]], 1)
+    assert len(centres) > 150
+    # nothing inside a clear column: the truth is at least half a column from its centre (a box's
+    # face may bound it, as the grid and the boxes are both axis-aligned)
+    assert world.axis_distances(world.frame.to_world(centres)).min() >= mem.cell / 2 - 1e-3
+
+    def is_clear(x, y):
+        return clear[int((x - mem.corner[0]) / mem.cell), int((y - mem.corner[1]) / mem.cell)]
+
+    if noise == "none":  # one noisy frame leaves gaps among them; the next frames fill them
+        assert is_clear(1.5, -0.5) and is_clear(2.0, -0.7)  # the floor beyond the blind range
+    assert not is_clear(0.6, 0.0) and not is_clear(-0.5, 0.0)  # the blind range, and behind
+    assert not is_clear(1.75, 0.5)  # the box (x 1.7-2.3, y 0.1-0.9)
+    d, _ = mem.distance(np.array([1.5, -0.5]))
+    assert d <= world.axis_distance((1.5, -0.5, 0.0))  # a lower bound on the distance to the box
+
+
+def test_flying_pixels_are_left_out_and_a_grazing_floor_is_kept():
+    """A depth step (a near box over a far wall) with a flying pixel between them: the memory takes
+    neither its hit nor its ray; both sides of the step, and a floor whose depth grows fast
+    towards the horizon, keep theirs."""
+    from rnbf_cli.control.seen import edges
+
+    d = np.full((20, 20), 4.0, np.float32)
+    d[:, :10] = 1.0
+    d[5, 10] = 2.5  # between the box and the wall
+    e = edges(d)
+    assert e[5, 10] and e.sum() == 1
+    floor = np.repeat((1.1 / np.tan(np.radians(np.linspace(44, 3, 40))))[:, None], 20, 1).astype(np.float32)
+    assert not edges(floor)[1:-1].any()
+
+
+def test_a_start_whose_blind_strip_holds_an_obstacle_is_refused(tmp_path, cli):
+    """hospital-3-door starts 0.7 m from a cart whose low shelf the camera cannot see: the seen
+    barrier would take that ground as clear, so the trial refuses in one line (exit 2)."""
+    from conftest import error_line
+
+    r = cli(
+        "simulate-trial", ROOT / "scenarios" / "hospital-3-door.yaml", "--method", "parametric", "--barrier", "seen",
+        "--out", tmp_path / "t", expect=2,
+    )  # fmt: skip
+    assert "hospital-3-door.yaml" in error_line(r) and "holds an obstacle" in error_line(r)
+
+
+def test_the_seen_barrier_never_takes_the_body_into_unseen_space(cli, tmp_path):
+    """The box scene with the true field and the seen barrier: at every tick the robot's body lies
+    in columns the memory had seen clear by then (the memory's own reading, less its error), it
+    arrives, and it never touches the box."""
+    import json
+
+    res = cli("simulate", BOX, "--out", tmp_path / "s", "--method", "parametric", "--barrier", "seen", "--json")
+    (t,) = json.loads(res.stdout[res.stdout.index("{") :])["trials"]
+    z = np.load(t["files"]["ticks"])
+    assert t["outcome"] == "reached" and z["clearance"].min() > 0
+    assert z["seen_clear"].min() >= -0.01, z["seen_clear"].min()
+    assert np.all(z["h"] <= z["seen_clear"] - 0.1 + 1e-9)  # h is at most the memory's term
