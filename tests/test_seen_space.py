@@ -97,3 +97,18 @@ def test_the_seen_barrier_never_takes_the_body_into_unseen_space(cli, tmp_path):
     assert t["outcome"] == "reached" and z["clearance"].min() > 0
     assert z["seen_clear"].min() >= -0.01, z["seen_clear"].min()
     assert np.all(z["h"] <= z["seen_clear"] - 0.1 + 1e-9)  # h is at most the memory's term
+
+
+def test_the_memory_stops_below_the_slab_the_point_barrier_covers():
+    """Every point of the robot's cylinder within the slab about the camera's height lies within
+    radius + margin of the camera, which the point barrier keeps free: the memory covers the band
+    below it (the robot's top, above the camera, is in the slab); a camera low on a tall robot
+    leaves the top to the memory."""
+    from rnbf_cli.control.seen import band_top
+
+    r, m, cam, top = 0.3, 0.1, 1.1, 1.2
+    low = band_top(top, cam, r, m)
+    assert low == pytest.approx(cam - np.sqrt((r + m) ** 2 - r**2))
+    z = np.linspace(low, top, 50)
+    assert np.all(np.hypot(r, z - cam) <= r + m + 1e-9)  # the cylinder's rim at each slab height
+    assert band_top(top, 0.6, r, m) == top

@@ -171,10 +171,11 @@ def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
         cbf.published_controller()
     memory = None
     if opts.barrier == "seen":
-        from rnbf_cli.control.seen import SeenSpace
+        from rnbf_cli.control.seen import SeenSpace, band_top
 
         floor = PlanarFrame(frame.origin - camera * frame.up, frame.e1, frame.e2)
-        memory = RecordedFrames(run.dataset(), SeenSpace(floor, opts.robot_height))
+        top = band_top(opts.robot_height, camera, opts.robot_radius, cbf.margin)
+        memory = RecordedFrames(run.dataset(), SeenSpace(floor, top))
     return make_barrier(opts.barrier, frame, shape, cbf.margin, memory), notes
 
 

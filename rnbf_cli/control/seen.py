@@ -7,9 +7,9 @@ every voxel of the band from just above the floor to the robot's top:
 - free: a depth ray passed through it (up to a guard before its surface, and at most
   CARVE_RANGE_M from the camera);
 - occupied: returns of HITS_TO_OCCUPY frames landed in it above the floor band (sticky: nothing
-  clears it);
+  clears it); a voxel with fewer is unknown until a later ray passes through it;
 - unknown: neither.
-A column of the plane is clear when every voxel of it is free. `distance(xi)` is the distance
+A column of the plane is clear when every voxel of it and of its eight neighbours is free. `distance(xi)` is the distance
 from a planar point to the nearest column that is not clear, bilinear over the exact Euclidean
 distance transform of the column grid, less the worst error of that reading (1.5 sqrt 2 cells:
 half a cell from a column's centre to its edge, a cell's diagonal of interpolation). So
@@ -28,7 +28,9 @@ import numpy as np
 from rnbf_cli.control.plane import PlanarFrame
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+CELL_M = 0.04  # a column's side: the memory's reading error is 1.5 sqrt 2 of it (8.5 cm)
 CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
+GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
 STEP_CELLS = 0.5  # carving samples per ray, in cells
 EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
 RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (a 128 x 80 camera: all)
@@ -41,15 +43,16 @@ class SeenSpace:
         self,
         frame: PlanarFrame,
         height: float,
-        cell: float = 0.05,
+        cell: float = CELL_M,
         layer: float = 0.1,
         floor_band: float = 0.06,
         half_size_m: float = 16.0,
         stride: int | None = None,
         noise=None,
     ):
-        self.frame, self.cell, self.layer, self.height, self.floor_band = frame, cell, layer, height, floor_band
+        self.frame, self.cell, self.height, self.floor_band = frame, cell, height, floor_band
         self.nz = max(1, int(math.ceil((height - floor_band) / layer)))
+        self.layer = (height - floor_band) / self.nz  # the band ends at the robot's top: above it nothing matters
         self.n = int(math.ceil(2 * half_size_m / cell))
         self.half = half_size_m
         self.stride, self.noise = stride, noise
@@ -86,7 +89,7 @@ class SeenSpace:
         pts = C + d[:, None] * world
         self._place(self.frame.to_plane(C[None])[0])
         length = d * np.linalg.norm(world, axis=1)
-        guard = 0.05 + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
+        guard = GUARD_M + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
         self._carve(C, world / np.linalg.norm(world, axis=1)[:, None], np.minimum(length - guard, CARVE_RANGE_M))
         self._hit(pts, d)
         self._update(self.frame.to_plane(C[None])[0])
@@ -104,13 +107,16 @@ class SeenSpace:
 
     def _hit(self, pts: np.ndarray, d: np.ndarray) -> None:
         h = (pts - self.frame.origin) @ self.frame.up
-        floor = self.floor_band + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
+        # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
+        floor = self.floor_band + 5.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
         obstacle = (h >= floor) & (h < self.height + self.cell)
         flat = np.unique(np.ravel_multi_index(self._index(pts[obstacle], clip_top=True), self.state.shape))
         hits = self.hits.reshape(-1)
         hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame
         state = self.state.reshape(-1)
-        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, state[flat])
+        # a return makes a voxel not free, and occupied once HITS_TO_OCCUPY frames agree; a noise
+        # tail's voxel is carved free again by the next frame's rays
+        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, UNKNOWN)
 
     def _index(self, p: np.ndarray, clip_top: bool = False):
         """Voxel indices of world points inside the grid and the band (a tuple for fancy indexing)."""
@@ -136,8 +142,14 @@ class SeenSpace:
         self._update(np.asarray(xy, float))
 
     # -- reading -------------------------------------------------------------------------------
-    def columns_clear(self) -> np.ndarray:
-        return np.all(self.state == FREE, axis=2)
+    def columns_clear(self, state=None) -> np.ndarray:
+        """Columns free at every layer, and their eight neighbours too: a ray that crosses part of
+        a voxel does not show all of it free, and a surface seen at a grazing angle puts too few
+        returns on the grid to mark every column it passes through."""
+        from rnbf_cli.opencv import cv2
+
+        free = np.all((self.state if state is None else state) == FREE, axis=2).astype(np.uint8)
+        return cv2.erode(free, np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
 
     def _update(self, centre) -> None:
         """The distance transform of the WINDOW_M square around `centre` (what the controller reads
@@ -147,7 +159,7 @@ class SeenSpace:
         w = int(round(WINDOW_M / 2 / self.cell))
         ci, cj = (int(v) for v in np.floor((np.asarray(centre) - self.corner) / self.cell))
         i0, i1, j0, j1 = max(ci - w, 0), min(ci + w, self.n), max(cj - w, 0), min(cj + w, self.n)
-        clear = np.all(self.state[i0:i1, j0:j1] == FREE, axis=2).astype(np.uint8)
+        clear = self.columns_clear(self.state[i0:i1, j0:j1]).astype(np.uint8)
         clear[[0, -1], :] = 0
         clear[:, [0, -1]] = 0
         self._dist = cv2.distanceTransform(clear, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64) * self.cell
@@ -192,11 +204,22 @@ def in_strip(pts: np.ndarray, xy, forward, half_width: float, length: float) -> 
     return (along >= -half_width) & (along <= length) & (np.abs(side) <= half_width)
 
 
+def band_top(robot_height: float, camera_height: float, radius: float, margin: float) -> float:
+    """The top of the height band the memory must cover. The point barrier at the camera keeps the
+    true distance there at least radius + margin, so nothing lies inside the cylinder within
+    sqrt((radius + margin)^2 - radius^2) of the camera's height: when that slab reaches the
+    robot's top the memory stops below it (rays above a forward camera's horizon mostly return
+    nothing, and would leave that layer unknown)."""
+    cover = math.sqrt(max((radius + margin) ** 2 - radius**2, 0.0))
+    return camera_height - cover if camera_height + cover >= robot_height else robot_height
+
+
 class SeenBarrier:
     """The robot's body against the memory, and the field at the camera: h is the smaller of
     (distance to space not seen free - radius - margin) and the point barrier's, with the
     gradient of the smaller. Sound where the memory is right (a static scene, frames and poses
-    as recorded); the field adds the smooth gradient of what the camera faces."""
+    as recorded) and the field at the camera a true distance (band_top); the field adds the
+    smooth gradient of what the camera faces."""
 
     def __init__(self, memory: SeenSpace, point, radius: float, margin: float):
         self.memory, self.point, self.radius, self.margin = memory, point, radius, margin

@@ -27,8 +27,7 @@ METHODS = ("rnbf", "isdf", "tsdf", "parametric", "nominal")
 LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
-PAD_CELL = 0.05  # the seen-space memory's voxel (control/seen.py)
-PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 0.11 m error
+PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 8.5 cm error
 RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an input every 0.5 s and holds it
 
 
@@ -158,7 +157,7 @@ class Trial:
         self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
         self.noise = load_noise(opts.noise)
-        self.memory = start_memory(scenario, world, self.noise) if opts.barrier == "seen" else None
+        self.memory = start_memory(scenario, world, self.noise, opts.margin) if opts.barrier == "seen" else None
         self.filt = (
             None
             if opts.method == "nominal"
@@ -319,11 +318,13 @@ def start_pad(scenario: Scenario) -> tuple[float, float]:
     return scenario.robot.radius + PAD_SLACK_M, scenario.camera.blind_range
 
 
-def start_memory(scenario: Scenario, world: World, noise):
+def start_memory(scenario: Scenario, world: World, noise, margin: float):
     """The `seen` barrier's memory, with the start pad (start_pad) taken as seen free."""
-    from rnbf_cli.control.seen import SeenSpace
+    from rnbf_cli.control.seen import SeenSpace, band_top
 
-    mem = SeenSpace(world.frame, scenario.robot.height, cell=PAD_CELL, noise=noise if noise.name != "none" else None)
+    rob = scenario.robot
+    top = band_top(rob.height, scenario.camera.height, rob.radius, margin)
+    mem = SeenSpace(world.frame, top, noise=noise if noise.name != "none" else None)
     world.check_start_pad(*start_pad(scenario))
     half, ahead = start_pad(scenario)
     x, y, th = (float(v) for v in scenario.start)
