@@ -3,14 +3,15 @@ frames and poses as the map, that a barrier can trust where a learned field extr
 
 A forward camera never sees the floor under and just ahead of the robot, and a map trained
 with the floor masked out has nothing there but the network's guess. The memory keeps, for
-every voxel of the band from just above the floor to the robot's top:
+every voxel of the band from just above the floor to `band_top`:
 - free: a depth ray passed through it (up to a guard before its surface, and at most
   CARVE_RANGE_M from the camera);
 - occupied: returns of HITS_TO_OCCUPY frames landed in it above the floor band (sticky: nothing
   clears it); a voxel with fewer is unknown until a later ray passes through it;
 - unknown: neither.
-A column of the plane is clear when every voxel of it and of its eight neighbours is free. `distance(xi)` is the distance
-from a planar point to the nearest column that is not clear, bilinear over the exact Euclidean
+A column of the plane is clear when every voxel of it and of its eight neighbours is free.
+`distance(xi)` is the distance from a planar point to the nearest column that is not clear,
+bilinear over the exact Euclidean
 distance transform of the column grid, less the worst error of that reading (1.5 sqrt 2 cells:
 half a cell from a column's centre to its edge, a cell's diagonal of interpolation). So
 distance(xi) >= r means the disc of radius r holds only clear columns: nothing seen there, and
