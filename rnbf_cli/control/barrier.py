@@ -139,15 +139,19 @@ def make_barrier(name: str, frame: PlanarFrame, shape: RobotShape, margin: float
     if name == "seen":
         from rnbf_cli.control.seen import SeenBarrier
 
-        seen = SeenBarrier(memory, PointBarrier(frame, shape.camera, shape.radius + margin), shape.radius, margin)
-        seen.body = BodyBarrier.cylinder(frame, shape.radius, shape.height, margin, bottom=shape.floor)  # its shape
-        return seen
+        body = BodyBarrier.cylinder(frame, shape.radius, shape.height, margin, bottom=shape.floor)
+        return SeenBarrier(memory, PointBarrier(frame, shape.camera, shape.radius + margin), body)
+    check_barrier_name(name)
     if name == "body":
         return BodyBarrier.cylinder(frame, shape.radius, shape.height, margin, bottom=shape.floor)
     if name == "point":
         return PointBarrier(frame, shape.camera, shape.radius + margin)
-    if name == "rnbf-code":
-        return ElevationBarrier(frame, shape.camera)
-    from rnbf_cli.errors import ConfigError
+    return ElevationBarrier(frame, shape.camera)
 
-    raise ConfigError(f"--barrier '{name}': unknown (known: {', '.join(BARRIERS)})")
+
+def check_barrier_name(name: str) -> None:
+    """One line naming the known barriers when `name` is none of them (exit 2)."""
+    if name not in BARRIERS:
+        from rnbf_cli.errors import ConfigError
+
+        raise ConfigError(f"--barrier '{name}': unknown (known: {', '.join(BARRIERS)})")

@@ -13,7 +13,8 @@ The robot's point is the camera position plus the run's probe offset, moving in 
 through its mean height, perpendicular to the floor normal (or the guessed up axis). The barrier
 is `rnbf simulate`'s (control/barrier.py): `point` reads the field at the robot's point; `body`
 stands the robot's cylinder on the floor below it (the run's fitted floor, else
-`camera_height` below the plane), and the true clearance is then judged over that cylinder.
+`camera_height` below the plane), and the true clearance is then judged over that cylinder;
+`seen` stands the same cylinder against a memory fed with the run's frames (RecordedFrames).
 """
 
 from __future__ import annotations
@@ -56,11 +57,10 @@ class CheckOptions:
         """Refuse an unknown barrier or a robot of no size, naming the flag."""
         import math
 
-        from rnbf_cli.control.barrier import BARRIERS
+        from rnbf_cli.control.barrier import check_barrier_name
         from rnbf_cli.errors import ConfigError
 
-        if self.barrier not in BARRIERS:
-            raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
+        check_barrier_name(self.barrier)
         sizes = [self.robot_radius, self.robot_height] + ([] if self.camera_height is None else [self.camera_height])
         if not all(math.isfinite(v) for v in sizes) or self.robot_radius < 0 or self.robot_height <= 0:
             raise ConfigError(

@@ -88,12 +88,13 @@ class SeenSpace:
         R, C = pose[:3, :3], pose[:3, 3]
         world = rays @ R.T  # per unit depth
         pts = C + d[:, None] * world
-        self._place(self.frame.to_plane(C[None])[0])
-        length = d * np.linalg.norm(world, axis=1)
+        camera = self.frame.to_plane(C[None])[0]
+        self._place(camera)
+        norm = np.linalg.norm(world, axis=1)
         guard = GUARD_M + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
-        self._carve(C, world / np.linalg.norm(world, axis=1)[:, None], np.minimum(length - guard, CARVE_RANGE_M))
+        self._carve(C, world / norm[:, None], np.minimum(d * norm - guard, CARVE_RANGE_M))
         self._hit(pts, d)
-        self._update(self.frame.to_plane(C[None])[0])
+        self._update(camera)
 
     def _carve(self, C: np.ndarray, dirs: np.ndarray, reach: np.ndarray) -> None:
         step = STEP_CELLS * self.cell
@@ -222,11 +223,11 @@ class SeenBarrier:
     as recorded) and the field at the camera a true distance (band_top); the field adds the
     smooth gradient of what the camera faces."""
 
-    def __init__(self, memory: SeenSpace, point, radius: float, margin: float):
-        self.memory, self.point, self.radius, self.margin = memory, point, radius, margin
+    def __init__(self, memory: SeenSpace, point, body):
+        self.memory, self.point, self.body = memory, point, body  # body: the robot's BodyBarrier, its shape
 
     def __call__(self, field, xi) -> tuple[float, np.ndarray]:
         dm, gm = self.memory.distance(xi)
-        hm = dm - self.radius - self.margin
+        hm = dm - self.body.radius - self.body.margin
         hp, gp = self.point(field, xi)
         return (hm, gm) if hm <= hp else (hp, gp)

@@ -49,12 +49,11 @@ class TrialOptions:
     device: str = "cpu"
 
     def validate(self) -> "TrialOptions":
-        from rnbf_cli.control.barrier import BARRIERS
+        from rnbf_cli.control.barrier import check_barrier_name
 
         if self.method not in METHODS:
             raise ConfigError(f"--method '{self.method}': unknown (known: {', '.join(METHODS)})")
-        if self.barrier not in BARRIERS:
-            raise ConfigError(f"--barrier '{self.barrier}': unknown (known: {', '.join(BARRIERS)})")
+        check_barrier_name(self.barrier)
         from rnbf_cli.presets import preset_values
 
         preset_values(self.preset)  # an unknown one: one line naming the known
@@ -325,8 +324,8 @@ def start_memory(scenario: Scenario, world: World, noise, margin: float):
     rob = scenario.robot
     top = band_top(rob.height, scenario.camera.height, rob.radius, margin)
     mem = SeenSpace(world.frame, top, noise=noise if noise.name != "none" else None)
-    world.check_start_pad(*start_pad(scenario))
     half, ahead = start_pad(scenario)
+    world.check_start_pad(half, ahead)
     x, y, th = (float(v) for v in scenario.start)
     mem.clear_strip((x, y), (math.cos(th), math.sin(th)), half, ahead)
     return mem
