@@ -225,6 +225,61 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
     ]
 
 
+def bench_barriers(sizes: dict[str, dict], reps: int = 400) -> list[dict]:
+    """Every --barrier's controller tick (barrier and closed-form QP) as `rnbf simulate` runs it:
+    hospital-1-column's robot 2 m into its corridor, on a field of each size (untrained: the
+    cost does not depend on the weights). The seen barrier's memory is fed the 21 D435 frames
+    of its first 2 m; its tick adds one frame's integration per camera frame, spread over the
+    controller ticks between frames, and its bytes are the memory's."""
+    from rnbf_cli.config import Config
+    from rnbf_cli.control.barrier import BARRIERS
+    from rnbf_cli.control.cbf import SafetyFilter
+    from rnbf_cli.fields.neural import NeuralField
+    from rnbf_cli.render.noise import load_noise
+    from rnbf_cli.sdf.model import SDFModel
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.trial import TrialOptions, cbf_config, start_memory, trial_barrier
+    from rnbf_cli.sim.world import World
+
+    sc = load_scenario(ROOT / "scenarios" / "hospital-1-column.yaml")
+    world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
+    noise, rng = load_noise("d435"), np.random.default_rng(0)
+    mem = start_memory(sc, world, noise, 0.1)
+    x0, y0, th0 = sc.start
+    per_frame = []
+    for k in range(21):
+        state = np.array([x0 + 0.1 * k, y0, np.radians(th0)])
+        pose = world.camera_pose(state)
+        depth = noise.apply(world.renderer.render(pose, sc.camera.intrinsics).depth, rng)
+        t = time.perf_counter()
+        mem.integrate(depth, pose, sc.camera.intrinsics.K)
+        per_frame.append(time.perf_counter() - t)
+    integrate_s = statistics.median(per_frame[1:])
+    ticks_per_frame = TrialOptions().rate / sc.camera.rate  # simulate's controller ticks per frame
+    mem_mb = (mem.state.nbytes + mem.hits.nbytes + mem._dist.nbytes) / 1e6
+    rows = []
+    state, u_nom = np.array([x0 + 2.0, y0 + 0.05, 0.1]), np.array([0.5, 0.2])
+    for size, over in sizes.items():
+        torch.manual_seed(0)
+        field = NeuralField(SDFModel(Config.from_dict(over).model))
+        for name in (b for b in BARRIERS if b != "auto"):  # auto is body or seen
+            opts = TrialOptions(barrier=name)
+            filt = SafetyFilter(field, world.frame, cbf_config(opts, sc), trial_barrier(opts, sc, world, mem))
+            tick = statistics.median(timed(lambda f=filt: f(state, u_nom), reps, warm=10))
+            row = {"name": f"controller tick, --barrier {name} ({size} field)", "barrier": name, "field": size}
+            row["tick_ms"] = tick * 1e3
+            if name == "seen":
+                row |= {
+                    "integrate_ms": integrate_s * 1e3,
+                    "tick_with_memory_ms": (tick + integrate_s / ticks_per_frame) * 1e3,
+                    "memory_mb": mem_mb,
+                    "frame_px": f"{sc.camera.width}x{sc.camera.height_px}",
+                }
+            rows.append(row)
+    return rows
+
+
 def bench_ingest(tmp: Path) -> list[dict]:
     from rnbf_cli.dataset.sources import open_source
     from rnbf_cli.dataset.store import write_dataset
@@ -325,6 +380,8 @@ def main(argv=None) -> None:
             res["query"] = bench_query(PAPER, "paper size") + bench_query(CPU_PRESET, "CPU preset")
             print("CBF-QP ...", flush=True)
             res["cbf"] = bench_cbf(PAPER)
+            print("barriers ...", flush=True)
+            res["barriers"] = bench_barriers({"paper": PAPER, "fast preset": FAST})
             print("ingest ...", flush=True)
             res["ingest"] = bench_ingest(tmp)
             if not args.no_e2e:

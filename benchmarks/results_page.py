@@ -96,6 +96,14 @@ def bench(res: dict) -> list[str]:
             )
         else:
             lines.append(f"| {c['name']} | | {c['fast_ms']:.3f} ms = {c['rate_hz']:,.0f} Hz | | the paper asks >= 20 Hz |")
+    for b in res.get("barriers", []):
+        if "tick_with_memory_ms" in b:
+            lines.append(
+                f"| {b['name']} | | {b['tick_with_memory_ms']:.3f} ms with the memory's share | | tick {b['tick_ms']:.3f} ms; "
+                f"integrating a {b['frame_px']} frame {b['integrate_ms']:.2f} ms; memory {b['memory_mb']:.1f} MB |"
+            )
+        else:
+            lines.append(f"| {b['name']} | | {b['tick_ms']:.3f} ms | | |")
     return lines
 
 

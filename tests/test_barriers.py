@@ -20,7 +20,7 @@ def test_the_default_barrier_allows_no_pose_whose_body_meets_an_obstacle():
     >= 0 with an obstacle inside the robot's cylinder), where the paper's point barrier, read at
     the camera, has hundreds. The same body barrier without its half-spacing term, sampled as
     it once was (5 heights from 0.1 m), lets some through: the test sees a gap between heights."""
-    from rnbf_cli.control.barrier import DEFAULT_BARRIER, BodyBarrier
+    from rnbf_cli.control.barrier import DEFAULT_BARRIER, BodyBarrier, resolve_barrier
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.scenes import load_scene
     from rnbf_cli.sim.soundness import check_world, random_poses, soundness
@@ -30,8 +30,10 @@ def test_the_default_barrier_allows_no_pose_whose_body_meets_an_obstacle():
     res = soundness(SCENARIOS, 10000, seed=0)
     total = res["total"]
     assert res["poses"] >= 10000 and {w["scenario"] for w in res["worlds"]} == {p.stem for p in SCENARIOS}
-    assert total[DEFAULT_BARRIER]["counterexamples"] == 0
-    assert total[DEFAULT_BARRIER]["collisions"] > 2000  # the poses do meet obstacles
+    default = resolve_barrier(DEFAULT_BARRIER, true_distance=True)  # what the default is on the true SDF
+    assert default == "body"
+    assert total[default]["counterexamples"] == 0
+    assert total[default]["collisions"] > 2000  # the poses do meet obstacles
     assert total["point"]["counterexamples"] > 300, total
 
     sc = load_scenario(ROOT / "scenarios" / "hospital-2-cart.yaml")

@@ -60,15 +60,20 @@ def test_one_frame_clears_only_columns_the_scene_leaves_free(noise):
 
 def test_flying_pixels_are_left_out_and_a_grazing_floor_is_kept():
     """A depth step (a near box over a far wall) with a flying pixel between them: the memory takes
-    neither its hit nor its ray; both sides of the step, and a floor whose depth grows fast
-    towards the horizon, keep theirs."""
+    neither the flying pixel nor the pixels along the step (a run of them fools the median, and
+    a sensor shifts their depths onto their neighbours'); the pixels off the step, and a floor
+    whose depth grows fast towards the horizon, keep theirs."""
     from rnbf_cli.control.seen import edges
 
     d = np.full((20, 20), 4.0, np.float32)
     d[:, :10] = 1.0
     d[5, 10] = 2.5  # between the box and the wall
     e = edges(d)
-    assert e[5, 10] and e.sum() == 1
+    assert e[5, 10] and e[:, 9:11].all()  # the flying pixel and both sides of the step
+    assert not e[:, :9].any() and not e[:, 11:].any()
+    run = d.copy()
+    run[:, 10] = np.linspace(1.2, 3.8, 20)  # a run of flying pixels all along the step
+    assert edges(run)[:, 10].all()
     floor = np.repeat((1.1 / np.tan(np.radians(np.linspace(44, 3, 40))))[:, None], 20, 1).astype(np.float32)
     assert not edges(floor)[1:-1].any()
 

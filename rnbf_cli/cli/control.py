@@ -44,7 +44,7 @@ def cbf_check(
         help="point: the SDF at the robot's point minus --robot-radius and --margin | body: the robot's cylinder on "
         "the floor below it, min SDF over its axis minus radius, half the sample spacing and margin (sound with a "
         "true distance) | seen: that cylinder against what the run's frames showed free, and the SDF at the point | "
-        "rnbf-code: the RNBF authors' controller (margin 0.46, 15 h^5).",
+        "rnbf-code: the RNBF authors' controller (margin 0.46, 15 h^5) | auto: seen (as simulate's on a map).",
     ),
     robot_radius: float = typer.Option(0.0, "--robot-radius", help="The robot's radius (m); the margin is kept beyond it."),
     robot_height: float = typer.Option(1.2, "--robot-height", help="body: the cylinder's height above the floor (m)."),

@@ -16,7 +16,8 @@ METHOD_HELP = (
     "comma-separated."
 )
 BARRIER_HELP = (
-    "body (default): the min SDF over the robot's axis from the floor to its top, minus its radius, half "
+    "auto (default): body for parametric, seen for the maps built from the frames | "
+    "body: the min SDF over the robot's axis from the floor to its top, minus its radius, half "
     "the sample spacing and --margin (sound with a true distance) | seen: the distance to space the frames "
     "have not shown free over the robot's height band (control/seen.py), and the SDF at the camera, the "
     "smaller | point: the SDF at the camera minus "
@@ -67,7 +68,7 @@ def simulate(
     method: str = typer.Option("rnbf,isdf,parametric,nominal", "--method", help=METHOD_HELP),
     trials: int = typer.Option(5, "--trials", help="Trials (seeds) per learned method."),
     seed: int = typer.Option(0, "--seed", help="The first trial's seed (noise and training)."),
-    barrier: str = typer.Option("body", "--barrier", help=BARRIER_HELP),
+    barrier: str = typer.Option("auto", "--barrier", help=BARRIER_HELP),
     noise: str = typer.Option("d435", "--noise", help="Depth noise: none, kinect, d435 or a YAML file."),
     sdf_rate: float = typer.Option(10.0, "--sdf-rate", help="SDF updates per simulated second."),
     clock: str = typer.Option(
@@ -133,7 +134,7 @@ def simulate_trial(
     out: Path = typer.Option(..., "--out"),
     method: str = typer.Option("rnbf", "--method"),
     seed: int = typer.Option(0, "--seed"),
-    barrier: str = typer.Option("body", "--barrier"),
+    barrier: str = typer.Option("auto", "--barrier"),
     noise: str = typer.Option("d435", "--noise"),
     sdf_rate: float = typer.Option(10.0, "--sdf-rate"),
     clock: str = typer.Option("sim", "--clock"),

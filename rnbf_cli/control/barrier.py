@@ -25,9 +25,9 @@ import numpy as np
 
 from rnbf_cli.control.plane import PlanarFrame
 
-BARRIERS = ("body", "seen", "point", "rnbf-code")
+BARRIERS = ("auto", "body", "seen", "point", "rnbf-code")
 FIELD_BARRIERS = ("body", "point", "rnbf-code")  # those that read a field alone (`seen` also reads the frames)
-DEFAULT_BARRIER = "body"
+DEFAULT_BARRIER = "auto"  # rnbf simulate's: body on the true distance, seen on a map built from the frames
 AXIS_SPACING = 0.1  # metres between the body barrier's heights: 13 queries for a 1.2 m robot
 
 
@@ -118,8 +118,8 @@ class ElevationBarrier:
 def distances(field, points) -> np.ndarray:
     """The field's distances at points, without the gradient where the field can skip it."""
     p = np.asarray(points, np.float32).reshape(-1, 3)
-    sdf = getattr(field, "sdf", None)
-    return np.asarray(sdf(p) if sdf is not None else field.query(p)[0], float)
+    sdf = getattr(field, "sdf", None)  # a value-only pass (NeuralField.sdf); an online map's `sdf` is its trainer
+    return np.asarray(sdf(p) if callable(sdf) else field.query(p)[0], float)
 
 
 @dataclass
@@ -147,6 +147,15 @@ def make_barrier(name: str, frame: PlanarFrame, shape: RobotShape, margin: float
     if name == "point":
         return PointBarrier(frame, shape.camera, shape.radius + margin)
     return ElevationBarrier(frame, shape.camera)
+
+
+def resolve_barrier(name: str, true_distance: bool) -> str:
+    """The barrier `auto` stands for: `body` on a field that is a true distance everywhere (the
+    scene's own SDF: sound by construction), `seen` on a map built from a forward camera's frames,
+    which below the camera is a guess (a network's, or a TSDF's unobserved voxels)."""
+    if name != "auto":
+        return name
+    return "body" if true_distance else "seen"
 
 
 def check_barrier_name(name: str) -> None:

@@ -53,6 +53,13 @@ class CheckOptions:
     robot_height: float = 1.2  # the body barrier's cylinder, from the floor
     camera_height: float | None = None  # above the floor; default: from the run's floor, else DEFAULT_CAMERA_HEIGHT
 
+    @property
+    def barrier_name(self) -> str:
+        """The barrier the check runs: `auto` stands for `seen`, as on every map built from frames."""
+        from rnbf_cli.control.barrier import resolve_barrier
+
+        return resolve_barrier(self.barrier, true_distance=False)
+
     def validate(self) -> "CheckOptions":
         """Refuse an unknown barrier or a robot of no size, naming the flag."""
         import math
@@ -109,7 +116,7 @@ def cbf_check(
             ]
         )
         summary |= {
-            "barrier": opts.barrier,
+            "barrier": opts.barrier_name,
             "run": str(run_path),
             "field": source,
             "warnings": warnings,
@@ -157,7 +164,7 @@ def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
 
     notes = []
     camera = opts.camera_height
-    if camera is None and opts.barrier in ("body", "seen"):
+    if camera is None and opts.barrier_name in ("body", "seen"):
         plane = run.floor_plane()
         if plane is not None:
             camera = float(plane.height(frame.origin[None])[0])
@@ -167,16 +174,16 @@ def check_barrier(run, opts: CheckOptions, frame: PlanarFrame, cbf: CBFConfig):
                 f"the run has no fitted floor: the robot's cylinder stands {camera:g} m below its point (--camera-height)"
             )
     shape = RobotShape(opts.robot_radius, opts.robot_height, -(camera or 0.0), 0.0)
-    if opts.barrier == "rnbf-code":
+    if opts.barrier_name == "rnbf-code":
         cbf.published_controller()
     memory = None
-    if opts.barrier == "seen":
+    if opts.barrier_name == "seen":
         from rnbf_cli.control.seen import SeenSpace, band_top
 
         floor = PlanarFrame(frame.origin - camera * frame.up, frame.e1, frame.e2)
         top = band_top(opts.robot_height, camera, opts.robot_radius, cbf.margin)
         memory = RecordedFrames(run.dataset(), SeenSpace(floor, top))
-    return make_barrier(opts.barrier, frame, shape, cbf.margin, memory), notes
+    return make_barrier(opts.barrier_name, frame, shape, cbf.margin, memory), notes
 
 
 class RecordedFrames:

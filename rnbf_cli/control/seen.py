@@ -7,7 +7,8 @@ every voxel of the band from just above the floor to `band_top`:
 - free: a depth ray passed through it (up to a guard before its surface, and at most
   CARVE_RANGE_M from the camera);
 - occupied: returns of HITS_TO_OCCUPY frames landed in it above the floor band (sticky: nothing
-  clears it); a voxel with fewer is unknown until a later ray passes through it;
+  clears it); with fewer, a voxel earlier frames showed free stays free, any other is unknown
+  until a later ray passes through it;
 - unknown: neither.
 A column of the plane is clear when every voxel of it and of its eight neighbours is free.
 `distance(xi)` is the distance from a planar point to the nearest column that is not clear,
@@ -34,6 +35,7 @@ CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robo
 GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
 STEP_CELLS = 0.5  # carving samples per ray, in cells
 EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
+STEP_JUMP = 0.6  # a pixel at a depth step sees its 3 x 3 neighbourhood span this much of its depth (and 5 cm)
 RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (a 128 x 80 camera: all)
 HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lands once, a surface every frame
 WINDOW_M = 10.0  # the square around the camera whose distances the controller reads
@@ -92,53 +94,86 @@ class SeenSpace:
         self._place(camera)
         norm = np.linalg.norm(world, axis=1)
         guard = GUARD_M + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
+        returns = self._returns(pts, d)
+        was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
         self._carve(C, world / norm[:, None], np.minimum(d * norm - guard, CARVE_RANGE_M))
-        self._hit(pts, d)
+        self._hit(returns, was_free)
         self._update(camera)
 
     def _carve(self, C: np.ndarray, dirs: np.ndarray, reach: np.ndarray) -> None:
+        """Mark free the voxels of the band that the rays from C pass, every STEP_CELLS of a cell
+        up to `reach`: only the stretch of each ray inside the band is sampled (a ragged set of
+        samples, in grid units), so a frame costs what its rays cross of the band."""
+        M, off = self._grid_map()
+        g0 = (C - self.frame.origin) @ M.T - off
+        gd = dirs @ M.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = -g0[2] / gd[:, 2], (self.nz - g0[2]) / gd[:, 2]
+        level = gd[:, 2] == 0
+        inside = 0.0 <= g0[2] < self.nz
+        lo = np.where(level, 0.0 if inside else np.inf, np.minimum(ta, tb)).clip(min=0.0)
+        hi = np.minimum(np.where(level, np.inf if inside else -np.inf, np.maximum(ta, tb)), reach)
         step = STEP_CELLS * self.cell
-        t = np.arange(0.0, max(float(reach.max(initial=0.0)), 0.0), step)
-        if not t.size:
+        count = np.where(hi > lo, np.ceil((hi - lo) / step), 0).astype(np.int64)
+        total = int(count.sum())
+        if not total:
             return
-        keep = t[None, :] < reach[:, None]
-        p = C + t[None, :, None] * dirs[:, None, :]
-        idx = self._index(p[keep])
-        cur = self.state[idx]
-        self.state[idx] = np.where(cur == OCCUPIED, OCCUPIED, FREE)
+        ray = np.repeat(np.arange(len(count)), count)
+        first = np.cumsum(count) - count
+        t = (lo[ray] + (np.arange(total) - first[ray]) * step).astype(np.float32)
+        g = gd.astype(np.float32)[ray]
+        g *= t[:, None]
+        g += g0.astype(np.float32)
+        ijk = np.floor(g, out=g).astype(np.int32)
+        i, j, k = ijk[:, 0], ijk[:, 1], np.clip(ijk[:, 2], 0, self.nz - 1)  # k: in the band up to rounding
+        flat = (i.astype(np.int64) * self.n + j) * self.nz + k
+        flat = flat[(i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)]
+        flat = flat[np.r_[True, flat[1:] != flat[:-1]]]  # a ray samples each voxel about twice in a row
+        state = self.state.reshape(-1)
+        state[flat[state[flat] != OCCUPIED]] = FREE
 
-    def _hit(self, pts: np.ndarray, d: np.ndarray) -> None:
+    def _grid_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, off): a world point p lies in voxel floor((p - origin) @ M.T - off)."""
+        M = np.stack([self.frame.e1 / self.cell, self.frame.e2 / self.cell, self.frame.up / self.layer])
+        off = np.array([self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer])
+        return M, off
+
+    def _returns(self, pts: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Flat indices of the voxels this frame's returns land in, above the floor band, once each."""
         h = (pts - self.frame.origin) @ self.frame.up
         # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
         floor = self.floor_band + 5.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
         obstacle = (h >= floor) & (h < self.height + self.cell)
-        flat = np.unique(np.ravel_multi_index(self._index(pts[obstacle], clip_top=True), self.state.shape))
+        return np.unique(np.ravel_multi_index(self._index(pts[obstacle], clip_top=True), self.state.shape))
+
+    def _hit(self, flat: np.ndarray, was_free: np.ndarray) -> None:
+        """A return makes a voxel occupied once HITS_TO_OCCUPY frames put one there. Until then a
+        voxel earlier frames showed free stays free (one frame's return in seen space is a noise
+        tail or an edge pixel that took its neighbour's depth; a surface returns every frame), and
+        any other stays unknown, whatever this frame's rays carved."""
         hits = self.hits.reshape(-1)
         hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame
         state = self.state.reshape(-1)
-        # a return makes a voxel not free, and occupied once HITS_TO_OCCUPY frames agree; a noise
-        # tail's voxel is carved free again by the next frame's rays
-        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, UNKNOWN)
+        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, np.where(was_free, FREE, UNKNOWN))
 
     def _index(self, p: np.ndarray, clip_top: bool = False):
         """Voxel indices of world points inside the grid and the band (a tuple for fancy indexing)."""
-        xy = (self.frame.to_plane(p) - self.corner) / self.cell
-        z = ((p - self.frame.origin) @ self.frame.up - self.floor_band) / self.layer
-        i, j, k = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int), np.floor(z).astype(int)
+        M, off = self._grid_map()
+        ijk = np.floor((np.asarray(p, float).reshape(-1, 3) - self.frame.origin) @ M.T - off).astype(int)
+        i, j, k = ijk[:, 0], ijk[:, 1], ijk[:, 2]
         if clip_top:
             k = np.minimum(k, self.nz - 1)
         m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n) & (k >= 0) & (k < self.nz)
         return i[m], j[m], k[m]
 
-    def clear_strip(self, xy, forward, half_width: float, length: float) -> None:
-        """Take the columns of the rectangle from `half_width` behind the planar point xy to
-        `length` ahead of it along `forward`, `half_width` either side, as seen free (not the
-        occupied voxels): the ground the robot stands on and drives onto first, which its camera
-        cannot see from there."""
+    def clear_pad(self, xy, forward, half_width: float, length: float, radius: float) -> None:
+        """Take the columns of the start pad (in_pad) as seen free, not the occupied voxels: the
+        ground the robot stands on, and the strip it drives onto first, which its camera cannot
+        see from there."""
         self._place(xy)
         c = (np.arange(self.n) + 0.5) * self.cell
         gx, gy = np.meshgrid(self.corner[0] + c, self.corner[1] + c, indexing="ij")
-        inside = in_strip(np.stack([gx, gy], -1), xy, forward, half_width, length)
+        inside = in_pad(np.stack([gx, gy], -1), xy, forward, half_width, length, radius)
         col = self.state[inside]
         self.state[inside] = np.where(col == OCCUPIED, OCCUPIED, FREE)
         self._update(np.asarray(xy, float))
@@ -185,25 +220,35 @@ class SeenSpace:
         return float(val) - self.error, np.array([gx, gy])
 
 
-def edges(depth: np.ndarray, jump: float = EDGE_JUMP) -> np.ndarray:
-    """Flying pixels: depths far from the median of their 3 x 3 neighbourhood (by more than 5 cm
-    plus `jump` of the depth). A sensor puts them at a depth step, between the near and the far
-    surface: as hits they are obstacles in free space, as rays they would carve the near one. A
-    slanted surface (the floor at a grazing angle) changes steadily and keeps its pixels."""
+def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -> np.ndarray:
+    """Pixels the memory leaves out: flying pixels, depths far from the median of their 3 x 3
+    neighbourhood (by more than 5 cm plus `jump` of the depth), and the pixels at a depth step,
+    whose 3 x 3 neighbourhood spans more than 5 cm plus `step` of their own depth. A sensor puts
+    values between the near and the far surface at a step, and shifts a pixel's depth onto its
+    neighbour's: along the step such pixels come in runs that fool the median, and they repeat
+    frame after frame. As hits they are obstacles in free space; as rays they would carve the
+    near surface's rim. A slanted surface (the floor at a grazing angle) changes steadily and
+    keeps its pixels."""
     from rnbf_cli.opencv import cv2
 
     d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
     med = cv2.medianBlur(d, 3)
-    return np.abs(d - med) > 0.05 + jump * d
+    kernel = np.ones((3, 3), np.uint8)
+    hi = cv2.dilate(d, kernel)
+    lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)), kernel)  # no reading: not a neighbour
+    return (np.abs(d - med) > 0.05 + jump * d) | ((d > 0) & (hi - np.minimum(lo, d) > 0.05 + step * d))
 
 
-def in_strip(pts: np.ndarray, xy, forward, half_width: float, length: float) -> np.ndarray:
-    """Whether planar points (..., 2) lie in the rectangle from `half_width` behind xy to `length`
-    ahead of it along `forward`, `half_width` either side."""
+def in_pad(pts: np.ndarray, xy, forward, half_width: float, length: float, radius: float) -> np.ndarray:
+    """Whether planar points (..., 2) lie in the start pad: the disc of `radius` about xy (the
+    robot's body), or the rectangle from xy to `length` ahead of it along `forward`,
+    `half_width` either side. Nothing behind the body: the robot never reverses, so it sees
+    what lies behind it before it goes there."""
     f = np.asarray(forward, float) / np.linalg.norm(forward)
     d = pts - np.asarray(xy, float)
     along, side = d @ f, d @ np.array([-f[1], f[0]])
-    return (along >= -half_width) & (along <= length) & (np.abs(side) <= half_width)
+    strip = (along >= 0.0) & (along <= length) & (np.abs(side) <= half_width)
+    return strip | (np.linalg.norm(d, axis=-1) <= radius)
 
 
 def band_top(robot_height: float, camera_height: float, radius: float, margin: float) -> float:

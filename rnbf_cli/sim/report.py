@@ -25,11 +25,32 @@ BARRIER_NOTES = {
     "Its lower samples lie where a forward camera has not looked (the robot's own footprint), so a learned "
     "field answers there by extrapolation.",
     "seen": "The `seen` barrier keeps the robot's cylinder in columns its frames showed free over its whole "
-    "height (a voxel memory, control/seen.py; the strip ahead of the start, which the camera cannot see, taken "
-    "as clear), and the field at the camera beside it.",
+    "height (a voxel memory, control/seen.py; the robot's footprint and the strip ahead of it, which the camera "
+    "cannot see from the start, taken as clear), and the field at the camera beside it.",
+    "auto": "Barrier `auto`: `body` for parametric (the true distance), `seen` for the methods that map the "
+    "frames. The `body` barrier takes the minimum over the robot's axis from the floor to its top, less the "
+    "radius and half the sample spacing: with a true distance, h >= 0 keeps every obstacle out of the robot's "
+    "cylinder. The `seen` barrier keeps the cylinder in columns the frames showed free over its whole height "
+    "(a voxel memory, control/seen.py; the robot's footprint and the strip ahead of it, which the camera cannot "
+    "see from the start, taken as clear), and the field at the camera beside it: below the camera a forward "
+    "camera's map is a guess.",
     "rnbf-code": "The `rnbf-code` barrier is the RNBF authors' controller: the SDF at the camera times the cosine "
     "of its gradient's elevation, margin 0.46, alpha(h) = 15 h^5, stop when infeasible.",
 }
+
+
+# why Table I finds iSDF failing and RNBF not, and what of it our scenes can and cannot show
+TABLE_I_NOTE = (
+    "Table I's finding, iSDF failing where RNBF does not, comes from the floor under the authors' barrier "
+    "(`--barrier rnbf-code`): it reads the field at the camera times the cosine of the gradient's elevation. "
+    "iSDF's field keeps the floor as a surface, so near it the gradient tilts up and its in-plane part, "
+    "normalised to unit length, is short and erratic: the robot weaves, stalls and in the end hits something. "
+    "RNBF's field has no floor, and its gradient at the camera points away from the walls and obstacles. Under "
+    "`point` and `body` the floor binds nothing (it lies 1.1 m below the camera, beyond radius plus margin, and "
+    "`body` stops above it), so the two methods differ little there. Ours, not the paper's: the scenes, routes "
+    "and timeouts, hence the durations; the number of trials; the update rate (the preset's on this CPU, and "
+    "`--latency-ms`, not a GPU's)."
+)
 
 
 def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[dict]:
@@ -134,7 +155,12 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         )
     lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
     if PAPER_SCENARIO in names:
-        lines += [f"The paper's Table I reports its scenario 1 alone: its figures stand on the {PAPER_SCENARIO} rows.", ""]
+        lines += [
+            f"The paper's Table I reports its scenario 1 alone: its figures stand on the {PAPER_SCENARIO} rows.",
+            "",
+            TABLE_I_NOTE,
+            "",
+        ]
     lines += [
         "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
         "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "

@@ -35,7 +35,7 @@ RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an inpu
 class TrialOptions:
     method: str = "rnbf"
     seed: int = 0
-    barrier: str = "body"  # control/barrier.py's DEFAULT_BARRIER
+    barrier: str = "auto"  # control/barrier.py's DEFAULT_BARRIER; `barrier_name` is what it stands for
     noise: str = "d435"
     sdf_rate: float = 10.0
     clock: str = "sim"
@@ -47,6 +47,13 @@ class TrialOptions:
     preset: str = "bare"  # the learned methods' starting config (presets.py); bare: the paper's settings
     sets: list[str] = field(default_factory=list)  # config overrides for the learned methods, over the preset
     device: str = "cpu"
+
+    @property
+    def barrier_name(self) -> str:
+        """The barrier this trial runs: `auto` resolved for its method (control/barrier.resolve_barrier)."""
+        from rnbf_cli.control.barrier import resolve_barrier
+
+        return resolve_barrier(self.barrier, self.method == "parametric")
 
     def validate(self) -> "TrialOptions":
         from rnbf_cli.control.barrier import check_barrier_name
@@ -133,13 +140,13 @@ def cbf_config(opts: TrialOptions, scenario: Scenario):
         margin=opts.margin,
         gamma=opts.gamma,
         rate=opts.rate,
-        v_min=-0.5 if opts.barrier == "rnbf-code" else 0.0,  # no reversing into what no frame has seen
+        v_min=-0.5 if opts.barrier_name == "rnbf-code" else 0.0,  # no reversing into what no frame has seen
         v_max=1.0,
         w_min=-1.5,
         w_max=1.5,
         w_weight=opts.w_weight,
     )
-    if opts.barrier == "rnbf-code":  # the published controller's own constants
+    if opts.barrier_name == "rnbf-code":  # the published controller's own constants
         cfg.published_controller()
     return cfg.validate()
 
@@ -156,7 +163,7 @@ class Trial:
         self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
         self.noise = load_noise(opts.noise)
-        self.memory = start_memory(scenario, world, self.noise, opts.margin) if opts.barrier == "seen" else None
+        self.memory = start_memory(scenario, world, self.noise, opts.margin) if opts.barrier_name == "seen" else None
         self.filt = (
             None
             if opts.method == "nominal"
@@ -278,7 +285,7 @@ class Trial:
         """The filter's step at this tick. `rnbf-code` runs the published loop: a new step every
         RNBF_CODE_PERIOD_S, held in between, with the field read at the pose of the last frame
         the map trained on (the parametric field: the newest frame)."""
-        if self.opts.barrier != "rnbf-code":
+        if self.opts.barrier_name != "rnbf-code":
             return self.filt(self.state, u_nom)
         if self.held is not None and t + 1e-9 < self.next_control:
             return self.held
@@ -306,15 +313,21 @@ def trial_barrier(opts: TrialOptions, scenario: Scenario, world: World, memory=N
 
     rob = scenario.robot
     shape = RobotShape(rob.radius, rob.height, 0.0, scenario.camera.height)
-    return make_barrier(opts.barrier, world.frame, shape, opts.margin, memory)
+    return make_barrier(opts.barrier_name, world.frame, shape, opts.margin, memory)
 
 
-def start_pad(scenario: Scenario) -> tuple[float, float]:
-    """(half-width, length ahead of the axis) of the ground a `seen` robot takes as clear at its
-    start: the strip its body needs, with PAD_SLACK_M to spare (for the margin and the memory's
-    reading error), from behind its body to where its camera first sees the floor. The trial
-    holds the scenario to it (world.check_start_pad)."""
-    return scenario.robot.radius + PAD_SLACK_M, scenario.camera.blind_range
+def start_pad(scenario: Scenario) -> tuple[float, float, float]:
+    """(half-width, length ahead of the axis, disc radius) of the ground a `seen` robot takes as
+    clear at its start: a strip as wide as its body with PAD_SLACK_M to spare (for the margin and
+    the memory's reading error), from its axis to where its camera first sees the floor, and a
+    disc about its axis, its body with two columns and the memory's reading error to spare (so the
+    memory reads the body as in clear columns). Nothing more behind the body: h starts below
+    zero there, and the filter first drives the robot forward, onto the strip. The trial holds
+    the scenario to it (world.check_start_pad)."""
+    from rnbf_cli.control.seen import CELL_M, SeenSpace
+
+    disc = scenario.robot.radius + 2 * CELL_M + SeenSpace.reading_error(CELL_M)
+    return scenario.robot.radius + PAD_SLACK_M, scenario.camera.blind_range, disc
 
 
 def start_memory(scenario: Scenario, world: World, noise, margin: float):
@@ -324,10 +337,10 @@ def start_memory(scenario: Scenario, world: World, noise, margin: float):
     rob = scenario.robot
     top = band_top(rob.height, scenario.camera.height, rob.radius, margin)
     mem = SeenSpace(world.frame, top, noise=noise if noise.name != "none" else None)
-    half, ahead = start_pad(scenario)
-    world.check_start_pad(half, ahead)
+    half, ahead, disc = start_pad(scenario)
     x, y, th = (float(v) for v in scenario.start)
-    mem.clear_strip((x, y), (math.cos(th), math.sin(th)), half, ahead)
+    mem.clear_pad((x, y), (math.cos(th), math.sin(th)), half, ahead, disc)
+    world.check_start_pad(mem, half, ahead, disc)
     return mem
 
 
@@ -369,7 +382,7 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
         "scenario": scenario.name,
         "method": opts.method,
         "seed": opts.seed,
-        "barrier": opts.barrier,
+        "barrier": opts.barrier_name,
         "clock": opts.clock,
         "noise": opts.noise,
         "preset": opts.preset,

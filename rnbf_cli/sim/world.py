@@ -115,21 +115,36 @@ class World:
         T[:3, 3] = self.base(state) + m.height * up
         return T
 
-    def check_start_pad(self, half_width: float, length: float) -> None:
-        """The `seen` barrier takes the strip ahead of the start as clear (sim/trial.start_pad):
-        a scenario whose strip holds an obstacle is the file's mistake (one line, exit 2)."""
-        from rnbf_cli.control.seen import in_strip
+    def check_start_pad(self, memory, half_width: float, length: float, radius: float) -> None:
+        """The `seen` barrier takes the start pad, which its camera cannot see, as clear below
+        whatever the camera does see there (sim/trial.start_pad): a column of the pad stays
+        blocked when the start's frames put returns in it. A scenario whose pad holds an obstacle
+        no part of which those frames see, so that the memory would call its column clear, is
+        the file's mistake (one line, exit 2). Judged on noiseless frames from the start pose,
+        HITS_TO_OCCUPY of them, by the true distance over the robot's axis at the centre of each
+        column the memory then calls clear."""
+        import copy
+
+        from rnbf_cli.control.seen import HITS_TO_OCCUPY, in_pad
         from rnbf_cli.errors import ConfigError
 
         sc = self.scenario
         x, y, th = (float(v) for v in sc.start)
-        g = np.arange(-half_width - length, half_width + length + 1e-9, 0.05)
-        pts = np.stack(np.meshgrid(x + g, y + g, indexing="ij"), -1).reshape(-1, 2)
-        pts = pts[in_strip(pts, (x, y), (math.cos(th), math.sin(th)), half_width, length)]
-        if self.axis_distances(self.frame.to_world(pts)).min() < 0.05:
+        probe = copy.deepcopy(memory)
+        pose = self.camera_pose(sc.start)
+        depth = self.renderer.render(pose, sc.camera.intrinsics).depth
+        for _ in range(HITS_TO_OCCUPY):
+            probe.integrate(depth, pose, sc.camera.intrinsics.K)
+        c = (np.arange(probe.n) + 0.5) * probe.cell
+        gx, gy = np.meshgrid(probe.corner[0] + c, probe.corner[1] + c, indexing="ij")
+        centres = np.stack([gx, gy], -1)
+        pad = in_pad(centres, (x, y), (math.cos(th), math.sin(th)), half_width, length, radius)
+        pts = centres[pad & probe.columns_clear()]
+        if len(pts) and self.axis_distances(self.frame.to_world(pts)).min() < probe.cell / math.sqrt(2.0):
             raise ConfigError(
                 f"{sc.path}: the {length:.2f} m ahead of the start (a {2 * half_width:.2f} m strip, what "
-                "the camera cannot see from there) holds an obstacle; the seen barrier takes that ground as clear"
+                "the camera cannot see from there) holds an obstacle the start's frames do not show; the seen "
+                "barrier would take that ground as clear (start the robot where that ground is clear)"
             )
 
     def inside_bounds(self, xy) -> bool:
