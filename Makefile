@@ -116,19 +116,26 @@ accuracy: setup
 accuracy-full: setup
 	$(PY) benchmarks/accuracy.py --rates "10 30 100" --floor-presets "paper fast"
 
-# The closed loop of Table I on the four hospital scenarios: rnbf and isdf 5 trials each,
-# parametric and nominal once, on the paper's point barrier (D16), two trials at a time (19 min on a 2-core Xeon, 26 on a 2-core
-# AMD EPYC). The learned methods run the tests' small preset (3 x 64 network, 100 rays, iSDF's
-# learning rate): the paper's 4 x 256 at 10 Hz would take hours here. tsdf is left out (an
-# update at 2 cm grows to 0.5 s here, 3 min a trial). Rerunning resumes; docs/sim gets the report.
+# The closed loop of Table I on every scenario in scenarios/ (replica-office0 reads ../shared/data),
+# two trials at a time, on the preset users train on a CPU (`fast`) with each SDF update landing
+# 200 ms after it began (above the update time these trials measure; the report gives it). The default
+# barrier (auto: seen on the maps, body on the true SDF): rnbf 5 trials, isdf 2, parametric and
+# nominal once; the TSDF once (an update at 2 cm takes 0.5 s here); the paper's point barrier and
+# the authors' loop: rnbf, isdf and parametric once each. A refused scenario is a row of its own
+# (exit 6 from a campaign with one is no error here). Rerunning resumes; docs/sim gets the reports.
 SIM_WORK ?= sim-work
-SIM_PRESET ?= --set model.hidden_layers=3 --set model.hidden_dim=64 --set model.concat_layer=1 \
-  --set sampling.rays_per_frame=100 --set optim.lr=0.0013
+SIM_SCENARIOS := $(sort $(wildcard scenarios/*.yaml))
+SIM_LEARNED ?= --preset fast --latency-ms 200
+SIM_RUN = $(VENV)/bin/rnbf simulate $(SIM_SCENARIOS) --jobs 2 $(SIM_LEARNED)
+SIM_OK = rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 6 ]
 sim: setup
-	$(VENV)/bin/rnbf simulate scenarios/hospital-1-column.yaml scenarios/hospital-2-cart.yaml \
-	  scenarios/hospital-3-door.yaml scenarios/hospital-4-bedside.yaml --out $(SIM_WORK) \
-	  --method rnbf,isdf,parametric,nominal --trials 5 --jobs 2 --barrier point $(SIM_PRESET)
-	$(PY) scripts/publish_sim.py $(SIM_WORK) docs/sim
+	$(SIM_RUN) --out $(SIM_WORK)/auto --method rnbf,parametric,nominal --trials 5; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/isdf --method isdf --trials 2; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/tsdf --method tsdf --trials 1; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/point --method rnbf,isdf,parametric --trials 1 --barrier point; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/rnbf-code --method rnbf,isdf,parametric --trials 1 --barrier rnbf-code; $(SIM_OK)
+	$(PY) scripts/publish_sim.py $(SIM_WORK)/auto docs/sim
+	for b in isdf tsdf point rnbf-code; do $(PY) scripts/publish_sim.py $(SIM_WORK)/$$b docs/sim/$$b || exit 1; done
 	$(PY) benchmarks/results_page.py --record sim --command "make sim"
 
 # The floor segmenters against the meshes' floor faces: the fixture and Replica office0 (~2 min).

@@ -183,22 +183,36 @@ def evaluation(rows: list) -> list[str]:
 
 
 def simulation(sim: dict) -> list[str]:
-    """`make sim`: the closed loop of the paper's Table I on the hospital scenarios."""
+    """`make sim`: the closed loop of the paper's Table I over scenarios/, the default barrier's
+    table first, then each further run make sim publishes beside it (docs/sim/NAME/sim.json)."""
+    lines = _sim_table(sim, "docs/sim/")
+    for extra in sorted((DOCS / "sim").glob("*/sim.json")):
+        lines += ["", *_sim_table(json.loads(extra.read_text()), f"docs/sim/{extra.parent.name}/")]
+    return lines
+
+
+def _sim_table(sim: dict, where: str) -> list[str]:
     o = sim.get("options", {})
+    lat = f", each landing {o['latency_ms']:g} ms after it began" if o.get("latency_ms") else ""
     lines = [
-        f"{o.get('noise', '')} noise, SDF updates at {o.get('sdf_rate', '')} Hz on the simulated clock, the "
-        f"CBF-QP at {o.get('rate', '')} Hz, the `{o.get('barrier', 'point')}` barrier (D16), margin "
-        f"{o.get('margin', '')} m; learned methods from `--preset {o.get('preset', 'bare')}` with "
-        f"`{' '.join(o.get('sets', []))}`. Report, paths and animations: `docs/sim/`.",
+        f"`--barrier {o.get('barrier', 'point')}`, methods {', '.join(sim.get('methods', []))}, "
+        f"{sim.get('trials_per_learned', '')} trials per learned method: {o.get('noise', '')} noise, SDF updates at "
+        f"{o.get('sdf_rate', '')} Hz on the simulated clock{lat}, the CBF-QP at {o.get('rate', '')} Hz, margin "
+        f"{o.get('margin', '')} m; learned methods from `--preset {o.get('preset', 'bare')}`"
+        + (f" with `{' '.join(o['sets'])}`" if o.get("sets") else "")
+        + f". Report, causes, paths and animations: `{where}`.",
         "",
-        "| scenario | method | trials | safe % | reached % | duration (s) | min clearance (m) | infeasible ticks |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenario | method | trials | safe % | reached % | outcomes | duration (s) | min clearance (m) | update (ms, median) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sim["table"]:
         dur = "" if r["duration_mean_s"] is None else f"{r['duration_mean_s']:.1f} ± {r['duration_std_s'] or 0:.1f}"
+        outcomes = ", ".join(f"{n} {k}" for k, n in r.get("outcomes", {}).items() if n)
+        step = "" if r.get("sdf_step_ms") is None else f"{r['sdf_step_ms']:.0f}"
+        clear = "" if r.get("min_clearance_m") is None else f"{r['min_clearance_m']:+.2f}"
         lines.append(
             f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} | "
-            f"{dur} | {r['min_clearance_m']:+.2f} | {r['infeasible_ticks']:.1f} |"
+            f"{outcomes} | {dur} | {clear} | {step} |"
         )
     return lines
 

@@ -127,6 +127,23 @@ def test_filter_steers_around_a_pillar_to_the_goal():
     assert np.linalg.norm(end[:2] - goal) < 0.05
 
 
+def test_a_head_on_stop_at_the_barrier_is_turned_out_of():
+    """The pillar on the straight line to the goal: the plain CBF-QP stops in front of it for
+    good; with deadlock_turn the filter turns while it holds the robot still, goes round, keeps
+    h >= 0 throughout and arrives."""
+    pillar = SphereField(center=(2.0, 0.0, 0.0), radius=0.5)
+    goal = np.array([4.0, 0.0])
+    runs = {}
+    for turn in (0.0, 0.75):
+        cfg = CBFConfig(v_min=0.0, deadlock_turn=turn)
+        nominal = lambda s, cfg=cfg: tracking_input(s, goal, np.zeros(2), cfg.a, cfg.gain)  # noqa: E731
+        runs[turn] = _drive(pillar, cfg, np.array([0.0, 0.0, 0.0]), nominal, 40.0)
+    (stuck, hs0, _), (end, hs, active) = runs[0.0], runs[0.75]
+    assert abs(stuck[1]) < 1e-6 and stuck[0] < 2.0 - 0.5 - 0.2  # still on the line, in front of the pillar
+    assert active > 0 and hs0.min() > -1e-3 and hs.min() > -1e-3
+    assert np.linalg.norm(end[:2] - goal) < 0.05
+
+
 def test_offline_check_stops_a_recorded_path_that_runs_through_a_wall():
     """run_check on a known field: the recorded path drives through the wall x = 2; the
     closed-loop robot stops at the margin, and the recorded motion is flagged as outside the

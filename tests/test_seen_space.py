@@ -90,6 +90,23 @@ def test_a_start_whose_blind_strip_holds_an_obstacle_is_refused(tmp_path, cli):
     assert "hospital-3-door.yaml" in error_line(r) and "holds an obstacle" in error_line(r)
 
 
+def test_a_refused_trial_counts_in_the_table_as_safe_and_not_reached(tmp_path, cli):
+    """In a campaign the refused scenario is a row of its own (the others run): its trial never
+    moved, so it is safe and not reached, and the report names why; the campaign exits 6."""
+    import json
+
+    door = ROOT / "scenarios" / "hospital-3-door.yaml"
+    cli("simulate", BOX, door, "--out", tmp_path / "s", "--method", "parametric", "--barrier", "seen", expect=6)
+    sim = json.loads((tmp_path / "s" / "sim.json").read_text())
+    rows = {r["scenario"]: r for r in sim["table"]}
+    assert rows["box"]["outcomes"]["reached"] == 1 and rows["box"]["reached_pct"] == 100
+    door_row = rows["hospital-3-door"]
+    assert door_row["outcomes"]["refused"] == 1 and door_row["safe_pct"] == 100 and door_row["reached_pct"] == 0
+    report = (tmp_path / "s" / "report.md").read_text()
+    assert "| hospital-3-door | parametric | 1 | 100 | 0 | – | 1 refused |" in report
+    assert "hospital-3-door/parametric-s0" in report and "holds an obstacle" in report
+
+
 def test_the_seen_barrier_never_takes_the_body_into_unseen_space(cli, tmp_path):
     """The box scene with the true field and the seen barrier: at every tick the robot's body lies
     in columns the memory had seen clear by then (the memory's own reading, less its error), it

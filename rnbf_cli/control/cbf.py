@@ -21,6 +21,7 @@ from rnbf_cli.control.barrier import PointBarrier
 from rnbf_cli.control.plane import PlanarFrame
 from rnbf_cli.control.unicycle import input_matrix
 
+DEADLOCK_SPEED = 0.05  # m/s: below it, with the nominal asking for more, the filter holds the robot still
 MAX_RATE_HZ = 1000.0  # past this a check of a recording is millions of QP solves, and no robot runs so fast
 
 
@@ -40,6 +41,7 @@ class CBFConfig:
     w_weight_below: float | None = None  # the weight applies while h is below this, else 1; None: always (the RNBF code: 1 m)
     stop_infeasible: bool = False  # when no input satisfies the constraint: stop (the RNBF code)
     pass_zero_gradient: bool = False  # a zero barrier gradient passes the nominal input (the RNBF code)
+    deadlock_turn: float = 0.0  # rad/s turned while the barrier holds the robot still (0: never; the trials: 0.75)
 
     def validate(self) -> "CBFConfig":
         """Refuse gains and bounds that make no controller (NaN included), naming the flag."""
@@ -66,6 +68,7 @@ class CBFConfig:
         1e-4 as costly as braking while h < 1, stop when infeasible, a zero gradient passes."""
         self.gamma, self.alpha, self.w_weight, self.w_weight_below = 15.0, "quintic", 1e-4, 1.0
         self.stop_infeasible = self.pass_zero_gradient = True
+        self.deadlock_turn = 0.0  # theirs has no way out of a head-on stop
         return self
 
     @property
@@ -94,6 +97,7 @@ class SafetyFilter:
     def __init__(self, field, frame: PlanarFrame, cfg: CBFConfig, barrier=None):
         self.field, self.frame, self.cfg = field, frame, cfg
         self._barrier = barrier if barrier is not None else PointBarrier(frame, 0.0, cfg.margin)
+        self._side = 0.0  # the way a deadlock is being turned out of (+1 left, -1 right), 0 when none
 
     def barrier(self, xi) -> tuple[float, np.ndarray]:
         """h and its in-plane gradient at the planar point xi."""
@@ -114,5 +118,25 @@ class SafetyFilter:
             return FilterStep(u, h, grad, (c, d), False, True)
         w = cfg.w_weight if cfg.w_weight_below is None or h < cfg.w_weight_below else 1.0
         sol = qp.solve(u_nom, c, d, cfg.lo, cfg.hi, w_weight=w)
+        if cfg.deadlock_turn > 0 and sol.feasible:
+            sol = self._out_of_deadlock(state, u_nom, grad, sol, (c, d), w)
         u = sol.u if sol.feasible or not cfg.stop_infeasible else np.zeros(2)
         return FilterStep(u, h, grad, (c, d), sol.active, sol.feasible)
+
+    def _out_of_deadlock(self, state, u_nom, grad, sol, cd, w):
+        """A robot driven straight at its barrier stops there for good: the barrier's gradient
+        points back along its heading, so turning changes h only at second order and the QP
+        keeps the nominal's zero turn. While the filter holds it (active, nearly still, the
+        nominal asking to drive on), solve again with a turn of deadlock_turn towards the side the
+        gradient leans to (left when it leans to neither), the same side until the robot moves
+        on. The constraint stays in the QP, so the turn is as safe as any other input."""
+        still = sol.active and sol.u[0] < DEADLOCK_SPEED and u_nom[0] > DEADLOCK_SPEED
+        if not still:
+            self._side = 0.0
+            return sol
+        if self._side == 0.0:
+            th = float(state[2])
+            lean = float(np.dot(grad, [-math.sin(th), math.cos(th)]))
+            self._side = 1.0 if lean >= -1e-9 * max(float(np.linalg.norm(grad)), 1.0) else -1.0
+        turned = np.array([u_nom[0], self._side * self.cfg.deadlock_turn])
+        return qp.solve(turned, cd[0], cd[1], self.cfg.lo, self.cfg.hi, w_weight=w)

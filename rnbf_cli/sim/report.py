@@ -12,6 +12,8 @@ import numpy as np
 # alone, which hospital-1-column follows (down the corridor, past the column, into the ward)
 PAPER_SCENARIO = "hospital-1-column"
 PAPER = {"rnbf": (100, 100, 36.7), "parametric": (100, 100, 29.0), "isdf": (0, 0, None)}
+STALL_WINDOW_S = 10.0  # a timed-out trial's last seconds, read for why it did not arrive
+AT_BARRIER_M = 0.05  # h below this: the filter is holding the robot at its barrier
 COLOURS = {"rnbf": "tab:green", "isdf": "tab:red", "tsdf": "tab:orange", "parametric": "tab:blue", "nominal": "0.4"}
 
 
@@ -53,34 +55,42 @@ TABLE_I_NOTE = (
 )
 
 
-def table(trials: list[dict], scenarios: list[str], methods: list[str]) -> list[dict]:
+OUTCOMES = ("reached", "collided", "timeout", "left the scene", "refused", "failed")
+
+
+def table(trials: list[dict], scenarios: list[str], methods: list[str], failed: list[dict] = ()) -> list[dict]:
+    """Per scenario and method: Table I's figures over every trial, those that did not run
+    included: a trial the scenario refused (exit 2, e.g. an obstacle hidden in the seen barrier's
+    start pad) never moved, so it counts as safe and not reached; one that failed otherwise
+    counts as neither."""
     rows = []
     for sc in scenarios:
         for m in methods:
             ts = [t for t in trials if t["scenario"] == sc and t["method"] == m]
-            if not ts:
+            gone = [f for f in failed if str(f.get("name", "")).startswith(f"{sc}/{m}-s")]
+            refused = sum(f.get("exit_code") == 2 for f in gone)
+            if not ts and not gone:
                 continue
+            n = len(ts) + len(gone)
             dur = [t["duration_s"] for t in ts if t["duration_s"] is not None]
             err = [t["sdf_error_mean_m"] for t in ts if t.get("sdf_error_mean_m") is not None]
+            steps = [t["sdf_step_ms_median"] for t in ts if t.get("sdf_step_ms_median") is not None]
+            outcomes = {o: sum(t["outcome"] == o for t in ts) for o in OUTCOMES[:4]}
             rows.append(
                 {
                     "scenario": sc,
                     "method": m,
-                    "trials": len(ts),
-                    "safe_pct": 100.0 * np.mean([t["safe"] for t in ts]),
-                    "reached_pct": 100.0 * np.mean([t["reached"] for t in ts]),
+                    "trials": n,
+                    "safe_pct": 100.0 * (sum(t["safe"] for t in ts) + refused) / n,
+                    "reached_pct": 100.0 * sum(t["reached"] for t in ts) / n,
                     "duration_mean_s": float(np.mean(dur)) if dur else None,
                     "duration_std_s": float(np.std(dur)) if dur else None,
-                    "min_clearance_m": float(min(t["min_clearance_m"] for t in ts)),
-                    "interventions": float(np.mean([t["interventions"] for t in ts])),
-                    "infeasible_ticks": float(np.mean([t["infeasible_ticks"] for t in ts])),
-                    "outcomes": {
-                        o: sum(t["outcome"] == o for t in ts) for o in ("reached", "collided", "timeout", "left the scene")
-                    },
+                    "min_clearance_m": float(min(t["min_clearance_m"] for t in ts)) if ts else None,
+                    "interventions": float(np.mean([t["interventions"] for t in ts])) if ts else None,
+                    "infeasible_ticks": float(np.mean([t["infeasible_ticks"] for t in ts])) if ts else None,
+                    "outcomes": outcomes | {"refused": refused, "failed": len(gone) - refused},
                     "sdf_error_mean_m": float(np.mean(err)) if err else None,
-                    "sdf_step_ms": float(np.median([t["sdf_step_ms_median"] for t in ts]))
-                    if "sdf_step_ms_median" in ts[0]
-                    else None,
+                    "sdf_step_ms": float(np.median(steps)) if steps else None,
                 }
             )
     return rows
@@ -112,6 +122,35 @@ def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
     return ["Where the collisions touched:", *out, ""] if out else []
 
 
+def timeout_lines(trials: list[dict], margin: float) -> list[str]:
+    """Why each timed-out trial did not arrive, from its ticks: where it ended, how far it moved in
+    its last STALL_WINDOW_S, how often it sat at the barrier, and which term held it (the seen
+    barrier's memory, space not yet seen free, or the field at the camera)."""
+    out = []
+    for t in sorted(trials, key=lambda t: (t["scenario"], t["method"], t["seed"])):
+        if t["outcome"] != "timeout" or "ticks" not in t.get("files", {}) or not Path(t["files"]["ticks"]).exists():
+            continue
+        z = np.load(t["files"]["ticks"])
+        name = f"- {t['scenario']}, {t['method']} seed {t['seed']}: "
+        if t["path_length_m"] < 0.1:
+            out.append(name + "never left its start.")
+            continue
+        last = z["t"] >= z["t"][-1] - STALL_WINDOW_S
+        xy = np.stack([z["x"][last], z["y"][last]], 1)
+        moved = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+        at = float(np.mean(z["h"][last] < AT_BARRIER_M))
+        why = ""
+        if "seen_clear" in z and np.isfinite(z["seen_clear"][last]).all():
+            memory = np.isclose(z["h"][last], z["seen_clear"][last] - margin, atol=1e-6)
+            why = f"; the memory (space not yet seen free) bound h at {np.mean(memory):.0%} of them"
+        out.append(
+            name + f"timed out {t['final_goal_distance_m']:.1f} m from the goal at ({xy[-1, 0]:.1f}, {xy[-1, 1]:.1f}); "
+            f"in its last {STALL_WINDOW_S:g} s it moved {moved:.1f} m, at the barrier (h < {100 * AT_BARRIER_M:g} cm) "
+            f"{at:.0%} of the ticks{why}."
+        )
+    return ["Why the timeouts did not arrive:", *out, ""] if out else []
+
+
 def _fmt(v, spec="{:.1f}", none="–"):
     return none if v is None else spec.format(v)
 
@@ -120,7 +159,7 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
     from rnbf_cli.io import atomic_write_text
 
     names = [s.name for s in scenarios.values()]
-    rows = table(sim["trials"], names, sim["methods"])
+    rows = table(sim["trials"], names, sim["methods"], sim.get("failed", []))
     o = sim["options"]
     clock = (
         "wall: an update lands after its measured compute time"
@@ -148,12 +187,21 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         p = PAPER.get(r["method"]) if r["scenario"] == PAPER_SCENARIO else None
         paper = "–" if p is None else f"{p[0]} / {p[1]} / {_fmt(p[2])}"
         outcomes = ", ".join(f"{n} {o}" for o, n in r["outcomes"].items() if n)
+        share = None if r["interventions"] is None else 100 * r["interventions"]
         lines.append(
             f"| {r['scenario']} | {r['method']} | {r['trials']} | {r['safe_pct']:.0f} | {r['reached_pct']:.0f} "
-            f"| {dur} | {outcomes} | {r['min_clearance_m']:.3f} | {100 * r['interventions']:.0f} % "
-            f"| {r['infeasible_ticks']:.0f} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |"
+            f"| {dur} | {outcomes} | {_fmt(r['min_clearance_m'], '{:.3f}')} | {_fmt(share, '{:.0f} %')} "
+            f"| {_fmt(r['infeasible_ticks'], '{:.0f}')} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |"
         )
     lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
+    steps = [r["sdf_step_ms"] for r in rows if r["sdf_step_ms"] is not None]
+    if steps:
+        lines += [
+            f"The learned maps' updates took {min(steps):.0f}-{max(steps):.0f} ms (each row's median of its "
+            f"trials' medians, wall clock, each trial on one thread beside the others); the latency model "
+            f"delayed each by {o.get('latency_ms', 0):g} ms.",
+            "",
+        ]
     if PAPER_SCENARIO in names:
         lines += [
             f"The paper's Table I reports its scenario 1 alone: its figures stand on the {PAPER_SCENARIO} rows.",
@@ -171,13 +219,15 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         "",
     ]
     lines += contact_lines(sim["trials"], rows)
+    lines += timeout_lines(sim["trials"], o["margin"])
     for sc in scenarios.values():
         png = out / f"paths_{sc.name}.png"
         plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])
         lines.append(f"![paths in {sc.name}]({png.name})")
     lines += _movies(out, sim["trials"], scenarios)
     if sim.get("failed"):
-        lines += ["", "Failed trials (their logs):"] + [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
+        lines += ["", "Refused or failed trials (their logs):"]
+        lines += [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     return rows
 
