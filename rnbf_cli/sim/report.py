@@ -43,15 +43,16 @@ BARRIER_NOTES = {
 
 # why Table I finds iSDF failing and RNBF not, and what of it our scenes can and cannot show
 TABLE_I_NOTE = (
-    "Table I's finding, iSDF failing where RNBF does not, comes from the floor under the authors' barrier "
-    "(`--barrier rnbf-code`): it reads the field at the camera times the cosine of the gradient's elevation. "
-    "iSDF's field keeps the floor as a surface, so near it the gradient tilts up and its in-plane part, "
-    "normalised to unit length, is short and erratic: the robot weaves, stalls and in the end hits something. "
-    "RNBF's field has no floor, and its gradient at the camera points away from the walls and obstacles. Under "
-    "`point` and `body` the floor binds nothing (it lies 1.1 m below the camera, beyond radius plus margin, and "
-    "`body` stops above it), so the two methods differ little there. Ours, not the paper's: the scenes, routes "
-    "and timeouts, hence the durations; the number of trials; the update rate (the preset's on this CPU, and "
-    "`--latency-ms`, not a GPU's)."
+    "Table I finds iSDF failing where RNBF does not, under the authors' barrier (`--barrier rnbf-code`): the "
+    "field at the camera times the cosine of its gradient's elevation, read every 0.5 s at the last trained "
+    "frame's pose. iSDF's field keeps the floor as a surface, so near it the gradient tilts up and its in-plane "
+    "part, normalised to unit length, is short and erratic; RNBF's has no floor, and its gradient points away "
+    "from walls and obstacles. `make sim` runs that loop once per method and scenario (docs/sim/rnbf-code); "
+    "its rows say whether these scenes show the gap. Under `point`, `body` and `seen` the floor binds "
+    "nothing (1.1 m below the camera, beyond radius plus margin; `body` and `seen` stop above it). Ours, not "
+    "the paper's: the scenes, routes and timeouts, hence the durations; the number of trials; the update "
+    "time (the preset's on this CPU, through `--latency-ms`, not a GPU's), which the 0.5 s hold and the "
+    "stale pose make matter more."
 )
 
 

@@ -165,7 +165,8 @@ class Trial:
         self.learned = online_map(opts.method, scenario, opts) if opts.method in LEARNED else None
         world.at(0.0)
         self.noise = load_noise(opts.noise)
-        self.memory = start_memory(scenario, world, self.noise, opts.margin) if opts.barrier_name == "seen" else None
+        seen = opts.barrier_name == "seen" and opts.method != "nominal"  # nominal runs no filter
+        self.memory = start_memory(scenario, world, self.noise, opts.margin) if seen else None
         self.filt = (
             None
             if opts.method == "nominal"
