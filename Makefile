@@ -122,7 +122,8 @@ accuracy-full: setup
 # barrier (auto: seen on the maps, body on the true SDF): rnbf 5 trials, isdf 2, parametric and
 # nominal once; the TSDF once (an update at 2 cm takes 0.5 s here); the paper's point barrier and
 # the authors' loop: rnbf, isdf and parametric once each. A refused scenario is a row of its own
-# (exit 6 from a campaign with one is no error here). Rerunning resumes; docs/sim gets the reports.
+# (exit 6 from a campaign with one is no error here). 37 min on a 2-core AMD EPYC (Zen 5). Rerunning
+# resumes; docs/sim gets the reports.
 SIM_WORK ?= sim-work
 SIM_SCENARIOS := $(sort $(wildcard scenarios/*.yaml))
 SIM_LEARNED ?= --preset fast --latency-ms 200
