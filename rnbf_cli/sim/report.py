@@ -194,6 +194,25 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
             f"| {dur} | {outcomes} | {_fmt(r['min_clearance_m'], '{:.3f}')} | {_fmt(share, '{:.0f} %')} "
             f"| {_fmt(r['infeasible_ticks'], '{:.0f}')} | {_fmt(r['sdf_error_mean_m'], '{:.3f}')} | {paper} |"
         )
+    lines += _notes(rows, o, names)
+    lines += contact_lines(sim["trials"], rows)
+    lines += timeout_lines(sim["trials"], o["margin"])
+    for sc in scenarios.values():
+        png = out / f"paths_{sc.name}.png"
+        plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])
+        lines.append(f"![paths in {sc.name}]({png.name})")
+    lines += _movies(out, sim["trials"], scenarios)
+    if sim.get("failed"):
+        lines += ["", "Refused or failed trials (their logs):"]
+        lines += [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return rows
+
+
+def _notes(rows: list[dict], o: dict, names: list[str]) -> list[str]:
+    """What stands under the table: the barrier, the measured update time beside the latency
+    used, Table I's finding where its scenario ran, and what the columns mean."""
+    lines: list[str] = []
     lines += ["", BARRIER_NOTES.get(o["barrier"], ""), ""]
     steps = [r["sdf_step_ms"] for r in rows if r["sdf_step_ms"] is not None]
     if steps:
@@ -219,18 +238,7 @@ def write_report(out: Path, sim: dict, scenarios: dict) -> list[dict]:
         "that leaves the scene's bounds ends there (not reached).",
         "",
     ]
-    lines += contact_lines(sim["trials"], rows)
-    lines += timeout_lines(sim["trials"], o["margin"])
-    for sc in scenarios.values():
-        png = out / f"paths_{sc.name}.png"
-        plot_paths(png, sc, [t for t in sim["trials"] if t["scenario"] == sc.name])
-        lines.append(f"![paths in {sc.name}]({png.name})")
-    lines += _movies(out, sim["trials"], scenarios)
-    if sim.get("failed"):
-        lines += ["", "Refused or failed trials (their logs):"]
-        lines += [f"- {f['name']}: {f['error']} ({f['log']})" for f in sim["failed"]]
-    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
-    return rows
+    return lines
 
 
 def _movies(out: Path, trials: list[dict], scenarios: dict) -> list[str]:
