@@ -37,11 +37,10 @@ class _Snapshot:
 
 
 def main() -> None:
-    from rnbf_cli.control.barrier import BodyBarrier, PointBarrier
     from rnbf_cli.control.seen import OCCUPIED
     from rnbf_cli.sim.scenario import load_scenario
     from rnbf_cli.sim.scenes import load_scene
-    from rnbf_cli.sim.trial import Trial, TrialOptions
+    from rnbf_cli.sim.trial import Trial, TrialOptions, trial_barrier
     from rnbf_cli.sim.world import World
 
     ap = argparse.ArgumentParser(description=__doc__)
@@ -67,7 +66,8 @@ def main() -> None:
         raise SystemExit(f"the trial ended before {args.at} s")
     t, state, values = snap.kept
     mem, field = trial.memory, trial.filt.field
-    body = BodyBarrier.cylinder(world.frame, sc.robot.radius, sc.robot.height, opts.margin)
+    body = trial_barrier(TrialOptions(barrier="body", margin=opts.margin), sc, world)  # the trial's own terms
+    point = trial_barrier(TrialOptions(barrier="point", margin=opts.margin), sc, world)
 
     half_x, half_y, step = 3.5, 2.5, 0.05
     xs = np.arange(state[0] - half_x, state[0] + half_x + 1e-9, step)
@@ -75,7 +75,6 @@ def main() -> None:
     gx, gy = np.meshgrid(xs, ys)
     xis = np.stack([gx.ravel(), gy.ravel()], 1)
     learned = body.values(field, xis).reshape(gx.shape)
-    point = PointBarrier(world.frame, sc.camera.height, sc.robot.radius + opts.margin)
     at_camera = point.values(field, xis).reshape(gx.shape)
     truth = body.values(world.parametric, xis).reshape(gx.shape)
     ext = [xs[0], xs[-1], ys[0], ys[-1]]

@@ -171,14 +171,18 @@ class SeenSpace:
         ground the robot stands on, and the strip it drives onto first, which its camera cannot
         see from there."""
         self._place(xy)
-        c = (np.arange(self.n) + 0.5) * self.cell
-        gx, gy = np.meshgrid(self.corner[0] + c, self.corner[1] + c, indexing="ij")
-        inside = in_pad(np.stack([gx, gy], -1), xy, forward, half_width, length, radius)
+        inside = in_pad(self.column_centres(), xy, forward, half_width, length, radius)
         col = self.state[inside]
         self.state[inside] = np.where(col == OCCUPIED, OCCUPIED, FREE)
         self._update(np.asarray(xy, float))
 
     # -- reading -------------------------------------------------------------------------------
+    def column_centres(self) -> np.ndarray:
+        """Planar centres of every column, (n, n, 2), indexed as the grid."""
+        c = (np.arange(self.n) + 0.5) * self.cell
+        gx, gy = np.meshgrid(self.corner[0] + c, self.corner[1] + c, indexing="ij")
+        return np.stack([gx, gy], -1)
+
     def columns_clear(self, state=None) -> np.ndarray:
         """Columns free at every layer, and their eight neighbours too: a ray that crosses part of
         a voxel does not show all of it free, and a surface seen at a grazing angle puts too few

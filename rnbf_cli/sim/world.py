@@ -135,9 +135,7 @@ class World:
         depth = self.renderer.render(pose, sc.camera.intrinsics).depth
         for _ in range(HITS_TO_OCCUPY):
             probe.integrate(depth, pose, sc.camera.intrinsics.K)
-        c = (np.arange(probe.n) + 0.5) * probe.cell
-        gx, gy = np.meshgrid(probe.corner[0] + c, probe.corner[1] + c, indexing="ij")
-        centres = np.stack([gx, gy], -1)
+        centres = probe.column_centres()
         pad = in_pad(centres, (x, y), (math.cos(th), math.sin(th)), half_width, length, radius)
         pts = centres[pad & probe.columns_clear()]
         if len(pts) and self.axis_distances(self.frame.to_world(pts)).min() < probe.cell / math.sqrt(2.0):
