@@ -117,24 +117,25 @@ accuracy-full: setup
 	$(PY) benchmarks/accuracy.py --rates "10 30 100" --floor-presets "paper fast"
 
 # The closed loop of Table I on every scenario in scenarios/ (replica-office0 reads ../shared/data),
-# two trials at a time, on the preset users train on a CPU (`fast`) with each SDF update landing
-# 200 ms after it began (above the update time these trials measure; the report gives it). The default
-# barrier (auto: seen on the maps, body on the true SDF): rnbf 5 trials, isdf 2, parametric and
-# nominal once; the TSDF once (an update at 2 cm takes 0.5 s here); the paper's point barrier and
-# the authors' loop: rnbf, isdf and parametric once each. A refused scenario is a row of its own
-# (exit 6 from a campaign with one is no error here). 37 min on a 2-core AMD EPYC (Zen 5). Rerunning
-# resumes; docs/sim gets the reports.
+# two trials at a time, on the preset users train on a CPU (`fast`), each map's update landing
+# one update-time after it began, above the median these trials measure (the reports give it):
+# rnbf 200 ms, isdf 250 ms, the TSDF (2 cm, up to 0.8 s an update here) 1 s. The default barrier
+# (auto: seen on the maps, body on the true SDF): rnbf and isdf 5 trials each, parametric and
+# nominal once (they do not depend on the seed), the TSDF once (its updates make a trial
+# minutes long); the paper's point barrier and the authors' loop: rnbf, isdf and parametric once
+# each, at 250 ms. A refused scenario is a row of its own (exit 6 from a campaign with one is no
+# error here). About 45 min on a 2-core AMD EPYC (Zen 5). Rerunning resumes; docs/sim gets the
+# reports.
 SIM_WORK ?= sim-work
 SIM_SCENARIOS := $(sort $(wildcard scenarios/*.yaml))
-SIM_LEARNED ?= --preset fast --latency-ms 200
-SIM_RUN = $(VENV)/bin/rnbf simulate $(SIM_SCENARIOS) --jobs 2 $(SIM_LEARNED)
+SIM_RUN = $(VENV)/bin/rnbf simulate $(SIM_SCENARIOS) --jobs 2 --preset fast
 SIM_OK = rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 6 ]
 sim: setup
-	$(SIM_RUN) --out $(SIM_WORK)/auto --method rnbf,parametric,nominal --trials 5; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/isdf --method isdf --trials 2; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/tsdf --method tsdf --trials 1; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/point --method rnbf,isdf,parametric --trials 1 --barrier point; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/rnbf-code --method rnbf,isdf,parametric --trials 1 --barrier rnbf-code; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/auto --method rnbf,parametric,nominal --trials 5 --latency-ms 200; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/isdf --method isdf --trials 5 --latency-ms 250; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/tsdf --method tsdf --trials 1 --latency-ms 1000; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/point --method rnbf,isdf,parametric --trials 1 --barrier point --latency-ms 250; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/rnbf-code --method rnbf,isdf,parametric --trials 1 --barrier rnbf-code --latency-ms 250; $(SIM_OK)
 	$(PY) scripts/publish_sim.py $(SIM_WORK)/auto docs/sim
 	for b in isdf tsdf point rnbf-code; do $(PY) scripts/publish_sim.py $(SIM_WORK)/$$b docs/sim/$$b || exit 1; done
 	$(PY) benchmarks/results_page.py --record sim --command "make sim"

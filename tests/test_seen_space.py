@@ -78,16 +78,50 @@ def test_flying_pixels_are_left_out_and_a_grazing_floor_is_kept():
     assert not edges(floor)[1:-1].any()
 
 
+LOW_STEP = "  - {at_s: 0.0, add_box: [[0.5, -0.3, 0.0], [0.7, 0.3, 0.1]]}\n"  # 10 cm high, 0.5 m ahead
+
+
+def _low_step(tmp_path):
+    """The box scenario with a 10 cm step 0.5 m ahead of the start, below the camera's view."""
+    text = BOX.read_text().replace("name: box", "name: low-step")
+    path = tmp_path / "low-step.yaml"
+    path.write_text(text + "events:\n" + LOW_STEP)
+    return path
+
+
 def test_a_start_whose_blind_strip_holds_an_obstacle_is_refused(tmp_path, cli):
-    """hospital-3-door starts 0.7 m from a cart whose low shelf the camera cannot see: the seen
-    barrier would take that ground as clear, so the trial refuses in one line (exit 2)."""
+    """A step in the blind strip ahead of the start, which no start frame shows and nothing seen
+    walls off from the robot: the seen barrier would take that ground as clear, so the trial
+    refuses in one line (exit 2)."""
     from conftest import error_line
 
     r = cli(
-        "simulate-trial", ROOT / "scenarios" / "hospital-3-door.yaml", "--method", "parametric", "--barrier", "seen",
+        "simulate-trial", _low_step(tmp_path), "--method", "parametric", "--barrier", "seen",
         "--out", tmp_path / "t", expect=2,
     )  # fmt: skip
-    assert "hospital-3-door.yaml" in error_line(r) and "holds an obstacle" in error_line(r)
+    assert "low-step.yaml" in error_line(r) and "holds an obstacle" in error_line(r)
+
+
+def test_an_unseen_shelf_under_a_seen_rim_is_walled_off_from_the_robot():
+    """hospital-3-door starts 0.7 m from a cart: its low shelf, in the blind strip, is never seen
+    from the start, but the cart's seen rim and the unseen ground beyond wall it off, so the start
+    is accepted and no column of the robot's clear region holds any of the cart."""
+    from rnbf_cli.render.noise import load_noise
+    from rnbf_cli.sim.trial import start_memory
+
+    sc, world = _world(ROOT / "scenarios" / "hospital-3-door.yaml")
+    mem = start_memory(sc, world, load_noise("none"), 0.1)  # the check in it did not refuse
+    pose = world.camera_pose(sc.start)
+    depth = world.renderer.render(pose, sc.camera.intrinsics).depth
+    for _ in range(2):
+        mem.integrate(depth, pose, sc.camera.intrinsics.K)
+    centres = mem.column_centres()
+    region = mem.region_of(sc.start[:2])
+    assert region.sum() > 100
+    assert world.axis_distances(world.frame.to_world(centres[region])).min() >= mem.cell / np.sqrt(2)
+    clear = mem.columns_clear()
+    shelf = (np.abs(centres[..., 0] - 6.6) < 0.18) & (np.abs(centres[..., 1] + 1.4) < 0.08)  # inside the cart
+    assert clear[shelf].any() and not region[shelf].any()  # cleared by the pad, but out of reach
 
 
 def test_a_refused_trial_counts_in_the_table_as_safe_and_not_reached(tmp_path, cli):
@@ -95,16 +129,16 @@ def test_a_refused_trial_counts_in_the_table_as_safe_and_not_reached(tmp_path, c
     moved, so it is safe and not reached, and the report names why; the campaign exits 6."""
     import json
 
-    door = ROOT / "scenarios" / "hospital-3-door.yaml"
-    cli("simulate", BOX, door, "--out", tmp_path / "s", "--method", "parametric", "--barrier", "seen", expect=6)
+    step = _low_step(tmp_path)
+    cli("simulate", BOX, step, "--out", tmp_path / "s", "--method", "parametric", "--barrier", "seen", expect=6)
     sim = json.loads((tmp_path / "s" / "sim.json").read_text())
     rows = {r["scenario"]: r for r in sim["table"]}
     assert rows["box"]["outcomes"]["reached"] == 1 and rows["box"]["reached_pct"] == 100
-    door_row = rows["hospital-3-door"]
-    assert door_row["outcomes"]["refused"] == 1 and door_row["safe_pct"] == 100 and door_row["reached_pct"] == 0
+    step_row = rows["low-step"]
+    assert step_row["outcomes"]["refused"] == 1 and step_row["safe_pct"] == 100 and step_row["reached_pct"] == 0
     report = (tmp_path / "s" / "report.md").read_text()
-    assert "| hospital-3-door | parametric | 1 | 100 | 0 | – | 1 refused |" in report
-    assert "hospital-3-door/parametric-s0" in report and "holds an obstacle" in report
+    assert "| low-step | parametric | 1 | 100 | 0 | – | 1 refused |" in report
+    assert "low-step/parametric-s0" in report and "holds an obstacle" in report
 
 
 def test_the_seen_barrier_never_takes_the_body_into_unseen_space(cli, tmp_path):

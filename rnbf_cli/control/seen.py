@@ -4,8 +4,9 @@ frames and poses as the map, that a barrier can trust where a learned field extr
 A forward camera never sees the floor under and just ahead of the robot, and a map trained
 with the floor masked out has nothing there but the network's guess. The memory keeps, for
 every voxel of the band from just above the floor to `band_top`:
-- free: a depth ray passed through it (up to a guard before its surface, and at most
-  CARVE_RANGE_M from the camera);
+- free: its centre projects onto a pixel whose ray passes it (up to a guard before the
+  return, and at most CARVE_RANGE_M from the camera): every voxel in view is tested, as a
+  projective TSDF integrates, however sparse the rays are at range;
 - occupied: returns of HITS_TO_OCCUPY frames landed in it above the floor band (sticky: nothing
   clears it); with fewer, a voxel earlier frames showed free stays free, any other is unknown
   until a later ray passes through it;
@@ -33,12 +34,11 @@ UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 CELL_M = 0.04  # a column's side: the memory's reading error is 1.5 sqrt 2 of it (8.5 cm)
 CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
 GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
-STEP_CELLS = 0.5  # carving samples per ray, in cells
 EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
 STEP_JUMP = 0.6  # a pixel at a depth step sees its 3 x 3 neighbourhood span this much of its depth (and 5 cm)
 RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (a 128 x 80 camera: all)
 HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lands once, a surface every frame
-WINDOW_M = 10.0  # the square around the camera whose distances the controller reads
+WINDOW_M = 6.0  # the square around the camera whose distances the controller reads (3 m either way: 3 s at 1 m/s)
 
 
 class SeenSpace:
@@ -81,56 +81,75 @@ class SeenSpace:
     # -- feeding -------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
         """One depth frame (metres, 0 where none) from camera-to-world `pose` with intrinsics K."""
+        depth = np.nan_to_num(depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        good = (depth > 0) & ~edges(depth)
+        rays, norm = self._rays(depth.shape, K)
         s = self.stride or max(1, int(round(math.sqrt(depth.size / RAYS_PER_FRAME))))
-        v, u = np.mgrid[0 : depth.shape[0] : s, 0 : depth.shape[1] : s]
-        d = depth[v, u].astype(np.float64).ravel()
-        ok = np.isfinite(d) & (d > 0) & ~edges(depth)[v, u].ravel()
-        rays = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(u.size)], 1)[ok]
-        d = d[ok]
+        picked = np.zeros_like(good)
+        picked[::s, ::s] = good[::s, ::s]
+        d = depth[picked].astype(np.float64)
         R, C = pose[:3, :3], pose[:3, 3]
-        world = rays @ R.T  # per unit depth
-        pts = C + d[:, None] * world
         camera = self.frame.to_plane(C[None])[0]
         self._place(camera)
-        norm = np.linalg.norm(world, axis=1)
-        guard = GUARD_M + 3.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
-        returns = self._returns(pts, d)
+        sigma = self.noise.expected_std(depth) if self.noise is not None else np.zeros_like(depth)
+        returns = self._returns(C, rays[picked] @ R.T, d, sigma[picked])
         was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
-        self._carve(C, world / norm[:, None], np.minimum(d * norm - guard, CARVE_RANGE_M))
+        guard = GUARD_M + 3.0 * sigma
+        limit = np.where(good, np.minimum(depth * norm - guard, CARVE_RANGE_M) / norm, 0.0).astype(np.float32)
+        self._carve(limit, pose, K, rays)
         self._hit(returns, was_free)
         self._update(camera)
 
-    def _carve(self, C: np.ndarray, dirs: np.ndarray, reach: np.ndarray) -> None:
-        """Mark free the voxels of the band that the rays from C pass, every STEP_CELLS of a cell
-        up to `reach`: only the stretch of each ray inside the band is sampled (a ragged set of
-        samples, in grid units), so a frame costs what its rays cross of the band."""
-        M, off = self._grid_map()
-        g0 = (C - self.frame.origin) @ M.T - off
-        gd = dirs @ M.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ta, tb = -g0[2] / gd[:, 2], (self.nz - g0[2]) / gd[:, 2]
-        level = gd[:, 2] == 0
-        inside = 0.0 <= g0[2] < self.nz
-        lo = np.where(level, 0.0 if inside else np.inf, np.minimum(ta, tb)).clip(min=0.0)
-        hi = np.minimum(np.where(level, np.inf if inside else -np.inf, np.maximum(ta, tb)), reach)
-        step = STEP_CELLS * self.cell
-        count = np.where(hi > lo, np.ceil((hi - lo) / step), 0).astype(np.int64)
-        total = int(count.sum())
-        if not total:
+    def _rays(self, shape, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel's ray per unit depth, camera frame (h, w, 3), and its length (h, w): the
+        same for every frame of a camera, so kept."""
+        key = (shape, K.tobytes())
+        if getattr(self, "_ray_key", None) != key:
+            v, u = np.mgrid[0 : shape[0], 0 : shape[1]]
+            rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(shape)], -1)
+            self._ray_key, self._ray_cache = key, (rays, np.linalg.norm(rays, axis=-1).astype(np.float32))
+        return self._ray_cache
+
+    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, rays: np.ndarray) -> None:
+        """Mark free every voxel of the band whose centre the frame shows free: it projects onto
+        a pixel whose ray is free past it (`limit`: the depth along the optical axis up to which
+        it is, at most CARVE_RANGE_M along the ray; 0 where the pixel shows nothing). Projective,
+        as a TSDF integrates: a layer's centres lie on a plane, which a homography maps onto the
+        image, so one warp of `limit` per layer reads every voxel's pixel, and every voxel in
+        view is tested however far apart the rays are there. Only the columns under the frustum
+        (the bounding box of its rays to CARVE_RANGE_M, two columns to spare) are read."""
+        from rnbf_cli.opencv import cv2
+
+        R, C = pose[:3, :3], pose[:3, 3]
+        f = self.frame
+        h, w = limit.shape
+        fan = rays[np.linspace(0, h - 1, 9).astype(int)][:, np.linspace(0, w - 1, 9).astype(int)].reshape(-1, 3)
+        ends = C + CARVE_RANGE_M * (fan / np.linalg.norm(fan, axis=1, keepdims=True)) @ R.T
+        reach = np.vstack([f.to_plane(C[None]), f.to_plane(ends)])
+        lo = np.floor((reach.min(0) - self.corner) / self.cell).astype(int) - 2
+        hi = np.floor((reach.max(0) - self.corner) / self.cell).astype(int) + 3
+        i0, j0 = max(lo[0], 0), max(lo[1], 0)
+        i1, j1 = min(hi[0], self.n), min(hi[1], self.n)
+        if i0 >= i1 or j0 >= j1:
             return
-        ray = np.repeat(np.arange(len(count)), count)
-        first = np.cumsum(count) - count
-        t = (lo[ray] + (np.arange(total) - first[ray]) * step).astype(np.float32)
-        g = gd.astype(np.float32)[ray]
-        g *= t[:, None]
-        g += g0.astype(np.float32)
-        ijk = np.floor(g, out=g).astype(np.int32)
-        i, j, k = ijk[:, 0], ijk[:, 1], np.clip(ijk[:, 2], 0, self.nz - 1)  # k: in the band up to rounding
-        flat = (i.astype(np.int64) * self.n + j) * self.nz + k
-        flat = flat[(i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)]
-        flat = flat[np.r_[True, flat[1:] != flat[:-1]]]  # a ray samples each voxel about twice in a row
-        state = self.state.reshape(-1)
-        state[flat[state[flat] != OCCUPIED]] = FREE
+        up = f.up
+        di, dj = R.T @ (self.cell * f.e1), R.T @ (self.cell * f.e2)  # camera-frame steps along a layer
+        base = f.origin + (self.corner[0] + (i0 + 0.5) * self.cell) * f.e1 + (self.corner[1] + (j0 + 0.5) * self.cell) * f.e2
+        ii = np.arange(i1 - i0, dtype=np.float32)[:, None] * np.float32(di[2])
+        jj = np.arange(j1 - j0, dtype=np.float32)[None, :] * np.float32(dj[2])
+        plane = ii + jj  # a centre's depth along the optical axis, less that of centre (i0, j0)
+        z, free = np.empty_like(plane), np.empty(plane.shape, bool)
+        state = self.state[i0:i1, j0:j1]
+        for k in range(self.nz):
+            a = R.T @ (base + (self.floor_band + (k + 0.5) * self.layer) * up - C)  # centre (i0, j0), camera frame
+            H = K @ np.column_stack([dj, di, a])  # (j, i, 1) -> (u w, v w, w): dst x is j, dst y is i
+            seen = cv2.warpPerspective(
+                limit, H, (j1 - j0, i1 - i0), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0.0
+            )
+            np.add(plane, np.float32(a[2]), out=z)
+            np.less_equal(z, seen, out=free)
+            free &= z > 0  # behind the camera a homography's lookup means nothing
+            np.maximum(state[:, :, k], free.view(np.uint8), out=state[:, :, k])  # UNKNOWN -> FREE; OCCUPIED stays
 
     def _grid_map(self) -> tuple[np.ndarray, np.ndarray]:
         """(M, off): a world point p lies in voxel floor((p - origin) @ M.T - off)."""
@@ -138,13 +157,19 @@ class SeenSpace:
         off = np.array([self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer])
         return M, off
 
-    def _returns(self, pts: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Flat indices of the voxels this frame's returns land in, above the floor band, once each."""
-        h = (pts - self.frame.origin) @ self.frame.up
+    def _returns(self, C: np.ndarray, world: np.ndarray, d: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """Flat indices of the voxels that this frame's returns (C + d world, `world` per unit
+        depth) land in, above the floor band and up to a cell over the band's top (a voxel as
+        often as returns land in it: an assignment through them counts it once)."""
+        M, off = self._grid_map()
+        g = ((C - self.frame.origin) @ M.T - off) + d[:, None] * (world @ M.T)  # in cells, and layers above the floor band
         # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
-        floor = self.floor_band + 5.0 * (self.noise.expected_std(d) if self.noise is not None else 0.0)
-        obstacle = (h >= floor) & (h < self.height + self.cell)
-        return np.unique(np.ravel_multi_index(self._index(pts[obstacle], clip_top=True), self.state.shape))
+        floor = 5.0 * sigma / self.layer  # sigma: the noise's std at each return's depth
+        g = g[(g[:, 2] >= floor) & (g[:, 2] < (self.height + self.cell - self.floor_band) / self.layer)]
+        i, j, k = (np.floor(g[:, a]).astype(np.int64) for a in range(3))
+        k = np.minimum(k, self.nz - 1)
+        m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
+        return ((i * self.n + j) * self.nz + k)[m]
 
     def _hit(self, flat: np.ndarray, was_free: np.ndarray) -> None:
         """A return makes a voxel occupied once HITS_TO_OCCUPY frames put one there. Until then a
@@ -152,19 +177,9 @@ class SeenSpace:
         tail or an edge pixel that took its neighbour's depth; a surface returns every frame), and
         any other stays unknown, whatever this frame's rays carved."""
         hits = self.hits.reshape(-1)
-        hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame
+        hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame: repeats assign, not add
         state = self.state.reshape(-1)
         state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, np.where(was_free, FREE, UNKNOWN))
-
-    def _index(self, p: np.ndarray, clip_top: bool = False):
-        """Voxel indices of world points inside the grid and the band (a tuple for fancy indexing)."""
-        M, off = self._grid_map()
-        ijk = np.floor((np.asarray(p, float).reshape(-1, 3) - self.frame.origin) @ M.T - off).astype(int)
-        i, j, k = ijk[:, 0], ijk[:, 1], ijk[:, 2]
-        if clip_top:
-            k = np.minimum(k, self.nz - 1)
-        m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n) & (k >= 0) & (k < self.nz)
-        return i[m], j[m], k[m]
 
     def clear_pad(self, xy, forward, half_width: float, length: float, radius: float) -> None:
         """Take the columns of the start pad (in_pad) as seen free, not the occupied voxels: the
@@ -189,8 +204,25 @@ class SeenSpace:
         returns on the grid to mark every column it passes through."""
         from rnbf_cli.opencv import cv2
 
-        free = np.all((self.state if state is None else state) == FREE, axis=2).astype(np.uint8)
+        state = self.state if state is None else state
+        free = state[:, :, 0] == FREE
+        for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
+            free &= state[:, :, k] == FREE
+        free = free.astype(np.uint8)
         return cv2.erode(free, np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
+
+    def region_of(self, xy) -> np.ndarray:
+        """The clear columns (columns_clear) joined to the column at planar xy through clear
+        columns, 8-connected: where a body kept in clear columns can go from there while the
+        memory stays as it is. All False when that column is not clear."""
+        from rnbf_cli.opencv import cv2
+
+        clear = self.columns_clear().astype(np.uint8)
+        i, j = (int(v) for v in np.floor((np.asarray(xy, float) - self.corner) / self.cell))
+        if not (0 <= i < self.n and 0 <= j < self.n) or not clear[i, j]:
+            return np.zeros(clear.shape, bool)
+        _, labels = cv2.connectedComponents(clear, connectivity=8)
+        return labels == labels[i, j]
 
     def _update(self, centre) -> None:
         """The distance transform of the WINDOW_M square around `centre` (what the controller reads

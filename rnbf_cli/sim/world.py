@@ -118,11 +118,14 @@ class World:
     def check_start_pad(self, memory, half_width: float, length: float, radius: float) -> None:
         """The `seen` barrier takes the start pad, which its camera cannot see, as clear below
         whatever the camera does see there (sim/trial.start_pad): a column of the pad stays
-        blocked when the start's frames put returns in it. A scenario whose pad holds an obstacle
-        no part of which those frames see, so that the memory would call its column clear, is
-        the file's mistake (one line, exit 2). Judged on noiseless frames from the start pose,
+        blocked when the start's frames put returns in it. An obstacle in the pad misleads the
+        barrier only where its columns join the robot's through clear ones: h >= 0 keeps the body
+        in clear columns, and a body moving through them stays in the clear region it started in,
+        so an unseen shelf under a cart's seen rim (walled off by the rim and by unseen ground)
+        is never reached. A scenario whose pad holds an obstacle in the robot's region is the
+        file's mistake (one line, exit 2). Judged on noiseless frames from the start pose,
         HITS_TO_OCCUPY of them, by the true distance over the robot's axis at the centre of each
-        column the memory then calls clear."""
+        column of that region (8-connected, the larger reading)."""
         import copy
 
         from rnbf_cli.control.seen import HITS_TO_OCCUPY, in_pad
@@ -137,7 +140,7 @@ class World:
             probe.integrate(depth, pose, sc.camera.intrinsics.K)
         centres = probe.column_centres()
         pad = in_pad(centres, (x, y), (math.cos(th), math.sin(th)), half_width, length, radius)
-        pts = centres[pad & probe.columns_clear()]
+        pts = centres[pad & probe.region_of((x, y))]
         if len(pts) and self.axis_distances(self.frame.to_world(pts)).min() < probe.cell / math.sqrt(2.0):
             raise ConfigError(
                 f"{sc.path}: the {length:.2f} m ahead of the start (a {2 * half_width:.2f} m strip, what "
