@@ -14,8 +14,10 @@ every voxel of the band from just above the floor to `band_top`:
 A column of the plane is clear when every voxel of it and of its eight neighbours is free.
 `distance(xi)` is the distance from a planar point to the nearest column that is not clear,
 bilinear over the exact Euclidean
-distance transform of the column grid, less the worst error of that reading (1.5 sqrt 2 cells:
-half a cell from a column's centre to its edge, a cell's diagonal of interpolation). So
+distance transform of the column grid, less the worst error of that reading (sqrt 2 cells:
+half a diagonal from a blocked column's centre to its corner, and half one for the bilinear
+reading of a 1-Lipschitz distance, whose weights times the distances to the four centres peak
+at a cell's middle). So
 distance(xi) >= r means the disc of radius r holds only clear columns: nothing seen there, and
 nothing unseen, at any height of the band.
 Bounded: a square of the plane around the first frame, `half_size_m` each way; beyond it, all
@@ -31,7 +33,7 @@ import numpy as np
 from rnbf_cli.control.plane import PlanarFrame
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
-CELL_M = 0.04  # a column's side: the memory's reading error is 1.5 sqrt 2 of it (8.5 cm)
+CELL_M = 0.04  # a column's side: the memory's reading error is sqrt 2 of it (5.7 cm)
 CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
 GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
 EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
@@ -68,7 +70,7 @@ class SeenSpace:
     @staticmethod
     def reading_error(cell: float) -> float:
         """The most `distance` can exceed the true distance to a blocked column (see the module)."""
-        return 1.5 * math.sqrt(2.0) * cell
+        return math.sqrt(2.0) * cell
 
     @property
     def error(self) -> float:

@@ -28,7 +28,7 @@ LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
 DEADLOCK_TURN = 0.75  # rad/s, half the turn rate's bound: what the trials turn while held at their barrier
-PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 8.5 cm error
+PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 5.7 cm error
 RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an input every 0.5 s and holds it
 
 
