@@ -124,7 +124,7 @@ accuracy-full: setup
 # nominal once (they do not depend on the seed), the TSDF once (its updates make a trial
 # minutes long); the paper's point barrier and the authors' loop: rnbf, isdf and parametric once
 # each, at 250 ms. A refused scenario is a row of its own (exit 6 from a campaign with one is no
-# error here). About 45 min on a 2-core AMD EPYC (Zen 5). Rerunning resumes; docs/sim gets the
+# error here). About 40 min on a 2-core AMD EPYC (Zen 5). Rerunning resumes; docs/sim gets the
 # reports.
 SIM_WORK ?= sim-work
 SIM_SCENARIOS := $(sort $(wildcard scenarios/*.yaml))

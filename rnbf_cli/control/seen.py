@@ -87,14 +87,17 @@ class SeenSpace:
         good = (depth > 0) & ~edges(depth)
         rays, norm = self._rays(depth.shape, K)
         s = self.stride or max(1, int(round(math.sqrt(depth.size / RAYS_PER_FRAME))))
-        picked = np.zeros_like(good)
-        picked[::s, ::s] = good[::s, ::s]
-        d = depth[picked].astype(np.float64)
+        picked = good if s == 1 else np.zeros_like(good)
+        if s > 1:
+            picked[::s, ::s] = good[::s, ::s]
+        picked = picked.ravel()
+        d = np.compress(picked, depth.ravel()).astype(np.float64)  # compress: boolean indexing's rows, faster
         R, C = pose[:3, :3], pose[:3, 3]
         camera = self.frame.to_plane(C[None])[0]
         self._place(camera)
         sigma = self.noise.expected_std(depth) if self.noise is not None else np.zeros_like(depth)
-        returns = self._returns(C, rays[picked] @ R.T, d, sigma[picked])
+        world = np.compress(picked, rays.reshape(-1, 3), axis=0) @ R.T
+        returns = self._returns(C, world, d, np.compress(picked, sigma.ravel()))
         was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
         guard = GUARD_M + 3.0 * sigma
         limit = np.where(good, np.minimum(depth * norm - guard, CARVE_RANGE_M) / norm, 0.0).astype(np.float32)
@@ -167,7 +170,7 @@ class SeenSpace:
         g = ((C - self.frame.origin) @ M.T - off) + d[:, None] * (world @ M.T)  # in cells, and layers above the floor band
         # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
         floor = 5.0 * sigma / self.layer  # sigma: the noise's std at each return's depth
-        g = g[(g[:, 2] >= floor) & (g[:, 2] < (self.height + self.cell - self.floor_band) / self.layer)]
+        g = np.compress((g[:, 2] >= floor) & (g[:, 2] < (self.height + self.cell - self.floor_band) / self.layer), g, axis=0)
         i, j, k = (np.floor(g[:, a]).astype(np.int64) for a in range(3))
         k = np.minimum(k, self.nz - 1)
         m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
@@ -207,9 +210,13 @@ class SeenSpace:
         from rnbf_cli.opencv import cv2
 
         state = self.state if state is None else state
-        free = state[:, :, 0] == FREE
-        for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
-            free &= state[:, :, k] == FREE
+        word = {2: np.uint16, 4: np.uint32, 8: np.uint64}.get(state.shape[2])
+        if word is not None:  # a column's layers as one machine word, compared at once
+            free = state.view(word)[..., 0] == np.frombuffer(bytes([FREE]) * state.shape[2], word)[0]
+        else:
+            free = state[:, :, 0] == FREE
+            for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
+                free &= state[:, :, k] == FREE
         free = free.astype(np.uint8)
         return cv2.erode(free, np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
 
