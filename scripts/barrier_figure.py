@@ -93,7 +93,7 @@ def main() -> None:
     im = ax.imshow(learned, origin="lower", extent=ext, cmap="RdBu", vmin=-1.0, vmax=1.0)
     ax.contour(gx, gy, learned, [0.0], colors="tab:red", linewidths=1.2)
     ax.contour(gx, gy, truth, [0.0], colors="k", linewidths=1.0, linestyles="--")
-    fig.colorbar(im, ax=ax, fraction=0.035, label="h (m)")
+    fig.colorbar(im, ax=ax, fraction=0.035).ax.set_title("h (m)", fontsize=8)  # above: beside, it reads as the next axis's
     ax.set_title(
         f"body barrier on the {args.method} field ({args.preset}), t = {t:.1f} s\nh = 0: red; on the true field: black dashes",
         fontsize=9,
