@@ -66,6 +66,7 @@ class SeenSpace:
         self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
         self._dist = None  # metres from each column's centre in the window to the nearest blocked centre
         self._offset = (0, 0)  # the window's first column
+        self._ray_key, self._ray_cache = None, None  # (shape, K) and each pixel's ray: _rays
 
     @staticmethod
     def reading_error(cell: float) -> float:
@@ -101,7 +102,7 @@ class SeenSpace:
         was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
         guard = GUARD_M + 3.0 * sigma
         limit = np.where(good, np.minimum(depth * norm - guard, CARVE_RANGE_M) / norm, 0.0).astype(np.float32)
-        self._carve(limit, pose, K, rays)
+        self._carve(limit, pose, K, rays, camera)
         self._hit(returns, was_free)
         self._update(camera)
 
@@ -109,13 +110,13 @@ class SeenSpace:
         """Each pixel's ray per unit depth, camera frame (h, w, 3), and its length (h, w): the
         same for every frame of a camera, so kept."""
         key = (shape, K.tobytes())
-        if getattr(self, "_ray_key", None) != key:
+        if self._ray_key != key:
             v, u = np.mgrid[0 : shape[0], 0 : shape[1]]
             rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(shape)], -1)
             self._ray_key, self._ray_cache = key, (rays, np.linalg.norm(rays, axis=-1).astype(np.float32))
         return self._ray_cache
 
-    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, rays: np.ndarray) -> None:
+    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, rays: np.ndarray, camera: np.ndarray) -> None:
         """Mark free every voxel of the band whose centre the frame shows free: it projects onto
         a pixel whose ray is free past it (`limit`: the depth along the optical axis up to which
         it is, at most CARVE_RANGE_M along the ray; 0 where the pixel shows nothing). Projective,
@@ -130,7 +131,7 @@ class SeenSpace:
         h, w = limit.shape
         fan = rays[np.linspace(0, h - 1, 9).astype(int)][:, np.linspace(0, w - 1, 9).astype(int)].reshape(-1, 3)
         ends = C + CARVE_RANGE_M * (fan / np.linalg.norm(fan, axis=1, keepdims=True)) @ R.T
-        reach = np.vstack([f.to_plane(C[None]), f.to_plane(ends)])
+        reach = np.vstack([camera[None], f.to_plane(ends)])  # camera: C in the plane
         lo = np.floor((reach.min(0) - self.corner) / self.cell).astype(int) - 2
         hi = np.floor((reach.max(0) - self.corner) / self.cell).astype(int) + 3
         i0, j0 = max(lo[0], 0), max(lo[1], 0)
