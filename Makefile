@@ -119,11 +119,11 @@ accuracy-full: setup
 # The closed loop of Table I on every scenario in scenarios/ (replica-office0 reads ../shared/data),
 # two trials at a time, on the preset users train on a CPU (`fast`), each map's update landing
 # one update-time after it began, above the median these trials measure (the reports give it):
-# rnbf 200 ms, isdf 250 ms, the TSDF (2 cm, up to 0.8 s an update here) 1 s. The default barrier
+# rnbf 200 ms, isdf 300 ms, the TSDF (2 cm, up to 0.8 s an update here) 1 s. The default barrier
 # (auto: seen on the maps, body on the true SDF): rnbf and isdf 5 trials each, parametric and
 # nominal once (they do not depend on the seed), the TSDF once (its updates make a trial
 # minutes long); the paper's point barrier and the authors' loop: rnbf, isdf and parametric once
-# each, at 250 ms. A refused scenario is a row of its own (exit 6 from a campaign with one is no
+# each, at 300 ms. A refused scenario is a row of its own (exit 6 from a campaign with one is no
 # error here). About 40 min on a 2-core AMD EPYC (Zen 5). Rerunning resumes; docs/sim gets the
 # reports.
 SIM_WORK ?= sim-work
@@ -132,10 +132,10 @@ SIM_RUN = $(VENV)/bin/rnbf simulate $(SIM_SCENARIOS) --jobs 2 --preset fast
 SIM_OK = rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 6 ]
 sim: setup
 	$(SIM_RUN) --out $(SIM_WORK)/auto --method rnbf,parametric,nominal --trials 5 --latency-ms 200; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/isdf --method isdf --trials 5 --latency-ms 250; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/isdf --method isdf --trials 5 --latency-ms 300; $(SIM_OK)
 	$(SIM_RUN) --out $(SIM_WORK)/tsdf --method tsdf --trials 1 --latency-ms 1000; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/point --method rnbf,isdf,parametric --trials 1 --barrier point --latency-ms 250; $(SIM_OK)
-	$(SIM_RUN) --out $(SIM_WORK)/rnbf-code --method rnbf,isdf,parametric --trials 1 --barrier rnbf-code --latency-ms 250; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/point --method rnbf,isdf,parametric --trials 1 --barrier point --latency-ms 300; $(SIM_OK)
+	$(SIM_RUN) --out $(SIM_WORK)/rnbf-code --method rnbf,isdf,parametric --trials 1 --barrier rnbf-code --latency-ms 300; $(SIM_OK)
 	$(PY) scripts/publish_sim.py $(SIM_WORK)/auto docs/sim
 	for b in isdf tsdf point rnbf-code; do $(PY) scripts/publish_sim.py $(SIM_WORK)/$$b docs/sim/$$b || exit 1; done
 	$(PY) benchmarks/results_page.py --record sim --command "make sim"

@@ -338,6 +338,7 @@ def preset(name: str) -> dict:
 PAPER = preset("paper")  # the paper's network as `rnbf train` runs it by default
 FAST = preset("fast")  # the feature grid (`--preset fast`)
 CPU_PRESET = {"model": {"hidden_layers": 3, "hidden_dim": 64, "concat_layer": 1}, "sampling": {"rays_per_frame": 100}}
+QUERY_SIZES = ((PAPER, "paper size"), (FAST, "fast preset"), (CPU_PRESET, "CPU preset"))
 
 
 def main(argv=None) -> None:
@@ -377,7 +378,7 @@ def main(argv=None) -> None:
         )
         if args.device == "cpu":
             print("queries ...", flush=True)
-            res["query"] = bench_query(PAPER, "paper size") + bench_query(CPU_PRESET, "CPU preset")
+            res["query"] = [row for over, name in QUERY_SIZES for row in bench_query(over, name)]
             print("CBF-QP ...", flush=True)
             res["cbf"] = bench_cbf(PAPER)
             print("barriers ...", flush=True)

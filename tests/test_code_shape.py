@@ -68,7 +68,7 @@ def test_cli_commands_hold_no_library_logic():
 
 def test_only_the_encoding_module_chooses_between_the_encodings():
     """sdf/encoding.py maps `model.encoding` to a class; everywhere else asks the encoding what
-    it can do (its fused form, its own parameters, `numpy_query`), never which one it is."""
+    it can do (its fused form, its numpy form, its own parameters), never which one it is."""
     import re
 
     switch = re.compile(

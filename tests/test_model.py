@@ -195,19 +195,31 @@ def test_query_matches_autograd_and_keeps_no_graph():
     np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-4, atol=1e-6)
 
 
-def test_a_loaded_field_answers_small_batches_like_large_ones():
-    """NeuralField sends a controller's few points through the numpy path: same answers."""
+@pytest.mark.parametrize("encoding", ["pe", "grid"])
+def test_a_loaded_field_answers_small_batches_like_large_ones(encoding):
+    """NeuralField sends a controller's few points through the numpy path: the same answers as
+    torch's fused pass and as autograd. The grid's table is drawn at full scale (its init is
+    1e-4, which would hide a wrong corner, hash or weight) and the points straddle the origin,
+    so negative cells hash too."""
     from rnbf_cli.fields.neural import NeuralField
     from rnbf_cli.sdf.online import query_model
+    from rnbf_cli.sdf.query import SMALL
 
     torch.manual_seed(2)
-    model = SDFModel(ModelConfig())
+    model = SDFModel(ModelConfig(encoding=encoding, grid_log2_table=12, hidden_dim=64, hidden_layers=3))
+    if encoding == "grid":
+        with torch.no_grad():
+            model.embed.table.uniform_(-1.0, 1.0)
     field = NeuralField(model)
-    pts = np.random.default_rng(3).normal(size=(NeuralField.SMALL, 3)).astype(np.float32)
-    s_small, g_small = field.query(pts)
-    s_big, g_big = query_model(model, pts)
-    np.testing.assert_allclose(s_small, s_big, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(g_small, g_big, rtol=1e-4, atol=1e-6)
+    pts = np.random.default_rng(3).normal(size=(SMALL, 3)).astype(np.float32)
+    for n in (1, 7, SMALL):
+        s_small, g_small = field.query(pts[:n])
+        s_big, g_big = query_model(model, pts[:n])
+        s_ref, g_ref = model.sdf_and_grad_reference(torch.from_numpy(pts[:n]), create_graph=False)
+        for s, g in ((s_big, g_big), (s_ref.detach().numpy(), g_ref.numpy())):
+            np.testing.assert_allclose(s_small, s, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(g_small, g, rtol=1e-4, atol=1e-4)
+    assert np.abs(g_small).max() > 0.1  # a gradient the grid's features really shape
     assert field._small is not None  # the small path really served it
 
 

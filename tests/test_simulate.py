@@ -80,6 +80,40 @@ def test_box_scene_parametric_and_rnbf_reach_nominal_collides(box_sim):
     assert gif.n_frames >= by["rnbf"]["duration_s"] + 2.0 - 1 and "movie_box.gif" in report
 
 
+def test_the_trials_log_how_far_the_fields_gradient_at_the_camera_points_out_of_the_plane(box_sim):
+    """Table I's mechanism, logged per tick: |g . up| / |g| of the learned field at the camera, 1 for
+    a field whose nearest surface is the floor, 0 for a wall's; NaN where nothing is learned. The
+    report sets the learned methods' shares over 45 degrees beside their outcomes."""
+    from rnbf_cli.fields.analytic import PlaneField
+    from rnbf_cli.sim.report import floor_pull_lines
+    from rnbf_cli.sim.scenario import load_scenario
+    from rnbf_cli.sim.scenes import load_scene
+    from rnbf_cli.sim.trial import _gradient_up
+    from rnbf_cli.sim.world import World
+
+    sc = load_scenario(BOX)
+    world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
+    state = np.array([0.5, 0.2, 0.3])
+    up, side = world.frame.up, world.frame.e1
+    assert _gradient_up(PlaneField(tuple(up)), world, state) == pytest.approx(1.0)
+    assert _gradient_up(PlaneField(tuple(side)), world, state) == pytest.approx(0.0, abs=1e-6)
+    assert _gradient_up(PlaneField(tuple(up + side)), world, state) == pytest.approx(np.sqrt(0.5), abs=1e-6)
+    assert np.isnan(_gradient_up(None, world, state))
+    _, sim = box_sim
+    by = {t["method"]: t for t in sim["trials"]}
+    z = np.load(by["rnbf"]["files"]["ticks"])
+    assert np.isfinite(z["camera_up"]).all() and (0 <= z["camera_up"]).all() and (z["camera_up"] <= 1).all()
+    assert np.isnan(np.load(by["parametric"]["files"]["ticks"])["camera_up"]).all()
+    assert 0 <= by["rnbf"]["camera_gradient_up_share"] <= 1 and "camera_gradient_up_share" not in by["parametric"]
+    row = {"scenario": "box", "trials": 2, "safe_pct": 100.0, "true_at_camera_m": 0.8}
+    rows = [row | {"method": "rnbf", "reached_pct": 100.0, "gradient_up_pct": 10.0}]
+    assert floor_pull_lines(rows) == []  # isdf did not run: nothing to set beside
+    shown = floor_pull_lines(rows + [row | {"method": "isdf", "reached_pct": 0.0, "gradient_up_pct": 90.0}])
+    hidden = floor_pull_lines(rows + [row | {"method": "isdf", "reached_pct": 100.0, "gradient_up_pct": 12.0}])
+    assert "gap shows" in shown[0] and "isdf safe in 2 and reached in 0 of 2" in shown[0]
+    assert "gap does not show" in hidden[0] and "12 % of its ticks against RNBF's 10 %" in hidden[0]
+
+
 def _slice_truth(out_json: dict, scenario) -> tuple[np.ndarray, np.ndarray]:
     """An export-slice's values, and the scene's true SDF at the same cells (its sidecar's geometry)."""
     from rnbf_cli.sim.scenario import load_scenario

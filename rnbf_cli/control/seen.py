@@ -66,7 +66,7 @@ class SeenSpace:
         self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
         self._dist = None  # metres from each column's centre in the window to the nearest blocked centre
         self._offset = (0, 0)  # the window's first column
-        self._ray_key, self._ray_cache = None, None  # (shape, K) and each pixel's ray: _rays
+        self._ray_key, self._ray_cache, self._fan = None, None, None  # (shape, K), each pixel's ray, a fan of them: _rays
 
     @staticmethod
     def reading_error(cell: float) -> float:
@@ -91,18 +91,15 @@ class SeenSpace:
         picked = good if s == 1 else np.zeros_like(good)
         if s > 1:
             picked[::s, ::s] = good[::s, ::s]
-        picked = picked.ravel()
-        d = np.compress(picked, depth.ravel()).astype(np.float64)  # compress: boolean indexing's rows, faster
         R, C = pose[:3, :3], pose[:3, 3]
         camera = self.frame.to_plane(C[None])[0]
         self._place(camera)
-        sigma = self.noise.expected_std(depth) if self.noise is not None else np.zeros_like(depth)
-        world = np.compress(picked, rays.reshape(-1, 3), axis=0) @ R.T
-        returns = self._returns(C, world, d, np.compress(picked, sigma.ravel()))
+        sigma = self.noise.expected_std(depth).astype(np.float32) if self.noise is not None else np.zeros_like(depth)
+        returns = self._returns(C, R, rays * depth[:, :, None], sigma, picked)
         was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
-        guard = GUARD_M + 3.0 * sigma
-        limit = np.where(good, np.minimum(depth * norm - guard, CARVE_RANGE_M) / norm, 0.0).astype(np.float32)
-        self._carve(limit, pose, K, rays, camera)
+        limit = np.minimum(depth * norm - (GUARD_M + 3.0 * sigma), CARVE_RANGE_M) / norm
+        limit[~good] = 0.0
+        self._carve(limit, pose, K, camera)
         self._hit(returns, was_free)
         self._update(camera)
 
@@ -112,11 +109,14 @@ class SeenSpace:
         key = (shape, K.tobytes())
         if self._ray_key != key:
             v, u = np.mgrid[0 : shape[0], 0 : shape[1]]
-            rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(shape)], -1)
-            self._ray_key, self._ray_cache = key, (rays, np.linalg.norm(rays, axis=-1).astype(np.float32))
+            rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(shape)], -1).astype(np.float32)
+            self._ray_key, self._ray_cache = key, (rays, np.linalg.norm(rays, axis=-1))
+            fan = rays[np.linspace(0, shape[0] - 1, 9).astype(int)][:, np.linspace(0, shape[1] - 1, 9).astype(int)]
+            fan = fan.reshape(-1, 3).astype(np.float64)
+            self._fan = fan / np.linalg.norm(fan, axis=1, keepdims=True)  # unit rays over the image, for _carve's frustum
         return self._ray_cache
 
-    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, rays: np.ndarray, camera: np.ndarray) -> None:
+    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, camera: np.ndarray) -> None:
         """Mark free every voxel of the band whose centre the frame shows free: it projects onto
         a pixel whose ray is free past it (`limit`: the depth along the optical axis up to which
         it is, at most CARVE_RANGE_M along the ray; 0 where the pixel shows nothing). Projective,
@@ -128,9 +128,7 @@ class SeenSpace:
 
         R, C = pose[:3, :3], pose[:3, 3]
         f = self.frame
-        h, w = limit.shape
-        fan = rays[np.linspace(0, h - 1, 9).astype(int)][:, np.linspace(0, w - 1, 9).astype(int)].reshape(-1, 3)
-        ends = C + CARVE_RANGE_M * (fan / np.linalg.norm(fan, axis=1, keepdims=True)) @ R.T
+        ends = C + CARVE_RANGE_M * self._fan @ R.T
         reach = np.vstack([camera[None], f.to_plane(ends)])  # camera: C in the plane
         lo = np.floor((reach.min(0) - self.corner) / self.cell).astype(int) - 2
         hi = np.floor((reach.max(0) - self.corner) / self.cell).astype(int) + 3
@@ -138,24 +136,24 @@ class SeenSpace:
         i1, j1 = min(hi[0], self.n), min(hi[1], self.n)
         if i0 >= i1 or j0 >= j1:
             return
-        up = f.up
         di, dj = R.T @ (self.cell * f.e1), R.T @ (self.cell * f.e2)  # camera-frame steps along a layer
         base = f.origin + (self.corner[0] + (i0 + 0.5) * self.cell) * f.e1 + (self.corner[1] + (j0 + 0.5) * self.cell) * f.e2
+        heights = self.floor_band + (np.arange(self.nz) + 0.5) * self.layer
+        a = (base - C) @ R + heights[:, None] * (R.T @ f.up)  # each layer's centre (i0, j0), camera frame
+        H = np.empty((self.nz, 3, 3))  # (j, i, 1) -> (u w, v w, w): dst x is j, dst y is i
+        H[:, :, 0], H[:, :, 1], H[:, :, 2] = K @ dj, K @ di, a @ K.T
         ii = np.arange(i1 - i0, dtype=np.float32)[:, None] * np.float32(di[2])
         jj = np.arange(j1 - j0, dtype=np.float32)[None, :] * np.float32(dj[2])
-        plane = ii + jj  # a centre's depth along the optical axis, less that of centre (i0, j0)
-        z, free = np.empty_like(plane), np.empty(plane.shape, bool)
-        state = self.state[i0:i1, j0:j1]
+        z = (ii + jj)[None] + a[:, 2, None, None].astype(np.float32)  # each centre's depth along the optical axis
+        seen = np.empty(z.shape, np.float32)  # the free depth behind each centre's pixel
         for k in range(self.nz):
-            a = R.T @ (base + (self.floor_band + (k + 0.5) * self.layer) * up - C)  # centre (i0, j0), camera frame
-            H = K @ np.column_stack([dj, di, a])  # (j, i, 1) -> (u w, v w, w): dst x is j, dst y is i
-            seen = cv2.warpPerspective(
-                limit, H, (j1 - j0, i1 - i0), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0.0
+            cv2.warpPerspective(
+                limit, H[k], (j1 - j0, i1 - i0), dst=seen[k], flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0.0
             )
-            np.add(plane, np.float32(a[2]), out=z)
-            np.less_equal(z, seen, out=free)
-            free &= z > 0  # behind the camera a homography's lookup means nothing
-            np.maximum(state[:, :, k], free.view(np.uint8), out=state[:, :, k])  # UNKNOWN -> FREE; OCCUPIED stays
+        free = ((z <= seen) & (z > 0)).view(np.uint8)  # behind the camera a homography's lookup means nothing
+        state = self.state[i0:i1, j0:j1]
+        layers = cv2.merge(list(free)).reshape(state.shape)  # (i, j, layer), as the state: interleaved at once
+        np.maximum(state, layers, out=state)  # UNKNOWN -> FREE; OCCUPIED stays
 
     def _grid_map(self) -> tuple[np.ndarray, np.ndarray]:
         """(M, off): a world point p lies in voxel floor((p - origin) @ M.T - off)."""
@@ -163,19 +161,25 @@ class SeenSpace:
         off = np.array([self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer])
         return M, off
 
-    def _returns(self, C: np.ndarray, world: np.ndarray, d: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-        """Flat indices of the voxels that this frame's returns (C + d world, `world` per unit
-        depth) land in, above the floor band and up to a cell over the band's top (a voxel as
-        often as returns land in it: an assignment through them counts it once)."""
+    def _returns(self, C: np.ndarray, R: np.ndarray, points: np.ndarray, sigma: np.ndarray, picked: np.ndarray) -> np.ndarray:
+        """Flat indices of the voxels that this frame's `picked` returns (camera-frame `points`,
+        from camera-to-world R, C) land in, above the floor band and up to a cell over the band's
+        top (a voxel as often as returns land in it: an assignment through them counts it once).
+        In float32, through one affine cv2.transform (a third of numpy's (n, 3) x (3, 3) product):
+        a voxel index to 1e-4 of a cell in a 32 m square."""
+        from rnbf_cli.opencv import cv2
+
         M, off = self._grid_map()
-        g = ((C - self.frame.origin) @ M.T - off) + d[:, None] * (world @ M.T)  # in cells, and layers above the floor band
+        to_grid = np.column_stack([M @ R, (C - self.frame.origin) @ M.T - off]).astype(np.float32)
+        g = cv2.transform(points, to_grid)  # in cells, and layers above the floor band
         # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
-        floor = 5.0 * sigma / self.layer  # sigma: the noise's std at each return's depth
-        g = np.compress((g[:, 2] >= floor) & (g[:, 2] < (self.height + self.cell - self.floor_band) / self.layer), g, axis=0)
-        i, j, k = (np.floor(g[:, a]).astype(np.int64) for a in range(3))
-        k = np.minimum(k, self.nz - 1)
+        floor = sigma * np.float32(5.0 / self.layer)  # sigma: the noise's std at each return's depth
+        layer = g[:, :, 2]
+        keep = picked & (layer >= floor) & (layer < (self.height + self.cell - self.floor_band) / self.layer)
+        ijk = np.floor(np.compress(keep.ravel(), g.reshape(-1, 3), axis=0)).astype(np.int64)
+        i, j, k = ijk[:, 0], ijk[:, 1], np.minimum(ijk[:, 2], self.nz - 1)
         m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-        return ((i * self.n + j) * self.nz + k)[m]
+        return np.compress(m, (i * self.n + j) * self.nz + k)
 
     def _hit(self, flat: np.ndarray, was_free: np.ndarray) -> None:
         """A return makes a voxel occupied once HITS_TO_OCCUPY frames put one there. Until then a

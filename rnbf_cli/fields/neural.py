@@ -9,8 +9,6 @@ from rnbf_cli.sdf.model import denormals_flushed
 
 
 class NeuralField:
-    SMALL = 64  # up to this many points, the numpy path (sdf/query.py) is faster than torch
-
     def __init__(self, model, time: float | None = None, label: str = "final"):
         self.model = model.eval()
         self.time = time
@@ -23,11 +21,10 @@ class NeuralField:
             return self._query(np.asarray(points, np.float32).reshape(-1, 3), chunk)
 
     def _query(self, pts: np.ndarray, chunk: int):
-        small = self.model.embed.numpy_query and next(self.model.parameters()).device.type == "cpu"
-        if len(pts) <= self.SMALL and small:  # the numpy path, where it implements the encoding
-            if self._small is None:  # the weights of a loaded run never change: copy them once
-                from rnbf_cli.sdf.query import SmallBatchQuery
+        from rnbf_cli.sdf.query import SMALL, SmallBatchQuery
 
+        if len(pts) <= SMALL and next(self.model.parameters()).device.type == "cpu":
+            if self._small is None:  # the weights of a loaded run never change: copy them once
                 self._small = SmallBatchQuery(self.model)
             return self._small(pts)
         from rnbf_cli.sdf.online import query_model

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from rnbf_cli.config import ModelConfig
@@ -52,8 +53,6 @@ def icosahedron_directions() -> torch.Tensor:
 
 
 class PositionalEmbedding(torch.nn.Module):
-    numpy_query = True  # sdf/query.py's small-batch path implements it
-
     @classmethod
     def from_config(cls, cfg: ModelConfig) -> "PositionalEmbedding":
         return cls(cfg.embed_freqs, cfg.scale_input)
@@ -74,6 +73,9 @@ class PositionalEmbedding(torch.nn.Module):
 
     def fused(self) -> "PEFused":
         return PEFused(self)
+
+    def numpy_form(self) -> "PENumpy":
+        return PENumpy(self)
 
 
 class PEFused:
@@ -121,3 +123,50 @@ class PEFused:
         torch.mul(q_bar, sn, out=ge_bar[:, FD : 2 * FD]).neg_()
         torch.mul(grad_bar, self.scale, out=ge_bar[:, 2 * FD :])
         return ge_bar
+
+
+class PENumpy:
+    """The embedding for sdf/query.py's numpy path, on copies of its buffers: `embed` keeps the
+    sines and cosines of its last call, which `input_grad` then reads."""
+
+    def __init__(self, emb: PositionalEmbedding):
+        self.dirs = emb.dirs.detach().cpu().numpy().astype(np.float32, copy=True)  # (3, 21)
+        self.freqs = emb.freqs.detach().cpu().numpy().astype(np.float32, copy=True)
+        self.scale = np.float32(emb.scale)
+        self.FD = len(self.freqs) * self.dirs.shape[1]
+        self.out_dim = 2 * self.FD + 3
+        self._buffers: dict[int, dict] = {}
+
+    def _buf(self, n: int) -> dict:
+        b = self._buffers.get(n)
+        if b is None:
+            FD = self.FD
+            b = {"arg": np.empty((n, len(self.freqs), self.dirs.shape[1]), np.float32)}
+            b |= {k: np.empty((n, FD), np.float32) for k in ("sn", "cs", "q")}
+            b["emb"] = np.empty((n, self.out_dim), np.float32)
+            self._buffers[n] = b
+        self._last = b
+        return b
+
+    def embed(self, xr: np.ndarray) -> np.ndarray:
+        """(n, E) of origin-relative points: [sin(arg), cos(arg), xs]."""
+        n, FD = xr.shape[0], self.FD
+        b = self._buf(n)
+        xs = xr * self.scale
+        np.multiply((xs @ self.dirs)[:, None, :], self.freqs[None, :, None], out=b["arg"])
+        arg = b["arg"].reshape(n, FD)
+        np.sin(arg, out=b["sn"])
+        np.cos(arg, out=b["cs"])
+        emb = b["emb"]
+        emb[:, :FD], emb[:, FD : 2 * FD], emb[:, 2 * FD :] = b["sn"], b["cs"], xs
+        return emb
+
+    def input_grad(self, g_emb: np.ndarray) -> np.ndarray:
+        """d(sdf)/d(point) from d(sdf)/d(emb) at the last call's points."""
+        b, FD = self._last, self.FD
+        n = g_emb.shape[0]
+        q = b["q"]
+        np.multiply(g_emb[:, :FD], b["cs"], out=q)
+        q -= g_emb[:, FD : 2 * FD] * b["sn"]
+        qf = (q.reshape(n, len(self.freqs), -1) * self.freqs[None, :, None]).sum(1)
+        return self.scale * (qf @ self.dirs.T + g_emb[:, 2 * FD :])

@@ -5,7 +5,7 @@ An encoding is a torch module with
 - `fused()`: its form for the fused passes (sdf/fused.py): `embed`, `input_grad`,
   `grad_adjoint`, `param_backward`, `loss_chunk` and `params`, the parameters it trains itself
   (none for the embedding, the table for the grid);
-- `numpy_query`: whether sdf/query.py's numpy path, the controller's few points, implements it.
+- `numpy_form()`: its form for sdf/query.py's numpy path, the controller's few points: `embed` and `input_grad`.
 Code elsewhere asks these, never which encoding it holds.
 """
 

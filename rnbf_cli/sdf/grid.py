@@ -21,6 +21,7 @@ value, Jacobian and their backward directly.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from rnbf_cli.config import ModelConfig
@@ -43,8 +44,6 @@ def level_cells(coarse: float, fine: float, levels: int) -> list[float]:
 
 
 class GridEncoding(torch.nn.Module):
-    numpy_query = False  # sdf/query.py's small-batch path implements only the embedding
-
     @classmethod
     def from_config(cls, cfg: ModelConfig) -> "GridEncoding":
         return cls(
@@ -61,6 +60,9 @@ class GridEncoding(torch.nn.Module):
 
     def fused(self) -> "GridFused":
         return GridFused(self)
+
+    def numpy_form(self) -> "GridNumpy":
+        return GridNumpy(self)
 
     @property
     def table_bytes(self) -> int:
@@ -236,6 +238,57 @@ class GridFused:
         for k in range(F):
             coef = torch.addcmul(w * eb[:, k], dwg, ge[:, k])  # (8, L, n)
             flat.index_add_(0, (idx + k if k else idx).view(-1), coef.view(-1))
+
+
+class GridNumpy:
+    """The grid for sdf/query.py's numpy path, on a copy of the table: the same corners, hash
+    and smoothstep weights as `GridEncoding.forward`, point-first (a controller asks for a few
+    points, where torch's per-operation cost is most of a call). `embed` keeps its corners'
+    features and weight pieces, which `input_grad` then reads."""
+
+    _BITS = _CORNERS.numpy()  # (8, 3)
+    _AXES = np.arange(3)[None, :]
+
+    def __init__(self, enc: GridEncoding):
+        self.levels, self.features, self.rows = enc.levels, enc.features, enc.rows
+        self.table = enc.table.detach().cpu().numpy().reshape(-1, enc.features).astype(np.float32, copy=True)
+        self.inv_cell = enc.inv_cell.detach().cpu().numpy().astype(np.float32, copy=True)
+        self.scale = np.float32(enc.scale)
+        self.LF = enc.levels * enc.features
+        self.out_dim = enc.out_dim
+        self.primes = np.array(_PRIMES, np.int64)
+        self.offset = (np.arange(enc.levels, dtype=np.int64) * enc.rows)[None, :, None]
+        self._last = None
+
+    def embed(self, xr: np.ndarray) -> np.ndarray:
+        """(n, L*F + 3) of origin-relative points."""
+        n = xr.shape[0]
+        u = xr[:, None, :] * self.inv_cell[None, :, None]  # (n, L, 3)
+        i0 = np.floor(u)
+        t = u - i0
+        s = t * t * (3 - 2 * t)
+        ds = (6 * t * (1 - t)) * self.inv_cell[None, :, None]
+        a = np.stack((1 - s, s), -1)[:, :, self._AXES, self._BITS]  # per corner and axis (n, L, 8, 3)
+        da = np.stack((-ds, ds), -1)[:, :, self._AXES, self._BITS]
+        ic = i0.astype(np.int64)[:, :, None, :] + self._BITS  # (n, L, 8, 3)
+        h = (ic[..., 0] * self.primes[0]) ^ (ic[..., 1] * self.primes[1]) ^ (ic[..., 2] * self.primes[2])
+        f = self.table[(h & (self.rows - 1)) + self.offset]  # (n, L, 8, F)
+        w = a[..., 0] * a[..., 1] * a[..., 2]
+        emb = np.empty((n, self.out_dim), np.float32)
+        emb[:, : self.LF] = np.einsum("nlc,nlcf->nlf", w, f).reshape(n, self.LF)
+        emb[:, self.LF :] = xr * self.scale
+        self._last = (f, a, da)
+        return emb
+
+    def input_grad(self, g_emb: np.ndarray) -> np.ndarray:
+        """d(sdf)/d(point) from d(sdf)/d(emb) at the last call's points."""
+        f, a, da = self._last
+        n = g_emb.shape[0]
+        gc = np.einsum("nlcf,nlf->nlc", f, g_emb[:, : self.LF].reshape(n, self.levels, self.features))
+        dw = np.stack(
+            (da[..., 0] * a[..., 1] * a[..., 2], a[..., 0] * da[..., 1] * a[..., 2], a[..., 0] * a[..., 1] * da[..., 2]), -1
+        )
+        return np.einsum("nlc,nlck->nk", gc, dw) + self.scale * g_emb[:, self.LF :]
 
 
 def grid_memory_mb(levels: int, features: int, log2_table: int) -> float:

@@ -2,14 +2,19 @@
 
 At these sizes torch's per-operation overhead dominates, so the network is evaluated with numpy
 on weights copied once (`refresh()` after training steps), into buffers allocated once per batch
-size: a call allocates nothing but its outputs. The same function as sdf/fused.py's forward
-(tests/test_model.py compares them), written with numpy's primitives.
+size. The encoding's own numpy form (`numpy_form()`: sdf/embedding.py, sdf/grid.py) embeds the
+points and turns the embedding's gradient into the point's. The same function as sdf/fused.py's
+forward (tests/test_model.py compares them), written with numpy's primitives.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+# Up to this many points the numpy path is the faster: on a 2-core AMD EPYC (Zen 5) it crosses
+# torch's fused pass near 24 points on the paper's network, near 100 on the fast preset's.
+SMALL = 24
 
 
 class SmallBatchQuery:
@@ -30,9 +35,7 @@ class SmallBatchQuery:
             self.w_out = f32(m.out.weight)[0] * np.float32(m.arch.scale_output)
             self.b_out = np.float32(f32(m.out.bias)[0] * m.arch.scale_output)
             self.origin = f32(m.origin)
-            self.dirs = f32(m.embed.dirs)  # (3, 21)
-            self.freqs = f32(m.embed.freqs)
-        self.scale = np.float32(m.embed.scale)
+            self.encoding = m.embed.numpy_form()
         self.arch = m.arch  # the one description of the network (sdf/architecture.py)
         self.beta = np.float32(m.arch.beta)
         self._buffers.clear()
@@ -40,22 +43,14 @@ class SmallBatchQuery:
     def _buf(self, n: int) -> dict:
         b = self._buffers.get(n)
         if b is None:
-            F21 = len(self.freqs) * self.dirs.shape[1]
-            K = self.Ws[0].shape[0]
-            E = 2 * F21 + 3
+            K, E = self.Ws[0].shape[0], self.encoding.out_dim
             b = {
-                "arg": np.empty((n, len(self.freqs), self.dirs.shape[1]), np.float32),
-                "emb": np.empty((n, E), np.float32),
                 "cat": np.empty((n, K + E), np.float32),
                 "z": [np.empty((n, K), np.float32) for _ in self.Ws],
                 "e": np.empty((n, K), np.float32),
                 "d1": [np.empty((n, K), np.float32) for _ in self.Ws],
                 "h": np.empty((n, K), np.float32),
                 "u": np.empty((n, K), np.float32),
-                "gin": np.empty((n, K + E), np.float32),
-                "sn": np.empty((n, F21), np.float32),
-                "cs": np.empty((n, F21), np.float32),
-                "q": np.empty((n, F21), np.float32),
             }
             self._buffers[n] = b
         return b
@@ -67,20 +62,14 @@ class SmallBatchQuery:
             out = [self(p[i : i + self.max_batch]) for i in range(0, n, self.max_batch)]
             return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
         b = self._buf(n)
-        xs = (p - self.origin) * self.scale
-        sdf = self._forward(xs, b)
-        grad = self._input_gradient(b)
+        emb = self.encoding.embed(p - self.origin)
+        sdf = self._forward(emb, b)
+        grad = self.encoding.input_grad(self._embedding_gradient(n, b))
         return sdf.astype(np.float32, copy=False), grad.astype(np.float32, copy=False)
 
-    def _forward(self, xs: np.ndarray, b: dict) -> np.ndarray:
+    def _forward(self, emb: np.ndarray, b: dict) -> np.ndarray:
         """The value; keeps each layer's activation derivative in b["d1"] for the gradient."""
-        n, K, F21 = xs.shape[0], self.Ws[0].shape[0], b["sn"].shape[1]
-        np.multiply((xs @ self.dirs)[:, None, :], self.freqs[None, :, None], out=b["arg"])
-        arg = b["arg"].reshape(n, F21)
-        np.sin(arg, out=b["sn"])
-        np.cos(arg, out=b["cs"])
-        emb = b["emb"]
-        emb[:, :F21], emb[:, F21 : 2 * F21], emb[:, 2 * F21 :] = b["sn"], b["cs"], xs
+        K = self.Ws[0].shape[0]
         h = emb
         for layer, (WT, bias) in enumerate(zip(self.WsT, self.bs)):
             if self.arch.takes_embedding(layer):
@@ -112,9 +101,9 @@ class SmallBatchQuery:
         d1[neg] *= e[neg]  # sigmoid(beta z) for z < 0 is e / (1 + e)
         return hh
 
-    def _input_gradient(self, b: dict) -> np.ndarray:
-        """d(sdf)/d(point): the layers walked back once, then through the embedding."""
-        n, K, F21 = b["emb"].shape[0], self.Ws[0].shape[0], b["sn"].shape[1]
+    def _embedding_gradient(self, n: int, b: dict) -> np.ndarray:
+        """d(sdf)/d(emb): the layers walked back once, the embedding's share at every layer that takes it."""
+        K = self.Ws[0].shape[0]
         g = np.broadcast_to(self.w_out, (n, K))
         g_emb = None
         for layer in range(len(self.Ws) - 1, -1, -1):
@@ -125,9 +114,4 @@ class SmallBatchQuery:
                 g_emb = ge if g_emb is None else g_emb + ge
             else:
                 g = gin
-        g_emb = g if g_emb is None else g_emb + g
-        q = b["q"]
-        np.multiply(g_emb[:, :F21], b["cs"], out=q)
-        q -= g_emb[:, F21 : 2 * F21] * b["sn"]
-        qf = (q.reshape(n, len(self.freqs), -1) * self.freqs[None, :, None]).sum(1)
-        return self.scale * (qf @ self.dirs.T + g_emb[:, 2 * F21 :])
+        return g if g_emb is None else g_emb + g

@@ -89,12 +89,21 @@ class LearnedField(OnlineMap):
         self.warmup = cfg.train.warmup_iters
         self.sdf = OnlineSDF(cfg, intrinsics, up=np.asarray(up, float))
         # a delayed update: the controller holds a copy until it lands; else the live model
-        self.published = copy.deepcopy(self.sdf.served).eval() if self.delayed else self.sdf.served
+        self.published = self._publishable()
         self.snapshots: list[dict] = []  # {"time", "update", "model"}: the field as it was
+
+    def _publishable(self):
+        """A delayed update's result is a fixed copy, served as a loaded field is (fields/neural.py:
+        a controller's few points through the numpy path); else the live model."""
+        from rnbf_cli.fields.neural import NeuralField
+
+        return NeuralField(copy.deepcopy(self.sdf.served)) if self.delayed else self.sdf.served
 
     def query(self, points):
         from rnbf_cli.sdf.online import query_model
 
+        if self.delayed:
+            return self.published.query(points)
         return query_model(self.published, points)  # the live weights: no cached small-batch copy
 
     def _add(self, frame) -> None:
@@ -103,7 +112,7 @@ class LearnedField(OnlineMap):
     def _step(self):
         for _ in range(1 + (self.warmup if self.updates == 0 else 0)):
             self.sdf.step()
-        return copy.deepcopy(self.sdf.served).eval() if self.delayed else self.sdf.served
+        return self._publishable()
 
     def _after(self, t: float) -> None:
         if t + 1e-9 >= len(self.snapshots) * SNAPSHOT_EVERY_S:

@@ -76,6 +76,8 @@ def table(trials: list[dict], scenarios: list[str], methods: list[str], failed: 
             dur = [t["duration_s"] for t in ts if t["duration_s"] is not None]
             err = [t["sdf_error_mean_m"] for t in ts if t.get("sdf_error_mean_m") is not None]
             steps = [t["sdf_step_ms_median"] for t in ts if t.get("sdf_step_ms_median") is not None]
+            up = [t["camera_gradient_up_share"] for t in ts if t.get("camera_gradient_up_share") is not None]
+            cam = [t["true_at_camera_median_m"] for t in ts if t.get("true_at_camera_median_m") is not None]
             outcomes = {o: sum(t["outcome"] == o for t in ts) for o in OUTCOMES[:4]}
             rows.append(
                 {
@@ -92,9 +94,45 @@ def table(trials: list[dict], scenarios: list[str], methods: list[str], failed: 
                     "outcomes": outcomes | {"refused": refused, "failed": len(gone) - refused},
                     "sdf_error_mean_m": float(np.mean(err)) if err else None,
                     "sdf_step_ms": float(np.median(steps)) if steps else None,
+                    "gradient_up_pct": 100.0 * float(np.mean(up)) if up else None,
+                    "true_at_camera_m": float(np.median(cam)) if cam else None,
                 }
             )
     return rows
+
+
+def floor_pull_lines(rows: list[dict]) -> list[str]:
+    """Table I's mechanism, measured: per learned method over all its rows, its safe and reached
+    trials, and how often its field's gradient at the camera pointed over 45 degrees out of the
+    plane (the floor the nearest surface it knows) beside the true distance there. Only where
+    both rnbf and isdf ran."""
+    per = {}
+    for m in ("rnbf", "isdf"):
+        rs = [r for r in rows if r["method"] == m and r.get("gradient_up_pct") is not None]
+        if not rs:
+            return []
+        n = sum(r["trials"] for r in rs)
+        safe = sum(r["safe_pct"] * r["trials"] / 100 for r in rs)
+        reached = sum(r["reached_pct"] * r["trials"] / 100 for r in rs)
+        per[m] = (n, safe, reached, float(np.mean([r["gradient_up_pct"] for r in rs])))
+    cam = [r["true_at_camera_m"] for r in rows if r.get("true_at_camera_m") is not None]
+    text = "; ".join(
+        f"{m} safe in {safe:.0f} and reached in {reached:.0f} of {n}, its gradient at the camera over 45 degrees "
+        f"out of the plane at {up:.0f} % of the moving ticks"
+        for m, (n, safe, reached, up) in per.items()
+    )
+    (n_r, _, reached_r, up_r), (n_i, _, reached_i, up_i) = per["rnbf"], per["isdf"]
+    gap = reached_r / n_r - reached_i / n_i >= 0.5  # Table I: 100 against 0
+    why = (
+        "Table I's gap shows."
+        if gap
+        else "Table I's gap does not show. The floor binds iSDF's barrier only where it is the nearest surface "
+        "from the camera (there cos(elevation) is near 0 and h near -0.46); along these routes a wall or an "
+        f"obstacle is mostly nearer (the true distance at the camera, each row's median, {min(cam):.2f}-"
+        f"{max(cam):.2f} m), and iSDF's gradient points out of the plane at {up_i:.0f} % of its ticks against "
+        f"RNBF's {up_r:.0f} %."
+    )
+    return [f"Measured under this barrier: {text}. {why}", ""]
 
 
 def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
@@ -229,6 +267,7 @@ def _notes(rows: list[dict], o: dict, names: list[str]) -> list[str]:
             TABLE_I_NOTE,
             "",
         ]
+    lines += floor_pull_lines(rows)
     lines += [
         "Safe: no obstacle surface (the floor excluded) inside the robot's cylinder at any tick; a "
         "collision ends the trial. Reached: within the goal tolerance before the timeout. Duration: from "

@@ -109,6 +109,7 @@ def online_map(method: str, scenario: Scenario, opts: TrialOptions):
     return kind(cfg, scenario.camera.intrinsics, scenario.up, wall=opts.clock == "wall", latency_s=opts.latency_ms / 1e3)
 
 
+FLOOR_PULL = math.sqrt(0.5)  # a gradient over 45 degrees out of the plane: the floor nearer than any obstacle
 TICK_KEYS = (
     "t",
     "x",
@@ -128,6 +129,7 @@ TICK_KEYS = (
     "updates",
     "filter_ms",
     "seen_clear",
+    "camera_up",
 )
 # beside them in ticks.npz: "axis_true" (ticks, heights), the true distance at each height of the
 # robot's axis ("axis_heights", World.axis), from which the summary's `closest` is read
@@ -262,6 +264,7 @@ class Trial:
         est = _learned_distance(self.learned, self.world, self.state)
         # the seen barrier's memory: how far the robot's body is from space not seen free (NaN without one)
         seen = self.memory.distance(self.state[:2])[0] - self.sc.robot.radius if self.memory is not None else math.nan
+        camera_up = _gradient_up(self.learned, self.world, self.state)
         vals = (
             t,
             *self.state,
@@ -277,6 +280,7 @@ class Trial:
             self.learned.updates if self.learned else 0,
             fms,
             seen,
+            camera_up,
         )
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
@@ -356,6 +360,17 @@ def _learned_distance(learned, world: World, state) -> float:
     return float(np.min(s))
 
 
+def _gradient_up(learned, world: World, state) -> float:
+    """How far out of the plane the learned field's gradient at the camera points: |g . up| / |g|,
+    1 where the floor is the nearest surface it knows (what binds iSDF under `rnbf-code`, Table I's
+    finding); NaN for the methods that learn nothing."""
+    if learned is None:
+        return math.nan
+    _, g = learned.query(world.camera_pose(state)[:3, 3][None].astype(np.float32))
+    norm = float(np.linalg.norm(g[0]))
+    return abs(float(g[0] @ world.frame.up)) / norm if norm > 0 else math.nan
+
+
 def closest_approach(ticks: dict, scenario: Scenario) -> dict:
     """Where the robot came nearest an obstacle (its contact, when it collided): the tick, the
     clearance, the heights above the floor at which the obstacle lay inside the robot's cylinder
@@ -412,5 +427,8 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
             "sdf_error_mean_m": float(np.mean(err)) if err.size else None,
             "sdf_error_max_m": float(np.max(err)) if err.size else None,
             "sdf_signed_error_mean_m": float(np.mean((ticks["est"] - ticks["true"])[near])) if err.size else None,
+            # the moving ticks where the field's gradient at the camera pointed over 45 degrees out of the plane
+            "camera_gradient_up_share": float(np.mean(ticks["camera_up"][moving] > FLOOR_PULL)) if moving.any() else None,
+            "true_at_camera_median_m": float(np.median(ticks["true_camera"][moving])) if moving.any() else None,
         }
     return out
