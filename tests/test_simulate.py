@@ -112,6 +112,12 @@ def test_the_trials_log_how_far_the_fields_gradient_at_the_camera_points_out_of_
     hidden = floor_pull_lines(rows + [row | {"method": "isdf", "reached_pct": 100.0, "gradient_up_pct": 12.0}])
     assert "gap shows" in shown[0] and "isdf safe in 2 and reached in 0 of 2" in shown[0]
     assert "gap does not show" in hidden[0] and "12 % of its ticks against RNBF's 10 %" in hidden[0]
+    own = [
+        r | {"scenario": "hospital-1-column"}
+        for r in rows + [row | {"method": "isdf", "reached_pct": 0.0, "gradient_up_pct": 40.0}]
+    ]
+    assert "On Table I's scenario (hospital-1-column): rnbf safe in 100 % and reached in 100 % of 2" in floor_pull_lines(own)[0]
+    assert "isdf safe in 100 % and reached in 0 % of 2 (out of the plane at 40 %)" in floor_pull_lines(own)[0]
 
 
 def _slice_truth(out_json: dict, scenario) -> tuple[np.ndarray, np.ndarray]:

@@ -47,8 +47,9 @@ TABLE_I_NOTE = (
     "field at the camera times the cosine of its gradient's elevation, read every 0.5 s at the last trained "
     "frame's pose. iSDF's field keeps the floor as a surface, so near it the gradient tilts up and its in-plane "
     "part, normalised to unit length, is short and erratic; RNBF's has no floor, and its gradient points away "
-    "from walls and obstacles. `make sim` runs that loop once per method and scenario (docs/sim/rnbf-code); "
-    "its rows say whether these scenes show the gap. Under `point`, `body` and `seen` the floor binds "
+    "from walls and obstacles. `make sim` runs that loop once per method and scenario (docs/sim/rnbf-code), "
+    "where a paragraph measured from its trials says whether these scenes show the gap, and why. Under "
+    "`point`, `body` and `seen` the floor binds "
     "nothing (1.1 m below the camera, beyond radius plus margin; `body` and `seen` stop above it). Ours, not "
     "the paper's: the scenes, routes and timeouts, hence the durations; the number of trials; the update "
     "time (the preset's on this CPU, through `--latency-ms`, not a GPU's), which the 0.5 s hold and the "
@@ -104,8 +105,8 @@ def table(trials: list[dict], scenarios: list[str], methods: list[str], failed: 
 def floor_pull_lines(rows: list[dict]) -> list[str]:
     """Table I's mechanism, measured: per learned method over all its rows, its safe and reached
     trials, and how often its field's gradient at the camera pointed over 45 degrees out of the
-    plane (the floor the nearest surface it knows) beside the true distance there. Only where
-    both rnbf and isdf ran."""
+    plane (the floor the nearest surface it knows) beside the true distance there; then Table
+    I's own scenario alone. Only where both rnbf and isdf ran."""
     per = {}
     for m in ("rnbf", "isdf"):
         rs = [r for r in rows if r["method"] == m and r.get("gradient_up_pct") is not None]
@@ -124,14 +125,22 @@ def floor_pull_lines(rows: list[dict]) -> list[str]:
     (n_r, _, reached_r, up_r), (n_i, _, reached_i, up_i) = per["rnbf"], per["isdf"]
     gap = reached_r / n_r - reached_i / n_i >= 0.5  # Table I: 100 against 0
     why = (
-        "Table I's gap shows."
+        "Over all scenarios Table I's gap shows."
         if gap
-        else "Table I's gap does not show. The floor binds iSDF's barrier only where it is the nearest surface "
-        "from the camera (there cos(elevation) is near 0 and h near -0.46); along these routes a wall or an "
-        f"obstacle is mostly nearer (the true distance at the camera, each row's median, {min(cam):.2f}-"
+        else "Over all scenarios Table I's gap does not show. The floor binds iSDF's barrier only where it is the "
+        "nearest surface from the camera (there cos(elevation) is near 0 and h near -0.46); along these routes a "
+        f"wall or an obstacle is mostly nearer (the true distance at the camera, each row's median, {min(cam):.2f}-"
         f"{max(cam):.2f} m), and iSDF's gradient points out of the plane at {up_i:.0f} % of its ticks against "
         f"RNBF's {up_r:.0f} %."
     )
+    own = {r["method"]: r for r in rows if r["scenario"] == PAPER_SCENARIO and r["method"] in per}
+    if len(own) == 2:
+        said = [
+            f"{m} safe in {r['safe_pct']:.0f} % and reached in {r['reached_pct']:.0f} % of {r['trials']} "
+            f"(out of the plane at {r['gradient_up_pct']:.0f} %)"
+            for m, r in own.items()
+        ]
+        why += f" On Table I's scenario ({PAPER_SCENARIO}): " + "; ".join(said) + "."
     return [f"Measured under this barrier: {text}. {why}", ""]
 
 
