@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from rnbf_cli.sdf.model import denormals_flushed
+from rnbf_cli.sdf.query import SMALL, SmallBatchQuery
 
 
 class NeuralField:
@@ -21,8 +22,6 @@ class NeuralField:
             return self._query(np.asarray(points, np.float32).reshape(-1, 3), chunk)
 
     def _query(self, pts: np.ndarray, chunk: int):
-        from rnbf_cli.sdf.query import SMALL, SmallBatchQuery
-
         if len(pts) <= SMALL and next(self.model.parameters()).device.type == "cpu":
             if self._small is None:  # the weights of a loaded run never change: copy them once
                 self._small = SmallBatchQuery(self.model)

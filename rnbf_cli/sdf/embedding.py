@@ -136,6 +136,7 @@ class PENumpy:
         self.FD = len(self.freqs) * self.dirs.shape[1]
         self.out_dim = 2 * self.FD + 3
         self._buffers: dict[int, dict] = {}
+        self._last: dict | None = None  # the last call's buffers, which input_grad reads
 
     def _buf(self, n: int) -> dict:
         b = self._buffers.get(n)
