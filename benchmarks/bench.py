@@ -257,7 +257,7 @@ def bench_barriers(sizes: dict[str, dict], reps: int = 400) -> list[dict]:
         per_frame.append(time.perf_counter() - t)
     integrate_s = statistics.median(per_frame[1:])
     ticks_per_frame = TrialOptions().rate / sc.camera.rate  # simulate's controller ticks per frame
-    mem_mb = (mem.state.nbytes + mem.hits.nbytes + mem._dist.nbytes) / 1e6
+    mem_mb = mem.nbytes / 1e6
     rows = []
     state, u_nom = np.array([x0 + 2.0, y0 + 0.05, 0.1]), np.array([0.5, 0.2])
     for size, over in sizes.items():

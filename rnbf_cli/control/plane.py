@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -23,8 +24,9 @@ class PlanarFrame:
         e1, e2 = plane_axes(up)
         return cls(np.asarray(origin, float), e1, e2)
 
-    @property
+    @cached_property
     def up(self) -> np.ndarray:
+        """e1 x e2, once: np.cross costs tens of microseconds, and the controller asks every tick."""
         return np.cross(self.e1, self.e2)
 
     def to_world(self, xi) -> np.ndarray:

@@ -13,8 +13,8 @@ every voxel of the band from just above the floor to `band_top`:
 - unknown: neither.
 A column of the plane is clear when every voxel of it and of its eight neighbours is free.
 `distance(xi)` is the distance from a planar point to the nearest column that is not clear,
-bilinear over the exact Euclidean
-distance transform of the column grid, less the worst error of that reading (sqrt 2 cells:
+bilinear over the exact Euclidean distances of the four column centres around it to the
+nearest blocked centre, less the worst error of that reading (sqrt 2 cells:
 half a diagonal from a blocked column's centre to its corner, and half one for the bilinear
 reading of a 1-Lipschitz distance, whose weights times the distances to the four centres peak
 at a cell's middle). So
@@ -41,6 +41,8 @@ STEP_JUMP = 0.6  # a pixel at a depth step sees its 3 x 3 neighbourhood span thi
 RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (a 128 x 80 camera: all)
 HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lands once, a surface every frame
 WINDOW_M = 6.0  # the square around the camera whose distances the controller reads (3 m either way: 3 s at 1 m/s)
+_SQUARE = np.ones((3, 3), np.uint8)  # a pixel's 3 x 3 neighbourhood, for OpenCV's filters
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)  # a column's four neighbours
 
 
 class SeenSpace:
@@ -64,7 +66,8 @@ class SeenSpace:
         self.corner = None  # planar coordinates of the grid's lower corner, set by the first frame
         self.state = np.zeros((self.n, self.n, self.nz), np.uint8)
         self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
-        self._dist = None  # metres from each column's centre in the window to the nearest blocked centre
+        self._clear = None  # the window's clear columns (its border blocked), as the frame left them: _update
+        self._rim = None  # (k, 2) window indices (i, j) of the blocked columns beside a clear one
         self._offset = (0, 0)  # the window's first column
         self._ray_key, self._ray_cache, self._fan = None, None, None  # (shape, K), each pixel's ray, a fan of them: _rays
 
@@ -76,6 +79,12 @@ class SeenSpace:
     @property
     def error(self) -> float:
         return self.reading_error(self.cell)
+
+    @property
+    def nbytes(self) -> int:
+        """What the memory holds: its voxels' states and hit counts, and the window last read."""
+        window = 0 if self._clear is None else self._clear.nbytes + self._rim.nbytes
+        return self.state.nbytes + self.hits.nbytes + window
 
     def _place(self, xy) -> None:
         if self.corner is None:
@@ -223,7 +232,7 @@ class SeenSpace:
             for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
                 free &= state[:, :, k] == FREE
         free = free.astype(np.uint8)
-        return cv2.erode(free, np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
+        return cv2.erode(free, _SQUARE, borderValue=0).astype(bool)
 
     def region_of(self, xy) -> np.ndarray:
         """The clear columns (columns_clear) joined to the column at planar xy through clear
@@ -239,8 +248,12 @@ class SeenSpace:
         return labels == labels[i, j]
 
     def _update(self, centre) -> None:
-        """The distance transform of the WINDOW_M square around `centre` (what the controller reads
-        until the next frame), its border taken as blocked: beyond it nothing is known."""
+        """The clear columns of the WINDOW_M square around `centre` (what the controller reads
+        until the next frame), its border taken as blocked: beyond it nothing is known. Of the
+        blocked columns only the rim is kept, those beside a clear one: the nearest blocked
+        centre to a clear column is always on it (a blocked centre with no clear neighbour has
+        a blocked one nearer). `distance` takes the few distances it reads from the rim, exact
+        as a Euclidean distance transform of the window, in a fraction of the transform's time."""
         from rnbf_cli.opencv import cv2
 
         w = int(round(WINDOW_M / 2 / self.cell))
@@ -249,21 +262,34 @@ class SeenSpace:
         clear = self.columns_clear(self.state[i0:i1, j0:j1]).astype(np.uint8)
         clear[[0, -1], :] = 0
         clear[:, [0, -1]] = 0
-        self._dist = cv2.distanceTransform(clear, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64) * self.cell
-        self._offset = (i0, j0)
+        beside = cv2.dilate(clear, _CROSS)
+        rim = cv2.findNonZero((beside > clear).view(np.uint8))  # blocked, a clear column beside it: (j, i)
+        self._rim = np.zeros((0, 2), np.int32) if rim is None else rim.reshape(-1, 2)[:, ::-1]
+        self._clear, self._offset = clear, (i0, j0)
+
+    def _centres_distance(self, i: int, j: int) -> np.ndarray:
+        """Metres from the centres of window columns (i, j), (i+1, j), (i, j+1), (i+1, j+1) to the
+        nearest blocked centre: 0 for a blocked column, else the nearest on the rim. In float32
+        before metres, as an exact distance transform gives it (the sqrt of an integer square)."""
+        ii, jj = np.array([i, i + 1, i, i + 1], np.int32), np.array([j, j, j + 1, j + 1], np.int32)
+        rim = self._rim
+        if not len(rim):  # no clear column in the window
+            return np.zeros(4)
+        sq = (rim[None, :, 0] - ii[:, None]) ** 2 + (rim[None, :, 1] - jj[:, None]) ** 2
+        d = np.where(self._clear[ii, jj] > 0, np.sqrt(sq.min(1).astype(np.float32)), np.float32(0.0))
+        return d.astype(np.float64) * self.cell
 
     def distance(self, xi) -> tuple[float, np.ndarray]:
         """A lower bound on the planar distance from xi to anything not seen free in the band,
         and its gradient (bilinear over the column grid; 0 and no gradient off the grid)."""
-        if self._dist is None:
+        if self._clear is None:
             return -self.error, np.zeros(2)
-        D = self._dist
         g = (np.asarray(xi, float) - self.corner) / self.cell - 0.5 - np.asarray(self._offset)
         i, j = int(math.floor(g[0])), int(math.floor(g[1]))
-        if not (0 <= i < D.shape[0] - 1 and 0 <= j < D.shape[1] - 1):
+        if not (0 <= i < self._clear.shape[0] - 1 and 0 <= j < self._clear.shape[1] - 1):
             return -self.error, np.zeros(2)
         fx, fy = g[0] - i, g[1] - j
-        d00, d10, d01, d11 = D[i, j], D[i + 1, j], D[i, j + 1], D[i + 1, j + 1]
+        d00, d10, d01, d11 = self._centres_distance(i, j)
         val = d00 * (1 - fx) * (1 - fy) + d10 * fx * (1 - fy) + d01 * (1 - fx) * fy + d11 * fx * fy
         gx = ((d10 - d00) * (1 - fy) + (d11 - d01) * fy) / self.cell
         gy = ((d01 - d00) * (1 - fx) + (d11 - d10) * fx) / self.cell
@@ -278,14 +304,13 @@ def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -
     neighbour's: along the step such pixels come in runs that fool the median, and they repeat
     frame after frame. As hits they are obstacles in free space; as rays they would carve the
     near surface's rim. A slanted surface (the floor at a grazing angle) changes steadily and
-    keeps its pixels."""
+    keeps its pixels. `depth`: float32 metres, 0 where none (no NaN), as integrate cleans it."""
     from rnbf_cli.opencv import cv2
 
-    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    d = depth
     med = cv2.medianBlur(d, 3)
-    kernel = np.ones((3, 3), np.uint8)
-    hi = cv2.dilate(d, kernel)
-    lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)), kernel)  # no reading: not a neighbour
+    hi = cv2.dilate(d, _SQUARE)
+    lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)), _SQUARE)  # no reading: not a neighbour
     return (np.abs(d - med) > 0.05 + jump * d) | ((d > 0) & (hi - np.minimum(lo, d) > 0.05 + step * d))
 
 
