@@ -227,3 +227,39 @@ def test_goal_input_drives_the_point_to_the_goal():
         ticks += 1
     assert np.linalg.norm(state[:2] - goal) < 0.1
     assert ticks * dt < 1.3 * np.linalg.norm(goal) / 0.5 + 3.0  # a straight run plus the turn
+
+
+def test_the_step_guard_keeps_the_body_out_of_a_funnel_that_the_linearised_qp_drives_into():
+    """A memory whose free space is a funnel narrowing below the body's width, the goal at its
+    closed end. The distance to its walls has a ridge along the funnel's axis, where the
+    gradient flips: the QP's turns (nearly free at the trials' 1e-4 turning weight) alternate
+    across it, and the linearised constraint, met at every tick, takes the body into the walls.
+    With the barrier's certificate the filter checks each input one exact step ahead: the
+    certified clearance never goes below 0, nor does its bound along each tick's swept path."""
+    from rnbf_cli.control.barrier import BodyBarrier, PointBarrier
+    from rnbf_cli.control.seen import FREE, SeenBarrier, SeenSpace
+    from rnbf_cli.control.unicycle import goal_input
+
+    frame = PlanarFrame.from_up([0, 0, 1], [0, 0, 0])
+    mem = SeenSpace(frame, height=0.5, half_size_m=3.0)
+    mem._place(np.zeros(2))
+    c = mem.column_centres()
+    mem.state[:] = FREE
+    mem.state[(np.abs(c[..., 1]) > np.maximum(0.32, 1.2 - 0.4 * c[..., 0])) | (c[..., 0] > 2.5)] = 0
+    mem._update(np.zeros(2))
+    seen = SeenBarrier(mem, PointBarrier(frame, 1.0, 0.4), BodyBarrier.cylinder(frame, 0.3, 1.0, 0.1))
+    uncertified = lambda field, xi: seen(field, xi)  # noqa: E731  the same barrier, no certificate
+    cfg = CBFConfig(margin=0.1, v_min=0.0, w_weight=1e-4, deadlock_turn=0.75)
+    far = PlaneField(normal=(-1.0, 0.0, 0.0), offset=50.0)  # the field at the camera: nothing near
+    dt, goal, worst = 1.0 / cfg.rate, np.array([2.4, 0.0]), {}
+    for name, barrier in (("plain", uncertified), ("guarded", seen)):
+        filt, state, worst[name], guarded = SafetyFilter(far, frame, cfg, barrier), np.array([-1.5, 0.05, 0.0]), np.inf, 0
+        for _ in range(400):
+            st = filt(state, np.clip(goal_input(state, goal, 0.5, dt), cfg.lo, cfg.hi))
+            nxt = step(state, st.u, dt, cfg.a)
+            c0, c1 = seen.certified(state[:2])[0], seen.certified(nxt[:2])[0]
+            worst[name] = min(worst[name], c1, (c0 + c1 - math.hypot(st.u[0], cfg.a * st.u[1]) * dt) / 2)
+            state, guarded = nxt, guarded + st.guarded
+        assert (guarded > 0) == (name == "guarded")
+    assert worst["plain"] < -0.1  # the body well inside the walls
+    assert worst["guarded"] >= 0.0

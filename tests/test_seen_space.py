@@ -170,34 +170,39 @@ def test_the_memory_stops_below_the_slab_the_point_barrier_covers():
     assert band_top(top, 0.6, r, m) == top
 
 
-def test_the_memory_reads_a_lower_bound_on_the_distance_to_every_column_not_clear():
-    """Random blocked columns on a small grid, random points: the memory's reading never exceeds
-    the exact distance from the point to the nearest square of a column not clear (brute force).
-    Its error allowance is sqrt 2 cells: half a diagonal to a blocked square's corner, and half
-    one for the bilinear reading of a 1-Lipschitz distance (the weights times the distances to
-    the four centres peak there, at a cell's middle). Half the points lie between four centres,
-    where the reading is worst: it exceeds the exact distance there by over half a cell."""
+def test_the_memory_reads_the_exact_distance_to_every_column_not_clear():
+    """Random blocked columns on a small grid, random points: the memory's reading is the exact
+    distance from the point to the nearest square of a column not clear, the window's border
+    included (brute force over every such square), and its gradient the unit vector away from
+    that square; a point in a column not clear reads 0. Half the points lie on column corners,
+    where the squares meet."""
     from rnbf_cli.control.plane import PlanarFrame
     from rnbf_cli.control.seen import FREE, SeenSpace
 
     rng = np.random.default_rng(0)
     mem = SeenSpace(PlanarFrame.from_up([0, 0, 1], [0, 0, 0]), height=0.5, half_size_m=1.6)
     mem._place(np.zeros(2))
-    worst = 0.0
+    inside = 0
     for _ in range(6):
         mem.state[:] = FREE
-        blocked = rng.random((mem.n, mem.n)) < 0.004
-        mem.state[blocked] = 0
+        mem.state[rng.random((mem.n, mem.n)) < 0.004] = 0
         mem._update(np.zeros(2))
         clear = mem.columns_clear()
+        clear[[0, -1], :] = clear[:, [0, -1]] = False  # the window's border: the whole grid here
         lo = mem.corner + np.argwhere(~clear) * mem.cell  # the squares not clear: lower corners
         pts = rng.uniform(-1.2, 1.2, (400, 2))
-        pts[::2] = mem.corner + np.round((pts[::2] - mem.corner) / mem.cell) * mem.cell  # between four centres
+        pts[::2] = mem.corner + np.round((pts[::2] - mem.corner) / mem.cell) * mem.cell  # on corners
         for p in pts:
-            nearest = np.clip(p, lo, lo + mem.cell)  # the closest point of each square
-            exact = np.min(np.linalg.norm(nearest - p, axis=1))
-            d, _ = mem.distance(p)
-            assert d <= exact + 1e-9
-            worst = max(worst, d + mem.error - exact)
-    assert mem.error == pytest.approx(np.sqrt(2) * mem.cell)
-    assert 0.5 * mem.cell < worst <= mem.error
+            away = p - np.clip(p, lo, lo + mem.cell)  # from the closest point of each square
+            exact = np.min(np.linalg.norm(away, axis=1))
+            d, g = mem.distance(p)
+            assert d == pytest.approx(exact, abs=1e-12)
+            i, j = np.floor((p - mem.corner) / mem.cell).astype(int)
+            if not clear[i, j]:
+                inside += 1
+                assert d == 0.0 and not np.any(g)
+            elif exact > 1e-9:  # away from one of the nearest squares (several tie on a corner)
+                nearest = away[np.linalg.norm(away, axis=1) < exact + 1e-12]
+                assert np.linalg.norm(g) == pytest.approx(1.0)
+                assert np.max(nearest @ g) / exact == pytest.approx(1.0)
+    assert inside > 0

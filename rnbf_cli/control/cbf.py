@@ -4,6 +4,13 @@ constraint on the shifted unicycle's input.
     h(xi) = SDF(xi) - margin             (margin: at least the camera-to-robot-centre distance)
     h' = grad h . G(theta) u >= -gamma h  (a linear extended class-K function)
 
+Where the barrier can also say, exactly and cheaply, how far the body is from what it must not
+touch (`certified`: the seen barrier's memory), the filter checks each input one exact step
+ahead (`_guard`): a linearised constraint on a barrier with kinks (a distance between two
+obstacles) is met by turns that alternate and cancel while the body drifts in. When the QP has
+no solution and that certified term binds, the nominal input goes to the guard in place of the
+QP's box corner (full speed towards the gradient, whose turn flips with it at a kink).
+
 The robot moves in a plane: `PlanarFrame` (plane.py) maps planar points and headings to the world frame
 of the field, which need not be z-up (7-Scenes' world is its first camera's frame), and takes
 the in-plane part of the 3-D SDF gradient.
@@ -19,10 +26,11 @@ import numpy as np
 from rnbf_cli.control import qp
 from rnbf_cli.control.barrier import PointBarrier
 from rnbf_cli.control.plane import PlanarFrame
-from rnbf_cli.control.unicycle import input_matrix
+from rnbf_cli.control.unicycle import input_matrix, step
 
 DEADLOCK_SPEED = 0.05  # m/s: below it, with the nominal asking for more, the filter holds the robot still
 MAX_RATE_HZ = 1000.0  # past this a check of a recording is millions of QP solves, and no robot runs so fast
+GUARD_REVERSE = 0.25  # m/s: the step guard's slowest way back out, over ground the memory certifies
 
 
 @dataclass
@@ -88,6 +96,7 @@ class FilterStep:
     constraint: tuple[np.ndarray, float]  # (c, d) of c . u >= d
     active: bool
     feasible: bool
+    guarded: bool = False  # the step guard replaced the QP's input
 
 
 class SafetyFilter:
@@ -98,6 +107,7 @@ class SafetyFilter:
         self.field, self.frame, self.cfg = field, frame, cfg
         self._barrier = barrier if barrier is not None else PointBarrier(frame, 0.0, cfg.margin)
         self._side = 0.0  # the way a deadlock is being turned out of (+1 left, -1 right), 0 when none
+        self._certified = getattr(self._barrier, "certified", None)  # planar point -> the body's certified clearance
 
     def barrier(self, xi) -> tuple[float, np.ndarray]:
         """h and its in-plane gradient at the planar point xi."""
@@ -121,7 +131,51 @@ class SafetyFilter:
         if cfg.deadlock_turn > 0 and sol.feasible:
             sol = self._out_of_deadlock(state, u_nom, grad, sol, (c, d), w)
         u = sol.u if sol.feasible or not cfg.stop_infeasible else np.zeros(2)
-        return FilterStep(u, h, grad, (c, d), sol.active, sol.feasible)
+        guarded = False
+        if self._certified is not None and at is None:
+            if not sol.feasible and getattr(self._barrier, "memory_binds", False):
+                u = np.clip(np.asarray(u_nom, float), cfg.lo, cfg.hi)  # the guard, not a corner, keeps it
+            u, guarded = self._guard(state, u)
+        return FilterStep(u, h, grad, (c, d), sol.active, sol.feasible, guarded)
+
+    def _guard(self, state, u) -> tuple[np.ndarray, bool]:
+        """The input held for one tick, checked against the certified clearance c one exact step
+        ahead (unicycle.step). The body sweeps a path of length L = |(v, a omega)| dt, and c is
+        1-Lipschitz, so along it c >= (c0 + c1 - L) / 2: c0 + c1 >= L keeps every point of the
+        path clear. Nor may a step end below one tick's turn in place at full rate unless it
+        raises c: from there the robot can still turn away (at c near 0 no move certifies).
+        Where `u` fails, the nearest input (in the point's velocity) that passes: u's speed, half
+        or a quarter of it, each with u's turn, half of it or none; a turn in place either way; a
+        slow move up c's gradient, or straight back, reversing at up to GUARD_REVERSE (the check
+        certifies the space behind as it does the space ahead); else the stop, which from a clear
+        pose always passes. From a pose already short of clear
+        (space the memory no longer calls free), `u` if it raises c, else the input that raises
+        c most, else the stop."""
+        cfg = self.cfg
+        dt, a = 1.0 / cfg.rate, cfg.a
+        floor = a * max(abs(cfg.w_min), abs(cfg.w_max)) * dt
+        c0, up = self._certified(state[:2])
+
+        def passes(cand) -> tuple[bool, float]:
+            c1 = self._certified(step(state, cand, dt, a)[:2])[0]
+            if c0 < 0:
+                return c1 > c0, c1
+            return c0 + c1 >= math.hypot(cand[0], a * cand[1]) * dt and c1 >= min(c0, floor), c1
+
+        if passes(u)[0]:
+            return u, False
+        lean = np.linalg.solve(input_matrix(float(state[2]), a), up)  # (v, omega) moving the point up c
+        cands = [np.array([v, w]) for v in (u[0], u[0] / 2, u[0] / 4) for w in (u[1], u[1] / 2, 0.0)][1:]
+        cands += [np.array([0.0, cfg.w_max]), np.array([0.0, cfg.w_min]), lean * 0.25, lean * 0.1]
+        cands += [np.array([-GUARD_REVERSE, 0.0]), np.array([-GUARD_REVERSE / 2, 0.0])]
+        lo = (min(cfg.v_min, -GUARD_REVERSE), cfg.w_min)
+        best, best_key = np.zeros(2), math.inf
+        for cand in (np.clip(cand, lo, cfg.hi) for cand in cands):
+            ok, c1 = passes(cand)
+            key = math.hypot(cand[0] - u[0], a * (cand[1] - u[1])) if c0 >= 0 else -c1  # nearest; most recovered
+            if ok and key < best_key:
+                best, best_key = cand, key
+        return best, True
 
     def _out_of_deadlock(self, state, u_nom, grad, sol, cd, w):
         """A robot driven straight at its barrier stops there for good: the barrier's gradient

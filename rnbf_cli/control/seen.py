@@ -12,12 +12,8 @@ every voxel of the band from just above the floor to `band_top`:
   until a later ray passes through it;
 - unknown: neither.
 A column of the plane is clear when every voxel of it and of its eight neighbours is free.
-`distance(xi)` is the distance from a planar point to the nearest column that is not clear,
-bilinear over the exact Euclidean distances of the four column centres around it to the
-nearest blocked centre, less the worst error of that reading (sqrt 2 cells:
-half a diagonal from a blocked column's centre to its corner, and half one for the bilinear
-reading of a 1-Lipschitz distance, whose weights times the distances to the four centres peak
-at a cell's middle). So
+`distance(xi)` is the exact distance from a planar point to the nearest square of a column that
+is not clear (the window's border counts as one: beyond it nothing is known). So
 distance(xi) >= r means the disc of radius r holds only clear columns: nothing seen there, and
 nothing unseen, at any height of the band.
 Bounded: a square of the plane around the first frame, `half_size_m` each way; beyond it, all
@@ -33,7 +29,7 @@ import numpy as np
 from rnbf_cli.control.plane import PlanarFrame
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
-CELL_M = 0.04  # a column's side: the memory's reading error is sqrt 2 of it (5.7 cm)
+CELL_M = 0.04  # a column's side: a column beside a surface's is blocked too (columns_clear), so the memory keeps 4-8 cm off it
 CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
 GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
 EDGE_JUMP = 0.05  # a flying pixel lies this far from its neighbours' median, per metre of depth (and 5 cm)
@@ -70,15 +66,6 @@ class SeenSpace:
         self._rim = None  # (k, 2) window indices (i, j) of the blocked columns beside a clear one
         self._offset = (0, 0)  # the window's first column
         self._ray_key, self._ray_cache, self._fan = None, None, None  # (shape, K), each pixel's ray, a fan of them: _rays
-
-    @staticmethod
-    def reading_error(cell: float) -> float:
-        """The most `distance` can exceed the true distance to a blocked column (see the module)."""
-        return math.sqrt(2.0) * cell
-
-    @property
-    def error(self) -> float:
-        return self.reading_error(self.cell)
 
     @property
     def nbytes(self) -> int:
@@ -250,10 +237,9 @@ class SeenSpace:
     def _update(self, centre) -> None:
         """The clear columns of the WINDOW_M square around `centre` (what the controller reads
         until the next frame), its border taken as blocked: beyond it nothing is known. Of the
-        blocked columns only the rim is kept, those beside a clear one: the nearest blocked
-        centre to a clear column is always on it (a blocked centre with no clear neighbour has
-        a blocked one nearer). `distance` takes the few distances it reads from the rim, exact
-        as a Euclidean distance transform of the window, in a fraction of the transform's time."""
+        blocked columns only the rim is kept, those beside a clear one: from a point in a clear
+        column the nearest blocked square is always on it (a blocked square with no clear
+        neighbour has one beside it as near or nearer, on the point's side)."""
         from rnbf_cli.opencv import cv2
 
         w = int(round(WINDOW_M / 2 / self.cell))
@@ -264,36 +250,24 @@ class SeenSpace:
         clear[:, [0, -1]] = 0
         beside = cv2.dilate(clear, _CROSS)
         rim = cv2.findNonZero((beside > clear).view(np.uint8))  # blocked, a clear column beside it: (j, i)
-        self._rim = np.zeros((0, 2), np.int32) if rim is None else rim.reshape(-1, 2)[:, ::-1]
+        self._rim = np.zeros((0, 2)) if rim is None else rim.reshape(-1, 2)[:, ::-1].astype(np.float64)
         self._clear, self._offset = clear, (i0, j0)
 
-    def _centres_distance(self, i: int, j: int) -> np.ndarray:
-        """Metres from the centres of window columns (i, j), (i+1, j), (i, j+1), (i+1, j+1) to the
-        nearest blocked centre: 0 for a blocked column, else the nearest on the rim. In float32
-        before metres, as an exact distance transform gives it (the sqrt of an integer square)."""
-        ii, jj = np.array([i, i + 1, i, i + 1], np.int32), np.array([j, j, j + 1, j + 1], np.int32)
-        rim = self._rim
-        if not len(rim):  # no clear column in the window
-            return np.zeros(4)
-        sq = (rim[None, :, 0] - ii[:, None]) ** 2 + (rim[None, :, 1] - jj[:, None]) ** 2
-        d = np.where(self._clear[ii, jj] > 0, np.sqrt(sq.min(1).astype(np.float32)), np.float32(0.0))
-        return d.astype(np.float64) * self.cell
-
     def distance(self, xi) -> tuple[float, np.ndarray]:
-        """A lower bound on the planar distance from xi to anything not seen free in the band,
-        and its gradient (bilinear over the column grid; 0 and no gradient off the grid)."""
+        """The exact planar distance from xi to the nearest square of a column not clear in the
+        window, and its gradient (the unit vector from that square's nearest point); 0 and no
+        gradient in a column not clear, off the window, or before the first frame."""
         if self._clear is None:
-            return -self.error, np.zeros(2)
-        g = (np.asarray(xi, float) - self.corner) / self.cell - 0.5 - np.asarray(self._offset)
+            return 0.0, np.zeros(2)
+        g = (np.asarray(xi, float) - self.corner) / self.cell - np.asarray(self._offset)  # column (i, j): [i, i+1) x [j, j+1)
         i, j = int(math.floor(g[0])), int(math.floor(g[1]))
-        if not (0 <= i < self._clear.shape[0] - 1 and 0 <= j < self._clear.shape[1] - 1):
-            return -self.error, np.zeros(2)
-        fx, fy = g[0] - i, g[1] - j
-        d00, d10, d01, d11 = self._centres_distance(i, j)
-        val = d00 * (1 - fx) * (1 - fy) + d10 * fx * (1 - fy) + d01 * (1 - fx) * fy + d11 * fx * fy
-        gx = ((d10 - d00) * (1 - fy) + (d11 - d01) * fy) / self.cell
-        gy = ((d01 - d00) * (1 - fx) + (d11 - d10) * fx) / self.cell
-        return float(val) - self.error, np.array([gx, gy])
+        if not (0 <= i < self._clear.shape[0] and 0 <= j < self._clear.shape[1]) or not self._clear[i, j]:
+            return 0.0, np.zeros(2)
+        away = g - np.clip(g, self._rim, self._rim + 1.0)  # from each rim square's nearest point
+        sq = np.einsum("ij,ij->i", away, away)
+        k = int(np.argmin(sq))
+        d = math.sqrt(float(sq[k]))
+        return d * self.cell, (away[k] / d if d > 0 else np.zeros(2))
 
 
 def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -> np.ndarray:
@@ -345,9 +319,17 @@ class SeenBarrier:
 
     def __init__(self, memory: SeenSpace, point, body):
         self.memory, self.point, self.body = memory, point, body  # body: the robot's BodyBarrier, its shape
+        self.memory_binds = False  # whether the last h was the memory's (the certified term)
 
     def __call__(self, field, xi) -> tuple[float, np.ndarray]:
         dm, gm = self.memory.distance(xi)
         hm = dm - self.body.radius - self.body.margin
         hp, gp = self.point(field, xi)
-        return (hm, gm) if hm <= hp else (hp, gp)
+        self.memory_binds = hm <= hp
+        return (hm, gm) if self.memory_binds else (hp, gp)
+
+    def certified(self, xi) -> tuple[float, np.ndarray]:
+        """How far the body at planar xi is from space not seen free, and its gradient: a lower
+        bound on its true clearance in the band, exact and 1-Lipschitz (SafetyFilter's guard)."""
+        d, g = self.memory.distance(xi)
+        return d - self.body.radius, g

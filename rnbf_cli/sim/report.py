@@ -172,8 +172,9 @@ def contact_lines(trials: list[dict], rows: list[dict]) -> list[str]:
 
 def timeout_lines(trials: list[dict], margin: float) -> list[str]:
     """Why each timed-out trial did not arrive, from its ticks: where it ended, how far it moved in
-    its last STALL_WINDOW_S, how often it sat at the barrier, and which term held it (the seen
-    barrier's memory, space not yet seen free, or the field at the camera)."""
+    its last STALL_WINDOW_S, how often it sat at the barrier, which term held it (the seen
+    barrier's memory, space not yet seen free, or the field at the camera), and how often the
+    filter's step guard overrode the QP there."""
     out = []
     for t in sorted(trials, key=lambda t: (t["scenario"], t["method"], t["seed"])):
         if t["outcome"] != "timeout" or "ticks" not in t.get("files", {}) or not Path(t["files"]["ticks"]).exists():
@@ -191,6 +192,8 @@ def timeout_lines(trials: list[dict], margin: float) -> list[str]:
         if "seen_clear" in z and np.isfinite(z["seen_clear"][last]).all():
             memory = np.isclose(z["h"][last], z["seen_clear"][last] - margin, atol=1e-6)
             why = f"; the memory (space not yet seen free) bound h at {np.mean(memory):.0%} of them"
+        if "guarded" in z and z["guarded"][last].any():
+            why += f"; the step guard replaced the QP's input at {np.mean(z['guarded'][last] > 0):.0%}"
         out.append(
             name + f"timed out {t['final_goal_distance_m']:.1f} m from the goal at ({xy[-1, 0]:.1f}, {xy[-1, 1]:.1f}); "
             f"in its last {STALL_WINDOW_S:g} s it moved {moved:.1f} m, at the barrier (h < {100 * AT_BARRIER_M:g} cm) "

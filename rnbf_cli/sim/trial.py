@@ -28,7 +28,7 @@ LEARNED = ("rnbf", "isdf", "tsdf")  # build their map from the robot's camera
 CLOCKS = ("sim", "wall")
 ERROR_RANGE_M = 2.0  # the field's error at the robot is scored where the truth is nearer than this
 DEADLOCK_TURN = 0.75  # rad/s, half the turn rate's bound: what the trials turn while held at their barrier
-PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: a 0.1 m margin and the memory's 5.7 cm error
+PAD_SLACK_M = 0.25  # the start pad's width beyond the robot's radius: the 0.1 m margin, the column blocked beside it, slack
 RNBF_CODE_PERIOD_S = 0.5  # the published controller's loop: it computes an input every 0.5 s and holds it
 
 
@@ -130,6 +130,7 @@ TICK_KEYS = (
     "filter_ms",
     "seen_clear",
     "camera_up",
+    "guarded",
 )
 # beside them in ticks.npz: "axis_true" (ticks, heights), the true distance at each height of the
 # robot's axis ("axis_heights", World.axis), from which the summary's `closest` is read
@@ -255,8 +256,9 @@ class Trial:
         if self.filt is not None:
             st = self._filter_step(t, u_nom)
             u, h, active, feasible = (st.u if moving else np.zeros(2)), st.h, st.active and moving, st.feasible
+            guarded = st.guarded and moving
         else:
-            u, h, active, feasible = u_nom, math.nan, False, True
+            u, h, active, feasible, guarded = u_nom, math.nan, False, True, False
         fms = (time.perf_counter() - t0) * 1e3
         profile, true_camera = self.world.axis_profile(self.state)
         true = float(profile.min())
@@ -281,6 +283,7 @@ class Trial:
             fms,
             seen,
             camera_up,
+            guarded,
         )
         for key, val in zip(TICK_KEYS, vals):
             self.rec[key].append(float(val))
@@ -326,14 +329,16 @@ def trial_barrier(opts: TrialOptions, scenario: Scenario, world: World, memory=N
 def start_pad(scenario: Scenario) -> tuple[float, float, float]:
     """(half-width, length ahead of the axis, disc radius) of the ground a `seen` robot takes as
     clear at its start: a strip as wide as its body with PAD_SLACK_M to spare (for the margin and
-    the memory's reading error), from its axis to where its camera first sees the floor, and a
-    disc about its axis, its body with two columns and the memory's reading error to spare (so the
-    memory reads the body as in clear columns). Nothing more behind the body: h starts below
+    the column the memory blocks beside anything not seen), from its axis to where its camera
+    first sees the floor, and a disc about its axis, its body with 2 + sqrt 2 columns to spare: a
+    column beside one not free is not clear (up to sqrt 2 columns in, diagonally), and a square
+    reaches half a diagonal nearer than its centre, so the memory reads the body at least 1.3
+    columns (5 cm) clear at its start, room for the filter's step guard to move it. Nothing more behind the body: h starts below
     zero there, and the filter first drives the robot forward, onto the strip. The trial holds
     the scenario to it (world.check_start_pad)."""
-    from rnbf_cli.control.seen import CELL_M, SeenSpace
+    from rnbf_cli.control.seen import CELL_M
 
-    disc = scenario.robot.radius + 2 * CELL_M + SeenSpace.reading_error(CELL_M)
+    disc = scenario.robot.radius + (2 + math.sqrt(2)) * CELL_M
     return scenario.robot.radius + PAD_SLACK_M, scenario.camera.blind_range, disc
 
 
@@ -414,6 +419,7 @@ def summarise(ticks: dict, scenario: Scenario, opts: TrialOptions, outcome: str,
         "path_length_m": float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()),
         "interventions": float(ticks["active"][moving].mean()) if moving.any() else 0.0,
         "infeasible_ticks": int((ticks["feasible"] == 0).sum()),
+        "guarded_ticks": int((ticks["guarded"] > 0).sum()),  # the step guard replaced the QP's input (seen)
         "final_goal_distance_m": float(np.hypot(*(np.asarray(scenario.goal) - xy[-1]))),
         "ticks": int(len(ticks["t"])),
         "closest": closest_approach(ticks, scenario),
