@@ -143,15 +143,16 @@ def test_a_refused_trial_counts_in_the_table_as_safe_and_not_reached(tmp_path, c
 
 def test_the_seen_barrier_never_takes_the_body_into_unseen_space(cli, tmp_path):
     """The box scene with the true field and the seen barrier: at every tick the robot's body lies
-    in columns the memory had seen clear by then (the memory's own reading, less its error), it
-    arrives, and it never touches the box."""
+    in columns the memory had seen clear by then (its exact distance to any other is at least the
+    radius: the filter's step guard certifies each tick's path), it arrives, and it never
+    touches the box."""
     import json
 
     res = cli("simulate", BOX, "--out", tmp_path / "s", "--method", "parametric", "--barrier", "seen", "--json")
     (t,) = json.loads(res.stdout[res.stdout.index("{") :])["trials"]
     z = np.load(t["files"]["ticks"])
     assert t["outcome"] == "reached" and z["clearance"].min() > 0
-    assert z["seen_clear"].min() >= -0.01, z["seen_clear"].min()
+    assert z["seen_clear"].min() >= 0.0, z["seen_clear"].min()
     assert np.all(z["h"] <= z["seen_clear"] - 0.1 + 1e-9)  # h is at most the memory's term
 
 
