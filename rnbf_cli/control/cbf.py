@@ -147,10 +147,9 @@ class SafetyFilter:
         Where `u` fails, the nearest input (in the point's velocity) that passes: u's speed, half
         or a quarter of it, each with u's turn, half of it or none; a turn in place either way; a
         slow move up c's gradient, or straight back, reversing at up to GUARD_REVERSE (the check
-        certifies the space behind as it does the space ahead); else the stop, which from a clear
-        pose always passes. From a pose already short of clear
-        (space the memory no longer calls free), `u` if it raises c, else the input that raises
-        c most, else the stop."""
+        certifies the space behind as it does the space ahead); else the stop, which from a
+        clear pose always passes. From a pose already short of clear (space the memory no longer
+        calls free), `u` if it raises c, else the input that raises c most, else the stop."""
         cfg = self.cfg
         dt, a = 1.0 / cfg.rate, cfg.a
         floor = a * max(abs(cfg.w_min), abs(cfg.w_max)) * dt
@@ -165,7 +164,7 @@ class SafetyFilter:
         if passes(u)[0]:
             return u, False
         lean = np.linalg.solve(input_matrix(float(state[2]), a), up)  # (v, omega) moving the point up c
-        cands = [np.array([v, w]) for v in (u[0], u[0] / 2, u[0] / 4) for w in (u[1], u[1] / 2, 0.0)][1:]
+        cands = [np.array([v, w]) for v in (u[0], u[0] / 2, u[0] / 4) for w in (u[1], u[1] / 2, 0.0)][1:]  # u itself failed
         cands += [np.array([0.0, cfg.w_max]), np.array([0.0, cfg.w_min]), lean * 0.25, lean * 0.1]
         cands += [np.array([-GUARD_REVERSE, 0.0]), np.array([-GUARD_REVERSE / 2, 0.0])]
         lo = (min(cfg.v_min, -GUARD_REVERSE), cfg.w_min)

@@ -63,14 +63,15 @@ class SeenSpace:
         self.state = np.zeros((self.n, self.n, self.nz), np.uint8)
         self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
         self._clear = None  # the window's clear columns (its border blocked), as the frame left them: _update
-        self._rim = None  # (k, 2) window indices (i, j) of the blocked columns beside a clear one
+        self._rim = None  # (lower, upper) corners (k, 2), in window columns, of the blocked squares beside a clear one
+        self._read = None  # (xi, distance's answer): the barrier, the step guard and a trial's log read the same point
         self._offset = (0, 0)  # the window's first column
         self._ray_key, self._ray_cache, self._fan = None, None, None  # (shape, K), each pixel's ray, a fan of them: _rays
 
     @property
     def nbytes(self) -> int:
         """What the memory holds: its voxels' states and hit counts, and the window last read."""
-        window = 0 if self._clear is None else self._clear.nbytes + self._rim.nbytes
+        window = 0 if self._clear is None else self._clear.nbytes + 2 * self._rim[0].nbytes
         return self.state.nbytes + self.hits.nbytes + window
 
     def _place(self, xy) -> None:
@@ -250,24 +251,31 @@ class SeenSpace:
         clear[:, [0, -1]] = 0
         beside = cv2.dilate(clear, _CROSS)
         rim = cv2.findNonZero((beside > clear).view(np.uint8))  # blocked, a clear column beside it: (j, i)
-        self._rim = np.zeros((0, 2)) if rim is None else rim.reshape(-1, 2)[:, ::-1].astype(np.float64)
-        self._clear, self._offset = clear, (i0, j0)
+        lo = np.zeros((0, 2)) if rim is None else rim.reshape(-1, 2)[:, ::-1].astype(np.float64)
+        self._rim, self._clear, self._offset, self._read = (lo, lo + 1.0), clear, (i0, j0), None
 
     def distance(self, xi) -> tuple[float, np.ndarray]:
         """The exact planar distance from xi to the nearest square of a column not clear in the
         window, and its gradient (the unit vector from that square's nearest point); 0 and no
-        gradient in a column not clear, off the window, or before the first frame."""
+        gradient in a column not clear, off the window, or before the first frame. The last
+        point's answer is kept until the next frame (callers must not modify the gradient)."""
         if self._clear is None:
             return 0.0, np.zeros(2)
-        g = (np.asarray(xi, float) - self.corner) / self.cell - np.asarray(self._offset)  # column (i, j): [i, i+1) x [j, j+1)
+        key = (float(xi[0]), float(xi[1]))
+        if self._read is not None and self._read[0] == key:
+            return self._read[1]
+        g = (np.asarray(key) - self.corner) / self.cell - np.asarray(self._offset)  # column (i, j): [i, i+1) x [j, j+1)
         i, j = int(math.floor(g[0])), int(math.floor(g[1]))
         if not (0 <= i < self._clear.shape[0] and 0 <= j < self._clear.shape[1]) or not self._clear[i, j]:
-            return 0.0, np.zeros(2)
-        away = g - np.clip(g, self._rim, self._rim + 1.0)  # from each rim square's nearest point
-        sq = np.einsum("ij,ij->i", away, away)
-        k = int(np.argmin(sq))
-        d = math.sqrt(float(sq[k]))
-        return d * self.cell, (away[k] / d if d > 0 else np.zeros(2))
+            out = (0.0, np.zeros(2))
+        else:
+            away = g - np.clip(g, *self._rim)  # from each rim square's nearest point
+            sq = np.einsum("ij,ij->i", away, away)
+            k = int(np.argmin(sq))
+            d = math.sqrt(float(sq[k]))
+            out = (d * self.cell, (away[k] / d if d > 0 else np.zeros(2)))
+        self._read = (key, out)
+        return out
 
 
 def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -> np.ndarray:

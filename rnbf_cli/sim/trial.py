@@ -333,9 +333,9 @@ def start_pad(scenario: Scenario) -> tuple[float, float, float]:
     first sees the floor, and a disc about its axis, its body with 2 + sqrt 2 columns to spare: a
     column beside one not free is not clear (up to sqrt 2 columns in, diagonally), and a square
     reaches half a diagonal nearer than its centre, so the memory reads the body at least 1.3
-    columns (5 cm) clear at its start, room for the filter's step guard to move it. Nothing more behind the body: h starts below
-    zero there, and the filter first drives the robot forward, onto the strip. The trial holds
-    the scenario to it (world.check_start_pad)."""
+    columns (5 cm) clear at its start, room for the filter's step guard to move it. Nothing more
+    behind the body: h starts below zero there, and the filter first drives the robot forward,
+    onto the strip. The trial holds the scenario to it (world.check_start_pad)."""
     from rnbf_cli.control.seen import CELL_M
 
     disc = scenario.robot.radius + (2 + math.sqrt(2)) * CELL_M
