@@ -225,12 +225,13 @@ def bench_cbf(cfg_over: dict) -> list[dict]:
     ]
 
 
-def bench_barriers(sizes: dict[str, dict], reps: int = 400) -> list[dict]:
+def bench_barriers(sizes: dict[str, dict], reps: int = 400, passes: int = 5) -> list[dict]:
     """Every --barrier's controller tick (barrier and closed-form QP) as `rnbf simulate` runs it:
     hospital-1-column's robot 2 m into its corridor, on a field of each size (untrained: the
     cost does not depend on the weights). The seen barrier's memory is fed the 21 D435 frames
-    of its first 2 m; its tick adds one frame's integration per camera frame, spread over the
-    controller ticks between frames, and its bytes are the memory's."""
+    of its first 2 m, `passes` times over (the host's speed drifts within minutes); its tick adds
+    one frame's integration per camera frame, spread over the controller ticks between frames,
+    and its bytes are the memory's."""
     from rnbf_cli.config import Config
     from rnbf_cli.control.barrier import BARRIERS
     from rnbf_cli.control.cbf import SafetyFilter
@@ -245,17 +246,18 @@ def bench_barriers(sizes: dict[str, dict], reps: int = 400) -> list[dict]:
     sc = load_scenario(ROOT / "scenarios" / "hospital-1-column.yaml")
     world = World(load_scene(sc.scene, sc.up, sc.floor_height), sc)
     noise, rng = load_noise("d435"), np.random.default_rng(0)
-    mem = start_memory(sc, world, noise, 0.1)
     x0, y0, th0 = sc.start
+    poses = [world.camera_pose(np.array([x0 + 0.1 * k, y0, np.radians(th0)])) for k in range(21)]
     per_frame = []
-    for k in range(21):
-        state = np.array([x0 + 0.1 * k, y0, np.radians(th0)])
-        pose = world.camera_pose(state)
-        depth = noise.apply(world.renderer.render(pose, sc.camera.intrinsics).depth, rng)
-        t = time.perf_counter()
-        mem.integrate(depth, pose, sc.camera.intrinsics.K)
-        per_frame.append(time.perf_counter() - t)
-    integrate_s = statistics.median(per_frame[1:])
+    for _ in range(passes):  # each from a fresh memory, as a trial starts; the median of every pass's frames
+        mem = start_memory(sc, world, noise, 0.1)
+        for k, pose in enumerate(poses):
+            depth = noise.apply(world.renderer.render(pose, sc.camera.intrinsics).depth, rng)  # as a trial renders
+            t = time.perf_counter()
+            mem.integrate(depth, pose, sc.camera.intrinsics.K)
+            if k > 0:  # the first frame places the grid
+                per_frame.append(time.perf_counter() - t)
+    integrate_s = statistics.median(per_frame)
     ticks_per_frame = TrialOptions().rate / sc.camera.rate  # simulate's controller ticks per frame
     mem_mb = mem.nbytes / 1e6
     rows = []

@@ -39,6 +39,7 @@ HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lan
 WINDOW_M = 6.0  # the square around the camera whose distances the controller reads (3 m either way: 3 s at 1 m/s)
 _SQUARE = np.ones((3, 3), np.uint8)  # a pixel's 3 x 3 neighbourhood, for OpenCV's filters
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)  # a column's four neighbours
+_WORDS = {n: (t, np.frombuffer(bytes([FREE]) * n, t)[0]) for n, t in ((2, np.uint16), (4, np.uint32), (8, np.uint64))}
 
 
 class SeenSpace:
@@ -60,8 +61,12 @@ class SeenSpace:
         self.half = half_size_m
         self.stride, self.noise = stride, noise
         self.corner = None  # planar coordinates of the grid's lower corner, set by the first frame
-        self.state = np.zeros((self.n, self.n, self.nz), np.uint8)
-        self.hits = np.zeros((self.n, self.n, self.nz), np.uint8)  # frames whose returns landed in a voxel
+        self.heights = floor_band + (np.arange(self.nz) + 0.5) * self.layer  # each layer's centre above the floor
+        self._to_cells = np.stack([frame.e1 / cell, frame.e2 / cell, frame.up / self.layer])  # world offset -> grid
+        # written through now (np.full, not the lazily mapped np.zeros): a frame then never waits
+        # on the kernel to map the pages its rays first reach, hundreds of them a frame at the start
+        self.state = np.full((self.n, self.n, self.nz), UNKNOWN, np.uint8)
+        self.hits = np.full((self.n, self.n, self.nz), 0, np.uint8)  # frames whose returns landed in a voxel
         self._clear = None  # the window's clear columns (its border blocked), as the frame left them: _update
         self._rim = None  # (lower, upper) corners (k, 2), in window columns, of the blocked squares beside a clear one
         self._read = None  # (xi, distance's answer): the barrier, the step guard and a trial's log read the same point
@@ -81,7 +86,8 @@ class SeenSpace:
     # -- feeding -------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
         """One depth frame (metres, 0 where none) from camera-to-world `pose` with intrinsics K."""
-        depth = np.nan_to_num(depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        depth = depth.astype(np.float32, copy=False)
+        depth = np.where(np.isfinite(depth), depth, np.float32(0.0))
         good = (depth > 0) & ~edges(depth)
         rays, norm = self._rays(depth.shape, K)
         s = self.stride or max(1, int(round(math.sqrt(depth.size / RAYS_PER_FRAME))))
@@ -91,11 +97,10 @@ class SeenSpace:
         R, C = pose[:3, :3], pose[:3, 3]
         camera = self.frame.to_plane(C[None])[0]
         self._place(camera)
-        sigma = self.noise.expected_std(depth).astype(np.float32) if self.noise is not None else np.zeros_like(depth)
+        sigma = self.noise.expected_std(depth).astype(np.float32, copy=False) if self.noise is not None else np.zeros_like(depth)
         returns = self._returns(C, R, rays * depth[:, :, None], sigma, picked)
         was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
-        limit = np.minimum(depth * norm - (GUARD_M + 3.0 * sigma), CARVE_RANGE_M) / norm
-        limit[~good] = 0.0
+        limit = np.where(good, np.minimum(depth * norm - (GUARD_M + 3.0 * sigma), CARVE_RANGE_M) / norm, np.float32(0.0))
         self._carve(limit, pose, K, camera)
         self._hit(returns, was_free)
         self._update(camera)
@@ -125,18 +130,17 @@ class SeenSpace:
 
         R, C = pose[:3, :3], pose[:3, 3]
         f = self.frame
-        ends = C + CARVE_RANGE_M * self._fan @ R.T
-        reach = np.vstack([camera[None], f.to_plane(ends)])  # camera: C in the plane
-        lo = np.floor((reach.min(0) - self.corner) / self.cell).astype(int) - 2
-        hi = np.floor((reach.max(0) - self.corner) / self.cell).astype(int) + 3
+        reach = CARVE_RANGE_M * self._fan @ (R.T @ self._to_cells[:2].T)  # the fan's ends from the camera, in columns
+        start = (camera - self.corner) / self.cell
+        lo = np.floor(start + np.minimum(reach.min(0), 0.0)).astype(int) - 2
+        hi = np.floor(start + np.maximum(reach.max(0), 0.0)).astype(int) + 3
         i0, j0 = max(lo[0], 0), max(lo[1], 0)
         i1, j1 = min(hi[0], self.n), min(hi[1], self.n)
         if i0 >= i1 or j0 >= j1:
             return
         di, dj = R.T @ (self.cell * f.e1), R.T @ (self.cell * f.e2)  # camera-frame steps along a layer
         base = f.origin + (self.corner[0] + (i0 + 0.5) * self.cell) * f.e1 + (self.corner[1] + (j0 + 0.5) * self.cell) * f.e2
-        heights = self.floor_band + (np.arange(self.nz) + 0.5) * self.layer
-        a = (base - C) @ R + heights[:, None] * (R.T @ f.up)  # each layer's centre (i0, j0), camera frame
+        a = (base - C) @ R + self.heights[:, None] * (R.T @ f.up)  # each layer's centre (i0, j0), camera frame
         H = np.empty((self.nz, 3, 3))  # (j, i, 1) -> (u w, v w, w): dst x is j, dst y is i
         H[:, :, 0], H[:, :, 1], H[:, :, 2] = K @ dj, K @ di, a @ K.T
         ii = np.arange(i1 - i0, dtype=np.float32)[:, None] * np.float32(di[2])
@@ -152,12 +156,6 @@ class SeenSpace:
         layers = cv2.merge(list(free)).reshape(state.shape)  # (i, j, layer), as the state: interleaved at once
         np.maximum(state, layers, out=state)  # UNKNOWN -> FREE; OCCUPIED stays
 
-    def _grid_map(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M, off): a world point p lies in voxel floor((p - origin) @ M.T - off)."""
-        M = np.stack([self.frame.e1 / self.cell, self.frame.e2 / self.cell, self.frame.up / self.layer])
-        off = np.array([self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer])
-        return M, off
-
     def _returns(self, C: np.ndarray, R: np.ndarray, points: np.ndarray, sigma: np.ndarray, picked: np.ndarray) -> np.ndarray:
         """Flat indices of the voxels that this frame's `picked` returns (camera-frame `points`,
         from camera-to-world R, C) land in, above the floor band and up to a cell over the band's
@@ -166,7 +164,8 @@ class SeenSpace:
         a voxel index to 1e-4 of a cell in a 32 m square."""
         from rnbf_cli.opencv import cv2
 
-        M, off = self._grid_map()
+        M = self._to_cells  # a world point p lies in voxel floor((p - origin) @ M.T - off)
+        off = (self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer)
         to_grid = np.column_stack([M @ R, (C - self.frame.origin) @ M.T - off]).astype(np.float32)
         g = cv2.transform(points, to_grid)  # in cells, and layers above the floor band
         # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
@@ -174,8 +173,8 @@ class SeenSpace:
         layer = g[:, :, 2]
         keep = picked & (layer >= floor) & (layer < (self.height + self.cell - self.floor_band) / self.layer)
         ijk = np.floor(np.compress(keep.ravel(), g.reshape(-1, 3), axis=0)).astype(np.int64)
+        m = (ijk[:, :2].view(np.uint64) < self.n).all(1)  # 0 <= i, j < n: a negative index wraps to a huge one
         i, j, k = ijk[:, 0], ijk[:, 1], np.minimum(ijk[:, 2], self.nz - 1)
-        m = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
         return np.compress(m, (i * self.n + j) * self.nz + k)
 
     def _hit(self, flat: np.ndarray, was_free: np.ndarray) -> None:
@@ -184,9 +183,9 @@ class SeenSpace:
         tail or an edge pixel that took its neighbour's depth; a surface returns every frame), and
         any other stays unknown, whatever this frame's rays carved."""
         hits = self.hits.reshape(-1)
-        hits[flat] = np.minimum(hits[flat].astype(np.int32) + 1, 255)  # one per frame: repeats assign, not add
-        state = self.state.reshape(-1)
-        state[flat] = np.where(hits[flat] >= HITS_TO_OCCUPY, OCCUPIED, np.where(was_free, FREE, UNKNOWN))
+        now = np.minimum(hits[flat], 254) + np.uint8(1)  # one per frame: repeats assign, not add
+        hits[flat] = now
+        self.state.reshape(-1)[flat] = np.where(now >= HITS_TO_OCCUPY, OCCUPIED, np.where(was_free, FREE, UNKNOWN))
 
     def clear_pad(self, xy, forward, half_width: float, length: float, radius: float) -> None:
         """Take the columns of the start pad (in_pad) as seen free, not the occupied voxels: the
@@ -209,18 +208,20 @@ class SeenSpace:
         """Columns free at every layer, and their eight neighbours too: a ray that crosses part of
         a voxel does not show all of it free, and a surface seen at a grazing angle puts too few
         returns on the grid to mark every column it passes through."""
+        return self._clear_u8(self.state if state is None else state).astype(bool)
+
+    def _clear_u8(self, state: np.ndarray) -> np.ndarray:
+        """columns_clear as uint8 1 or 0, which OpenCV takes."""
         from rnbf_cli.opencv import cv2
 
-        state = self.state if state is None else state
-        word = {2: np.uint16, 4: np.uint32, 8: np.uint64}.get(state.shape[2])
+        word = _WORDS.get(state.shape[2])
         if word is not None:  # a column's layers as one machine word, compared at once
-            free = state.view(word)[..., 0] == np.frombuffer(bytes([FREE]) * state.shape[2], word)[0]
+            free = state.view(word[0])[..., 0] == word[1]
         else:
             free = state[:, :, 0] == FREE
             for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
                 free &= state[:, :, k] == FREE
-        free = free.astype(np.uint8)
-        return cv2.erode(free, _SQUARE, borderValue=0).astype(bool)
+        return cv2.erode(free.view(np.uint8), _SQUARE, borderValue=0)
 
     def region_of(self, xy) -> np.ndarray:
         """The clear columns (columns_clear) joined to the column at planar xy through clear
@@ -228,7 +229,7 @@ class SeenSpace:
         memory stays as it is. All False when that column is not clear."""
         from rnbf_cli.opencv import cv2
 
-        clear = self.columns_clear().astype(np.uint8)
+        clear = self._clear_u8(self.state)
         i, j = (int(v) for v in np.floor((np.asarray(xy, float) - self.corner) / self.cell))
         if not (0 <= i < self.n and 0 <= j < self.n) or not clear[i, j]:
             return np.zeros(clear.shape, bool)
@@ -246,7 +247,7 @@ class SeenSpace:
         w = int(round(WINDOW_M / 2 / self.cell))
         ci, cj = (int(v) for v in np.floor((np.asarray(centre) - self.corner) / self.cell))
         i0, i1, j0, j1 = max(ci - w, 0), min(ci + w, self.n), max(cj - w, 0), min(cj + w, self.n)
-        clear = self.columns_clear(self.state[i0:i1, j0:j1]).astype(np.uint8)
+        clear = self._clear_u8(self.state[i0:i1, j0:j1])
         clear[[0, -1], :] = 0
         clear[:, [0, -1]] = 0
         beside = cv2.dilate(clear, _CROSS)
