@@ -26,9 +26,10 @@ import math
 
 import numpy as np
 
+from rnbf_cli.control import seen_kernels as kernels
 from rnbf_cli.control.plane import PlanarFrame
+from rnbf_cli.control.seen_kernels import FREE, OCCUPIED, UNKNOWN
 
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 CELL_M = 0.04  # a column's side: a column beside a surface's is blocked too (columns_clear), so the memory keeps 4-8 cm off it
 CARVE_RANGE_M = 4.0  # free space is carved this far along a ray at most (a robot at 1 m/s needs 4 s of it)
 GUARD_M = 0.03  # free space stops this far before a return, besides 3 sigma of the noise at its depth
@@ -38,8 +39,6 @@ RAYS_PER_FRAME = 10_000  # pixels a frame is read at, unless a stride is given (
 HITS_TO_OCCUPY = 2  # frames that must put a return in a voxel: a noise tail lands once, a surface every frame
 WINDOW_M = 6.0  # the square around the camera whose distances the controller reads (3 m either way: 3 s at 1 m/s)
 _SQUARE = np.ones((3, 3), np.uint8)  # a pixel's 3 x 3 neighbourhood, for OpenCV's filters
-_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)  # a column's four neighbours
-_WORDS = {n: (t, np.frombuffer(bytes([FREE]) * n, t)[0]) for n, t in ((2, np.uint16), (4, np.uint32), (8, np.uint64))}
 
 
 class SeenSpace:
@@ -63,6 +62,13 @@ class SeenSpace:
         self.corner = None  # planar coordinates of the grid's lower corner, set by the first frame
         self.heights = floor_band + (np.arange(self.nz) + 0.5) * self.layer  # each layer's centre above the floor
         self._to_cells = np.stack([frame.e1 / cell, frame.e2 / cell, frame.up / self.layer])  # world offset -> grid
+        self._off = None  # the grid's lower corner, in cells and layers above the floor band: _place
+        # the kernels' float32 constants: edges' jumps; 5 sigma of the floor band (with a return per
+        # pixel, a 3 sigma tail of the floor would be dozens of voxels a frame) and the band's top,
+        # in layers; free space's guard and reach
+        top = (height + cell - floor_band) / self.layer  # a cell over the band's top
+        consts = (EDGE_JUMP, STEP_JUMP, 5.0 / self.layer, top, GUARD_M, CARVE_RANGE_M)
+        self._consts = tuple(np.float32(c) for c in consts)
         # written through now (np.full, not the lazily mapped np.zeros): a frame then never waits
         # on the kernel to map the pages its rays first reach, hundreds of them a frame at the start
         self.state = np.full((self.n, self.n, self.nz), UNKNOWN, np.uint8)
@@ -82,26 +88,22 @@ class SeenSpace:
     def _place(self, xy) -> None:
         if self.corner is None:
             self.corner = np.asarray(xy, float) - self.half
+            self._off = np.array([self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer])
 
     # -- feeding -------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
         """One depth frame (metres, 0 where none) from camera-to-world `pose` with intrinsics K."""
-        depth = depth.astype(np.float32, copy=False)
-        depth = np.where(np.isfinite(depth), depth, np.float32(0.0))
-        good = (depth > 0) & ~edges(depth)
+        depth, far = kernels.clean(depth)
         rays, norm = self._rays(depth.shape, K)
         s = self.stride or max(1, int(round(math.sqrt(depth.size / RAYS_PER_FRAME))))
-        picked = good if s == 1 else np.zeros_like(good)
-        if s > 1:
-            picked[::s, ::s] = good[::s, ::s]
         R, C = pose[:3, :3], pose[:3, 3]
         camera = self.frame.to_plane(C[None])[0]
         self._place(camera)
         sigma = self.noise.expected_std(depth).astype(np.float32, copy=False) if self.noise is not None else np.zeros_like(depth)
-        returns = self._returns(C, R, rays * depth[:, :, None], sigma, picked)
-        was_free = self.state.reshape(-1)[returns] == FREE  # before this frame's rays
-        limit = np.where(good, np.minimum(depth * norm - (GUARD_M + 3.0 * sigma), CARVE_RANGE_M) / norm, np.float32(0.0))
-        self._carve(limit, pose, K, camera)
+        limit = np.empty_like(depth)
+        around = _neighbourhood(depth, far)
+        returns, was_free = self._returns(C, R, depth, around, rays, norm, sigma, s, limit)  # was_free: before this frame's rays
+        self._carve(limit, pose, K)
         self._hit(returns, was_free)
         self._update(camera)
 
@@ -118,74 +120,39 @@ class SeenSpace:
             self._fan = fan / np.linalg.norm(fan, axis=1, keepdims=True)  # unit rays over the image, for _carve's frustum
         return self._ray_cache
 
-    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray, camera: np.ndarray) -> None:
+    def _carve(self, limit: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
         """Mark free every voxel of the band whose centre the frame shows free: it projects onto
         a pixel whose ray is free past it (`limit`: the depth along the optical axis up to which
         it is, at most CARVE_RANGE_M along the ray; 0 where the pixel shows nothing). Projective,
         as a TSDF integrates: a layer's centres lie on a plane, which a homography maps onto the
-        image, so one warp of `limit` per layer reads every voxel's pixel, and every voxel in
-        view is tested however far apart the rays are there. Only the columns under the frustum
-        (the bounding box of its rays to CARVE_RANGE_M, two columns to spare) are read."""
-        from rnbf_cli.opencv import cv2
-
-        R, C = pose[:3, :3], pose[:3, 3]
+        image, so every voxel in view reads its own pixel of `limit`, however far apart the rays
+        are there (seen_kernels.carve). Only the columns under the frustum (the bounding box of
+        its rays to CARVE_RANGE_M, two columns to spare) are read."""
         f = self.frame
-        reach = CARVE_RANGE_M * self._fan @ (R.T @ self._to_cells[:2].T)  # the fan's ends from the camera, in columns
-        start = (camera - self.corner) / self.cell
-        lo = np.floor(start + np.minimum(reach.min(0), 0.0)).astype(int) - 2
-        hi = np.floor(start + np.maximum(reach.max(0), 0.0)).astype(int) + 3
-        i0, j0 = max(lo[0], 0), max(lo[1], 0)
-        i1, j1 = min(hi[0], self.n), min(hi[1], self.n)
-        if i0 >= i1 or j0 >= j1:
-            return
-        di, dj = R.T @ (self.cell * f.e1), R.T @ (self.cell * f.e2)  # camera-frame steps along a layer
-        base = f.origin + (self.corner[0] + (i0 + 0.5) * self.cell) * f.e1 + (self.corner[1] + (j0 + 0.5) * self.cell) * f.e2
-        a = (base - C) @ R + self.heights[:, None] * (R.T @ f.up)  # each layer's centre (i0, j0), camera frame
-        H = np.empty((self.nz, 3, 3))  # (j, i, 1) -> (u w, v w, w): dst x is j, dst y is i
-        H[:, :, 0], H[:, :, 1], H[:, :, 2] = K @ dj, K @ di, a @ K.T
-        ii = np.arange(i1 - i0, dtype=np.float32)[:, None] * np.float32(di[2])
-        jj = np.arange(j1 - j0, dtype=np.float32)[None, :] * np.float32(dj[2])
-        z = (ii + jj)[None] + a[:, 2, None, None].astype(np.float32)  # each centre's depth along the optical axis
-        seen = np.empty(z.shape, np.float32)  # the free depth behind each centre's pixel
-        for k in range(self.nz):
-            cv2.warpPerspective(
-                limit, H[k], (j1 - j0, i1 - i0), dst=seen[k], flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0.0
-            )
-        free = ((z <= seen) & (z > 0)).view(np.uint8)  # behind the camera a homography's lookup means nothing
-        state = self.state[i0:i1, j0:j1]
-        layers = cv2.merge(list(free)).reshape(state.shape)  # (i, j, layer), as the state: interleaved at once
-        np.maximum(state, layers, out=state)  # UNKNOWN -> FREE; OCCUPIED stays
+        kernels.carve(
+            self.state, limit, pose[:3, :3], pose[:3, 3], K, self._fan, CARVE_RANGE_M, self.corner, self.cell,
+            f.origin, f.e1, f.e2, f.up, self.heights,
+        )  # fmt: skip
 
-    def _returns(self, C: np.ndarray, R: np.ndarray, points: np.ndarray, sigma: np.ndarray, picked: np.ndarray) -> np.ndarray:
-        """Flat indices of the voxels that this frame's `picked` returns (camera-frame `points`,
-        from camera-to-world R, C) land in, above the floor band and up to a cell over the band's
-        top (a voxel as often as returns land in it: an assignment through them counts it once).
-        In float32, through one affine cv2.transform (a third of numpy's (n, 3) x (3, 3) product):
-        a voxel index to 1e-4 of a cell in a 32 m square."""
-        from rnbf_cli.opencv import cv2
-
-        M = self._to_cells  # a world point p lies in voxel floor((p - origin) @ M.T - off)
-        off = (self.corner[0] / self.cell, self.corner[1] / self.cell, self.floor_band / self.layer)
-        to_grid = np.column_stack([M @ R, (C - self.frame.origin) @ M.T - off]).astype(np.float32)
-        g = cv2.transform(points, to_grid)  # in cells, and layers above the floor band
-        # 5 sigma: with a return per pixel, a 3 sigma tail of the floor would be dozens of voxels a frame
-        floor = sigma * np.float32(5.0 / self.layer)  # sigma: the noise's std at each return's depth
-        layer = g[:, :, 2]
-        keep = picked & (layer >= floor) & (layer < (self.height + self.cell - self.floor_band) / self.layer)
-        ijk = np.floor(np.compress(keep.ravel(), g.reshape(-1, 3), axis=0)).astype(np.int64)
-        m = (ijk[:, :2].view(np.uint64) < self.n).all(1)  # 0 <= i, j < n: a negative index wraps to a huge one
-        i, j, k = ijk[:, 0], ijk[:, 1], np.minimum(ijk[:, 2], self.nz - 1)
-        return np.compress(m, (i * self.n + j) * self.nz + k)
+    def _returns(self, C, R, depth, around, rays, norm, sigma, stride, limit) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices of the voxels that this frame's returns (the pixels with a reading that is
+        not an edge, judged on `around`: _neighbourhood; every `stride`-th row and column;
+        camera-to-world R, C) land in, above the floor band and up to a cell over the band's top
+        (a voxel as often as returns land in it: _hit counts it once), and whether each was free
+        before the frame. Fills `limit`: each good pixel's free depth along the optical axis,
+        GUARD_M and 3 sigma short of its return and at most CARVE_RANGE_M along its ray; 0
+        elsewhere. In float32: a voxel index to 1e-4 of a cell in a 32 m square."""
+        return kernels.frame_pixels(
+            depth, *around, rays, norm, sigma, R, C, self._to_cells, self.frame.origin, self._off, stride, self._consts,
+            self.n, self.state.reshape(-1), limit,
+        )  # fmt: skip
 
     def _hit(self, flat: np.ndarray, was_free: np.ndarray) -> None:
         """A return makes a voxel occupied once HITS_TO_OCCUPY frames put one there. Until then a
         voxel earlier frames showed free stays free (one frame's return in seen space is a noise
         tail or an edge pixel that took its neighbour's depth; a surface returns every frame), and
         any other stays unknown, whatever this frame's rays carved."""
-        hits = self.hits.reshape(-1)
-        now = np.minimum(hits[flat], 254) + np.uint8(1)  # one per frame: repeats assign, not add
-        hits[flat] = now
-        self.state.reshape(-1)[flat] = np.where(now >= HITS_TO_OCCUPY, OCCUPIED, np.where(was_free, FREE, UNKNOWN))
+        kernels.hit(self.hits.reshape(-1), self.state.reshape(-1), flat, was_free, HITS_TO_OCCUPY)
 
     def clear_pad(self, xy, forward, half_width: float, length: float, radius: float) -> None:
         """Take the columns of the start pad (in_pad) as seen free, not the occupied voxels: the
@@ -211,17 +178,8 @@ class SeenSpace:
         return self._clear_u8(self.state if state is None else state).astype(bool)
 
     def _clear_u8(self, state: np.ndarray) -> np.ndarray:
-        """columns_clear as uint8 1 or 0, which OpenCV takes."""
-        from rnbf_cli.opencv import cv2
-
-        word = _WORDS.get(state.shape[2])
-        if word is not None:  # a column's layers as one machine word, compared at once
-            free = state.view(word[0])[..., 0] == word[1]
-        else:
-            free = state[:, :, 0] == FREE
-            for k in range(1, state.shape[2]):  # layer by layer: a reduction along the short axis is slower
-                free &= state[:, :, k] == FREE
-        return cv2.erode(free.view(np.uint8), _SQUARE, borderValue=0)
+        """columns_clear as uint8 1 or 0, which OpenCV and the kernels take."""
+        return kernels.clear_columns(state)
 
     def region_of(self, xy) -> np.ndarray:
         """The clear columns (columns_clear) joined to the column at planar xy through clear
@@ -242,17 +200,11 @@ class SeenSpace:
         blocked columns only the rim is kept, those beside a clear one: from a point in a clear
         column the nearest blocked square is always on it (a blocked square with no clear
         neighbour has one beside it as near or nearer, on the point's side)."""
-        from rnbf_cli.opencv import cv2
-
         w = int(round(WINDOW_M / 2 / self.cell))
         ci, cj = (int(v) for v in np.floor((np.asarray(centre) - self.corner) / self.cell))
         i0, i1, j0, j1 = max(ci - w, 0), min(ci + w, self.n), max(cj - w, 0), min(cj + w, self.n)
         clear = self._clear_u8(self.state[i0:i1, j0:j1])
-        clear[[0, -1], :] = 0
-        clear[:, [0, -1]] = 0
-        beside = cv2.dilate(clear, _CROSS)
-        rim = cv2.findNonZero((beside > clear).view(np.uint8))  # blocked, a clear column beside it: (j, i)
-        lo = np.zeros((0, 2)) if rim is None else rim.reshape(-1, 2)[:, ::-1].astype(np.float64)
+        lo = kernels.close_window(clear)  # the border blocked; the blocked columns beside a clear one, (i, j)
         self._rim, self._clear, self._offset, self._read = (lo, lo + 1.0), clear, (i0, j0), None
 
     def distance(self, xi) -> tuple[float, np.ndarray]:
@@ -288,13 +240,16 @@ def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -
     frame after frame. As hits they are obstacles in free space; as rays they would carve the
     near surface's rim. A slanted surface (the floor at a grazing angle) changes steadily and
     keeps its pixels. `depth`: float32 metres, 0 where none (no NaN), as integrate cleans it."""
+    med, hi, lo = _neighbourhood(depth, np.where(depth > 0, depth, np.float32(1e6)))
+    return kernels.edge_mask(depth, med, hi, lo, np.float32(jump), np.float32(step))
+
+
+def _neighbourhood(depth: np.ndarray, far: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each pixel's 3 x 3 median, maximum and minimum reading (`far`: the depth with 1e6 where
+    it has none: no reading is no neighbour), as edges judges them."""
     from rnbf_cli.opencv import cv2
 
-    d = depth
-    med = cv2.medianBlur(d, 3)
-    hi = cv2.dilate(d, _SQUARE)
-    lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)), _SQUARE)  # no reading: not a neighbour
-    return (np.abs(d - med) > 0.05 + jump * d) | ((d > 0) & (hi - np.minimum(lo, d) > 0.05 + step * d))
+    return cv2.medianBlur(depth, 3), cv2.dilate(depth, _SQUARE), cv2.erode(far, _SQUARE)
 
 
 def in_pad(pts: np.ndarray, xy, forward, half_width: float, length: float, radius: float) -> np.ndarray:
