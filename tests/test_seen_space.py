@@ -58,6 +58,55 @@ def test_one_frame_clears_only_columns_the_scene_leaves_free(noise):
     assert d <= world.axis_distance((1.5, -0.5, 0.0))  # a lower bound on the distance to the box
 
 
+def test_the_carve_frees_each_unknown_voxel_in_front_of_its_pixels_free_depth():
+    """The carve (a homography per layer, in the compiled loop) against the pinhole camera
+    itself: a voxel turns free exactly when its centre lies in front of the camera, projects onto
+    the image, and its depth along the optical axis is within its pixel's free depth; occupied and
+    free voxels stay as they were. From the box scene's start and from a pose turned and pitched,
+    so the layers' homographies are not axis-aligned."""
+    from rnbf_cli.control.seen import FREE, OCCUPIED, UNKNOWN, SeenSpace
+
+    sc, world = _world(BOX)
+    K = sc.camera.intrinsics.K
+    for turn, pitch in ((0.0, 0.0), (0.7, 0.25)):
+        pose = world.camera_pose(np.array([sc.start[0], sc.start[1], sc.start[2] + turn]))
+        c, s_ = np.cos(pitch), np.sin(pitch)
+        pose[:3, :3] = pose[:3, :3] @ np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]])  # about the camera's x
+        depth = world.renderer.render(pose, sc.camera.intrinsics).depth.astype(np.float32)
+        mem = SeenSpace(world.frame, sc.robot.height)
+        mem._place(world.frame.to_plane(pose[:3, 3][None])[0])
+        _, norm = mem._rays(depth.shape, K)
+        limit = np.minimum(depth, np.float32(3.5) / norm)  # within the carve's reach (4 m) along every ray
+        rng = np.random.default_rng(0)
+        mem.state[:] = rng.choice([UNKNOWN, FREE, OCCUPIED], size=mem.state.shape, p=[0.8, 0.1, 0.1]).astype(np.uint8)
+        before = mem.state.copy()
+        mem._carve(limit, pose, K)
+        # every voxel centre within 4 m of the camera, projected by the pinhole model
+        ci = np.floor((world.frame.to_plane(pose[:3, 3][None])[0] - mem.corner) / mem.cell).astype(int)
+        ii, jj = np.meshgrid(np.arange(ci[0] - 100, ci[0] + 100), np.arange(ci[1] - 100, ci[1] + 100), indexing="ij")
+        xy = mem.corner + (np.stack([ii, jj], -1) + 0.5) * mem.cell
+        f = world.frame
+        centres = f.origin + xy[..., None, :1] * f.e1 + xy[..., None, 1:] * f.e2 + mem.heights[:, None] * f.up
+        q = (centres - pose[:3, 3]) @ pose[:3, :3]  # camera frame
+        z = q[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.rint(K[0, 0] * q[..., 0] / z + K[0, 2])
+            v = np.rint(K[1, 1] * q[..., 1] / z + K[1, 2])
+        h, w = depth.shape
+        on = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        seen = np.zeros(z.shape, np.float32)
+        seen[on] = limit[v[on].astype(int), u[on].astype(int)]
+        shown_free = on & (z <= seen)
+        old, now = before[ii, jj], mem.state[ii, jj]
+        want = np.where((old == UNKNOWN) & shown_free, FREE, old)
+        assert shown_free.sum() > 20_000
+        # the pinhole and the homography may round a centre on a pixel's edge apart: none here
+        assert (now == want).all()
+        outside = np.ones(mem.state.shape[:2], bool)
+        outside[ii, jj] = False
+        assert (mem.state[outside] == before[outside]).all()  # nothing beyond 4 m changed
+
+
 def test_flying_pixels_are_left_out_and_a_grazing_floor_is_kept():
     """A depth step (a near box over a far wall) with a flying pixel between them: the memory takes
     neither the flying pixel nor the pixels along the step (a run of them fools the median, and

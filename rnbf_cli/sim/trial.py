@@ -75,12 +75,14 @@ class TrialOptions:
         return self
 
 
-# iSDF's published settings (../shared/METHOD.md): its embedding, learning rate, rays, loss, no floor
+# iSDF's published settings (../shared/METHOD.md): its embedding, learning rate, rays (its
+# keyframes' and the newest frame's only: no replay from a frame cloud), loss, no floor
 ISDF_SETTINGS = (
     "model.embed_freqs=5",
     "model.scale_input=0.0594",
     "optim.lr=0.0013",
     "sampling.rays_per_frame=200",
+    "sampling.cloud_rays=0",
     "loss.near_surface=l1",
     "floor.method=none",
 )
