@@ -240,7 +240,7 @@ def edges(depth: np.ndarray, jump: float = EDGE_JUMP, step: float = STEP_JUMP) -
     frame after frame. As hits they are obstacles in free space; as rays they would carve the
     near surface's rim. A slanted surface (the floor at a grazing angle) changes steadily and
     keeps its pixels. `depth`: float32 metres, 0 where none (no NaN), as integrate cleans it."""
-    med, hi, lo = _neighbourhood(depth, np.where(depth > 0, depth, np.float32(1e6)))
+    med, hi, lo = _neighbourhood(depth, kernels.clean(depth)[1])
     return kernels.edge_mask(depth, med, hi, lo, np.float32(jump), np.float32(step))
 
 

@@ -152,7 +152,7 @@ def carve(state, limit, R, C, K, fan, reach_m, corner, cell, origin, e1, e2, up,
         for i in range(i1 - i0):
             fi = np.float32(i) * np.float32(di[2])
             X0, Y0, W0 = M[0, 1] * i + M[0, 2], M[1, 1] * i + M[1, 2], M[2, 1] * i + M[2, 2]
-            for j in range(j1 - j0):  # branch-free: vectorised
+            for j in range(j1 - j0):  # branch-free, so the compiler may vectorise it
                 W = W0 + M[2, 0] * cols[j]
                 W = 1.0 / W if W != 0 else 0.0
                 u[j] = np.rint((X0 + M[0, 0] * cols[j]) * W)
