@@ -34,8 +34,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The feature grid under a 2 x 64 network: 8 levels from 0.5 m to 2 cm cells, 4 features each in
     # 2^16 rows (8 MB, D13), a stronger gradient term (the grid has no smooth prior to keep the field
     # growing away from surfaces), its own learning rates, 150 rays a frame and 32 samples per
-    # keyframe-test ray (D13); from the paper preset the bound, band, average and Huber (D3-D6), 100
-    # warm-up updates (D9), and a margin per voxel from a D435's noise in place of the constant (D5).
+    # keyframe-test ray (D13), and 100 rays replayed from the frame cloud (D23); from the paper
+    # preset the bound, band, average and Huber (D3-D6), 100 warm-up updates (D9), and a margin per
+    # voxel from a D435's noise in place of the constant (D5).
     "fast": {
         "model.encoding": "grid",
         "model.hidden_layers": 2,
@@ -54,6 +55,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "sampling.bound_margin": 0.0,
         "sampling.bound_range_margin": 0.0037,
         "sampling.rays_per_frame": 150,
+        "sampling.cloud_rays": 100,
         "train.served_average": 0.8,
         "train.warmup_iters": 100,
         "train.matmul_precision": "medium",

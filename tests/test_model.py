@@ -327,6 +327,44 @@ def test_grid_fused_corners_are_the_references_bit_for_bit(wide):
     assert torch.equal(w, ref.permute(0, 2, 1))
 
 
+@pytest.mark.parametrize("wide", [False, True])
+def test_grid_table_reads_and_gradient_writes_are_torchs_bit_for_bit(wide):
+    """On a CPU the grid reads its corners' features and adds the table's gradient back through
+    compiled loops (sdf/grid_kernels.py): the same features as torch's index_select, and the
+    same sums, bit for bit, as torch's index_add_ adding one feature at a time. Points along
+    rays through a room, so coarse rows take thousands of terms, whose order shows in the sums;
+    with int32 indices and with the int64 ones of a table past int32's range (forced)."""
+    from rnbf_cli.sdf.grid import GridEncoding, GridFused
+
+    enc = GridEncoding(levels=8, features=4, log2_table=14, coarse=0.5, fine=0.02, scale_input=1.0)
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        enc.table.uniform_(-1.0, 1.0, generator=gen)
+    dirs = torch.nn.functional.normalize(torch.randn(300, 3, generator=gen), dim=1)
+    x = (dirs[:, None] * (torch.rand(300, 27, generator=gen) * 3)[..., None]).reshape(-1, 3)
+    fused = GridFused(enc)
+    fused.wide = wide
+    emb, ctx = fused.embed(x)
+    flat, idx, F = enc.table.detach().reshape(-1), ctx.idx, enc.features
+    assert idx.dtype == (torch.int64 if wide else torch.int32)
+    ref_f = torch.stack([flat[(idx + k).long()] for k in range(F)])
+    assert torch.equal(ctx.f, ref_f)
+
+    n, LF = x.shape[0], enc.levels * F
+    emb_bar, g_emb = torch.randn(n, enc.out_dim, generator=gen), torch.randn(n, enc.out_dim, generator=gen)
+    grad_bar = torch.randn(n, 3, generator=gen)
+    acc = [torch.zeros_like(enc.table)]
+    fused.param_backward(ctx, emb_bar, g_emb, grad_bar, acc)
+    eb = emb_bar[:, :LF].T.reshape(enc.levels, F, n)
+    ge = g_emb[:, :LF].T.reshape(enc.levels, F, n)
+    dwg = (fused._dw(ctx) * grad_bar.T[:, None, None, :]).sum(0)
+    ref = torch.zeros_like(enc.table).view(-1)
+    for k in range(F):
+        ref.index_add_(0, (idx + k).view(-1).long(), torch.addcmul(ctx.w * eb[:, k], dwg, ge[:, k]).view(-1))
+    assert torch.equal(acc[0].view(-1), ref)
+    assert int((torch.bincount(idx[:, 0].reshape(-1).long()) > 1000).sum()) > 0  # rows with many terms
+
+
 def test_grid_memory_is_the_configured_bound():
     """The table's bound (grid_memory_mb, what config validation and the README quote) is what the
     model allocates: counted from its parameters' storage, and the README's 8 MB for the fast

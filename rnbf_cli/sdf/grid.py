@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from rnbf_cli.config import ModelConfig
+from rnbf_cli.sdf import grid_kernels
 
 _PRIMES = (1, 2654435761, 805459861)  # Instant-NGP's spatial hash
 # Rows per chunk of the fused loss on a CPU with the grid (sdf/fused.py's CPU_CHUNK is 4096, for
@@ -191,8 +192,11 @@ class GridFused:
         idx, w, parts = self._pieces(xr)
         flat = enc.table.detach().reshape(-1)
         f = torch.empty((F,) + idx.shape, dtype=flat.dtype, device=flat.device)
-        for k in range(F):
-            torch.index_select(flat, 0, (idx + k if k else idx).view(-1), out=f[k].view(-1))
+        if flat.device.type == "cpu":  # each corner's features read together (sdf/grid_kernels.py)
+            grid_kernels.gather(flat.numpy(), idx.view(-1).numpy(), f.view(F, -1).numpy())
+        else:
+            for k in range(F):
+                torch.index_select(flat, 0, (idx + k if k else idx).view(-1), out=f[k].view(-1))
         feat = w[0] * f[:, 0]  # (F, L, n), summed over the corners in place (no (F, 8, L, n) products)
         for c in range(1, 8):
             feat.addcmul_(w[c], f[:, c])
@@ -235,6 +239,12 @@ class GridFused:
         ge = g_emb[:, : self.LF].T.reshape(L, F, n)
         dwg = (dw * grad_bar.T[:, None, None, :]).sum(0)  # (8, L, n)
         flat = acc[0].view(-1)
+        if flat.device.type == "cpu":  # each corner's features written together (sdf/grid_kernels.py)
+            coef = torch.empty((F,) + idx.shape, dtype=flat.dtype)
+            for k in range(F):
+                torch.addcmul(w * eb[:, k], dwg, ge[:, k], out=coef[k])
+            grid_kernels.scatter_add(flat.numpy(), idx.view(-1).numpy(), coef.view(F, -1).numpy())
+            return
         for k in range(F):
             coef = torch.addcmul(w * eb[:, k], dwg, ge[:, k])  # (8, L, n)
             flat.index_add_(0, (idx + k if k else idx).view(-1), coef.view(-1))
