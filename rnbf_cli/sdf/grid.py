@@ -192,11 +192,7 @@ class GridFused:
         idx, w, parts = self._pieces(xr)
         flat = enc.table.detach().reshape(-1)
         f = torch.empty((F,) + idx.shape, dtype=flat.dtype, device=flat.device)
-        if flat.device.type == "cpu":  # each corner's features read together (sdf/grid_kernels.py)
-            grid_kernels.gather(flat.numpy(), idx.view(-1).numpy(), f.view(F, -1).numpy())
-        else:
-            for k in range(F):
-                torch.index_select(flat, 0, (idx + k if k else idx).view(-1), out=f[k].view(-1))
+        _read_features(flat, idx, f)
         feat = w[0] * f[:, 0]  # (F, L, n), summed over the corners in place (no (F, 8, L, n) products)
         for c in range(1, 8):
             feat.addcmul_(w[c], f[:, c])
@@ -238,16 +234,33 @@ class GridFused:
         eb = emb_bar[:, : self.LF].T.reshape(L, F, n)
         ge = g_emb[:, : self.LF].T.reshape(L, F, n)
         dwg = (dw * grad_bar.T[:, None, None, :]).sum(0)  # (8, L, n)
-        flat = acc[0].view(-1)
-        if flat.device.type == "cpu":  # each corner's features written together (sdf/grid_kernels.py)
-            coef = torch.empty((F,) + idx.shape, dtype=flat.dtype)
-            for k in range(F):
-                torch.addcmul(w * eb[:, k], dwg, ge[:, k], out=coef[k])
-            grid_kernels.scatter_add(flat.numpy(), idx.view(-1).numpy(), coef.view(F, -1).numpy())
-            return
+        coef = torch.empty((F,) + idx.shape, dtype=dwg.dtype, device=dwg.device)  # (F, 8, L, n)
         for k in range(F):
-            coef = torch.addcmul(w * eb[:, k], dwg, ge[:, k])  # (8, L, n)
-            flat.index_add_(0, (idx + k if k else idx).view(-1), coef.view(-1))
+            torch.addcmul(w * eb[:, k], dwg, ge[:, k], out=coef[k])
+        _add_features(acc[0].view(-1), idx, coef)
+
+
+def _read_features(flat: torch.Tensor, idx: torch.Tensor, out: torch.Tensor) -> None:
+    """out[k] = flat[idx + k] for each feature k (out: (F, *idx.shape)): on a CPU through the
+    compiled loop (sdf/grid_kernels.py, D25), elsewhere through index_select."""
+    F = out.shape[0]
+    if flat.device.type == "cpu":
+        grid_kernels.gather(flat.numpy(), idx.view(-1).numpy(), out.view(F, -1).numpy())
+        return
+    for k in range(F):
+        torch.index_select(flat, 0, (idx + k if k else idx).view(-1), out=out[k].view(-1))
+
+
+def _add_features(flat: torch.Tensor, idx: torch.Tensor, coef: torch.Tensor) -> None:
+    """flat[idx + k] += coef[k] for each feature k: on a CPU through the compiled loop, each
+    entry's terms in index order as index_add_ adds them there (sdf/grid_kernels.py, D25),
+    elsewhere through index_add_."""
+    F = coef.shape[0]
+    if flat.device.type == "cpu":
+        grid_kernels.scatter_add(flat.numpy(), idx.view(-1).numpy(), coef.view(F, -1).numpy())
+        return
+    for k in range(F):
+        flat.index_add_(0, (idx + k if k else idx).view(-1), coef[k].view(-1))
 
 
 class GridNumpy:

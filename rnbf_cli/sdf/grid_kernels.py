@@ -2,7 +2,7 @@
 
 Why: every step reads each sample's 8 corners on every level, one feature at a time, and adds
 the table's gradient back the same way; torch's index_select and index_add_ take 2-3x as long
-as these plain loops for the same pass on a CPU (docs/decisions.md). The loops move the same
+as these plain loops for the same pass on a CPU (D25 in docs/decisions.md). The loops move the same
 numbers in the same order: the gathered features are copies, and every table entry receives
 its gradient's terms in the order index_add_ adds them, so the sums are the same to the bit.
 """
